@@ -1,0 +1,29 @@
+"""Shared test fixtures.
+
+Real data lives outside the project, in ../shared/data (override with EXTRINSPLAT_DATA);
+tests that need it skip with a clear reason when it is absent.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = Path(os.environ.get("EXTRINSPLAT_DATA", REPO.parent / "shared" / "data"))
+
+
+def data_path(*parts: str) -> Path:
+    """Path to a file of the real data set, or skip the test when it is absent."""
+    path = DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} (set EXTRINSPLAT_DATA to the shared data folder)")
+    return path
+
+
+@pytest.fixture
+def shared_data():
+    """Callable: shared_data('splats', 'biker.ply') -> Path, skipping when absent."""
+    return data_path
