@@ -1,0 +1,255 @@
+"""The rasterizer's public functions: render, contributions, render_labels."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+
+from ..cameras import Camera
+from ..gaussians import Gaussians
+from .binning import TileBins, bin_tiles
+from .composite import (
+    _contrib_kernel,
+    _count_tile_slots,
+    _label_render_kernel,
+    _render_kernel,
+)
+from .projection import Projection, project
+from .settings import INRIA, RasterSettings
+
+
+@dataclass
+class RenderResult:
+    """One rendered view.
+
+    rgb    (H, W, 3) float32  colour composited over the background (not clamped)
+    alpha  (H, W)    float32  accumulated opacity 1 - T
+    depth  (H, W)    float32  expected view depth sum(w z) / alpha (0 where alpha = 0)
+    """
+
+    rgb: np.ndarray
+    alpha: np.ndarray
+    depth: np.ndarray
+
+
+@dataclass
+class Contributions:
+    """Forward weights of every Gaussian in one view, split by the labels of the pixels.
+
+    weights        (N, n_columns) scipy.sparse.csr_matrix, float32: entry (g, level_offsets[l] + k)
+                   is the sum of T * alpha of Gaussian g over the pixels whose label at level l
+                   is k (k = 0, no object, included). Only pairs that occur are stored.
+    level_offsets  (L + 1,) int64: the columns of level l are level_offsets[l] : level_offsets[l+1]
+    total          (N,) float64: sum of T * alpha over all pixels (the row sums of any level)
+    visible        (N,) bool: the Gaussian received weight in this view (total > 0)
+    centre_labels  (L, N) int32: label under the projected centre at each level, for visible
+                   Gaussians whose centre falls inside the image; -1 otherwise
+    view           camera name
+    """
+
+    weights: sp.csr_matrix
+    level_offsets: np.ndarray
+    total: np.ndarray
+    visible: np.ndarray
+    centre_labels: np.ndarray
+    view: str = ""
+
+    @property
+    def n_levels(self) -> int:
+        return self.level_offsets.shape[0] - 1
+
+    def level(self, level: int) -> sp.csr_matrix:
+        """(N, max_label + 1) weights of one level: column k = label k."""
+        return self.weights[:, self.level_offsets[level] : self.level_offsets[level + 1]]
+
+
+@dataclass
+class LabelRender:
+    """Per-pixel winning label of per-Gaussian labels.
+
+    labels   (L, H, W) int32    the label whose Gaussians summed the largest T * alpha (0 if none)
+    weights  (L, H, W) float32  that label's summed weight
+    alpha    (H, W)    float32  accumulated opacity
+    """
+
+    labels: np.ndarray
+    weights: np.ndarray
+    alpha: np.ndarray
+
+
+def _kernel_params(settings: RasterSettings) -> tuple:
+    """(alpha_max, alpha_min, t_stop, exp_lo) as float32 for the compositing kernels."""
+    f32 = np.float32
+    t_stop = f32(settings.t_min)
+    if settings.t_stop_inclusive:  # T <= t_min  <=>  T < nextafter(t_min)
+        t_stop = np.nextafter(t_stop, f32(np.inf))
+    # Exponents below log(alpha_min) give alpha < alpha_min (o <= 1) and are skipped anyway.
+    exp_lo = f32(math.log(settings.alpha_min) - 0.05)
+    return (f32(settings.alpha_max), f32(settings.alpha_min), t_stop, exp_lo)
+
+
+def rasterize_setup(g: Gaussians, cam: Camera, settings: RasterSettings) -> tuple[Projection, TileBins]:
+    """Projection and tile lists of one view (shared by all kernels)."""
+    if not isinstance(g, Gaussians):
+        raise TypeError(f"expected Gaussians, got {type(g).__name__}")
+    if not isinstance(cam, Camera):
+        raise TypeError(f"expected Camera, got {type(cam).__name__}")
+    proj = project(g, cam, settings)
+    return proj, bin_tiles(proj, cam.width, cam.height)
+
+
+def render(
+    g: Gaussians,
+    cam: Camera,
+    settings: RasterSettings = INRIA,
+    background=(0.0, 0.0, 0.0),
+) -> RenderResult:
+    """Render `g` from `cam`: colour (SH degree 0-3) over `background`, alpha and depth."""
+    background = np.asarray(background, np.float32).reshape(3)
+    proj, bins = rasterize_setup(g, cam, settings)
+    h, w = cam.height, cam.width
+    rgb = np.empty((h, w, 3), np.float32)
+    trans = np.empty((h, w), np.float32)
+    depth = np.empty((h, w), np.float32)
+    _render_kernel(
+        bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, proj.means2d, proj.conics,
+        proj.opacities, proj.colors, proj.depths, proj.alpha_rows, _kernel_params(settings),
+        settings.exact_exp, rgb, trans, depth,
+    )  # fmt: skip
+    rgb += trans[..., None] * background
+    alpha = 1.0 - trans
+    np.divide(depth, alpha, out=depth, where=alpha > 0)
+    depth[alpha <= 0] = 0.0
+    return RenderResult(rgb, alpha, depth)
+
+
+def check_labels(labels, cam: Camera) -> np.ndarray:
+    """Label images as a C-contiguous (L, H, W) int32 array, with clear errors."""
+    labels = np.asarray(labels)
+    if labels.ndim == 2:
+        labels = labels[None]
+    if labels.ndim != 3 or labels.shape[1:] != (cam.height, cam.width):
+        raise ValueError(
+            f"labels for view {cam.name!r} must have shape (L, {cam.height}, {cam.width}) or "
+            f"({cam.height}, {cam.width}), got {labels.shape}"
+        )
+    if labels.shape[0] == 0:
+        raise ValueError(f"labels for view {cam.name!r} have no level (L = 0)")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise ValueError(f"labels for view {cam.name!r} must be integers, got {labels.dtype}")
+    if labels.size and (labels.min() < 0 or labels.max() > np.iinfo(np.int32).max):
+        raise ValueError(f"labels for view {cam.name!r} must be in 0..2^31-1 (0 = no object)")
+    return np.ascontiguousarray(labels, dtype=np.int32)
+
+
+@numba.njit(parallel=True, cache=True)
+def _compact_records(rec_start, rec_count, out_start, rec_gauss, rec_col, rec_weight, g_out, c_out, w_out):
+    """Gather each tile's records into one contiguous run."""
+    for t in numba.prange(rec_start.shape[0]):
+        src, dst = rec_start[t], out_start[t]
+        for i in range(rec_count[t]):
+            g_out[dst + i] = rec_gauss[src + i]
+            c_out[dst + i] = rec_col[src + i]
+            w_out[dst + i] = rec_weight[src + i]
+
+
+class _RecordBuffers:
+    """Large record buffers kept between calls: fresh ones cost page faults on every view."""
+
+    def __init__(self) -> None:
+        self.size = 0
+
+    def get(self, size: int):
+        if size > self.size:
+            self.size = max(size, int(self.size * 1.5))
+            self.gauss = np.empty(self.size, np.int32)
+            self.col = np.empty(self.size, np.int32)
+            self.weight = np.empty(self.size, np.float32)
+        return self.gauss, self.col, self.weight
+
+
+_records = _RecordBuffers()
+
+
+def contributions(
+    g: Gaussians,
+    cam: Camera,
+    labels,
+    settings: RasterSettings = INRIA,
+) -> Contributions:
+    """Per-Gaussian forward weights T * alpha summed per (level, label) of `labels` (L, H, W),
+    in a single rasterization of the view. See `Contributions`."""
+    labels = check_labels(labels, cam)
+    proj, bins = rasterize_setup(g, cam, settings)
+    n, (grid_x, grid_y) = len(g), bins.grid
+    level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
+    level_offsets[1:] = np.cumsum(labels.reshape(labels.shape[0], -1).max(axis=1).astype(np.int64) + 1)
+
+    # Room for one record per (Gaussian of the tile, label slot of the tile).
+    slots = _count_tile_slots(labels, grid_x, grid_x * grid_y)
+    capacity = np.diff(bins.tile_start) * slots
+    rec_start = np.zeros_like(capacity)
+    np.cumsum(capacity[:-1], out=rec_start[1:])
+    rec_gauss, rec_col, rec_weight = _records.get(int(capacity.sum()))
+    rec_count = np.zeros_like(capacity)
+    _contrib_kernel(
+        bins.tile_start, bins.gaussian_ids, grid_x, cam.width, cam.height, labels, level_offsets,
+        proj.means2d, proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings),
+        settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
+    )  # fmt: skip
+    out_start = np.zeros_like(rec_count)
+    np.cumsum(rec_count[:-1], out=out_start[1:])
+    m = int(rec_count.sum())
+    gs, cs, ws = np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.float32)
+    _compact_records(rec_start, rec_count, out_start, rec_gauss, rec_col, rec_weight, gs, cs, ws)
+
+    weights = sp.coo_matrix((ws, (gs, cs)), shape=(n, int(level_offsets[-1]))).tocsr()
+    weights.sum_duplicates()
+    level0 = cs < level_offsets[1]
+    total = np.bincount(gs[level0], weights=ws[level0], minlength=n)
+    visible = total > 0
+    return Contributions(weights, level_offsets, total, visible, centre_labels(proj, labels, visible), cam.name)
+
+
+def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere."""
+    n_levels, h, w = labels.shape
+    out = np.full((n_levels, visible.shape[0]), -1, np.int32)
+    col = np.floor(proj.means2d[:, 0]).astype(np.int64)
+    row = np.floor(proj.means2d[:, 1]).astype(np.int64)
+    ok = visible & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    out[:, ok] = labels[:, row[ok], col[ok]]
+    return out
+
+
+def render_labels(
+    g: Gaussians,
+    cam: Camera,
+    gaussian_labels,
+    settings: RasterSettings = INRIA,
+) -> LabelRender:
+    """Per pixel and level, the label (of gaussian_labels (L, N) or (N,)) whose Gaussians summed
+    the largest forward weight T * alpha; 0 where no Gaussian reached the pixel."""
+    gaussian_labels = np.asarray(gaussian_labels)
+    if gaussian_labels.ndim == 1:
+        gaussian_labels = gaussian_labels[None]
+    if gaussian_labels.ndim != 2 or gaussian_labels.shape[1] != len(g):
+        raise ValueError(f"gaussian_labels must have shape (L, {len(g)}) or ({len(g)},), got {gaussian_labels.shape}")
+    if not np.issubdtype(gaussian_labels.dtype, np.integer):
+        raise ValueError(f"gaussian_labels must be integers, got {gaussian_labels.dtype}")
+    gaussian_labels = np.ascontiguousarray(gaussian_labels, dtype=np.int64)
+    proj, bins = rasterize_setup(g, cam, settings)
+    n_levels, h, w = gaussian_labels.shape[0], cam.height, cam.width
+    out_labels = np.zeros((n_levels, h, w), np.int32)
+    out_weights = np.zeros((n_levels, h, w), np.float32)
+    trans = np.empty((h, w), np.float32)
+    _label_render_kernel(
+        bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, gaussian_labels, proj.means2d,
+        proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings), settings.exact_exp,
+        out_labels, out_weights, trans,
+    )  # fmt: skip
+    return LabelRender(out_labels, out_weights, 1.0 - trans)

@@ -1,0 +1,299 @@
+"""Per-tile front-to-back compositing kernels (Numba, parallel over tiles).
+
+All kernels share one inner step, `_weights_row`: for the 16 pixels of one tile row it computes
+the forward weight w = T * alpha of one Gaussian, updates the transmittance T and the "still
+live" flags, following the INRIA rules (alpha = min(alpha_max, o exp(power)), skip alpha <
+alpha_min, stop a pixel when T (1 - alpha) < t_min without compositing that Gaussian).
+The kernels differ only in what they do with w:
+
+  _render_kernel         colour, alpha and depth
+  _contrib_kernel        per (Gaussian, level, label) sums of w over the pixels with that label
+  _label_render_kernel   per pixel, the label whose Gaussians accumulated the most w
+
+Loop order (measured, see docs/performance.md): for each Gaussian of a tile, loop over pixels
+with per-pixel state, branch-free so that LLVM vectorises the 16-pixel rows; only the rows that
+the Gaussian's alpha >= alpha_min ellipse reaches are visited (exactly the rows where it can
+contribute), and a tile stops as soon as every pixel is done.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+F32 = np.float32
+HALF = np.float32(0.5)
+ONE = np.float32(1.0)
+ZERO = np.float32(0.0)
+SIXTEENTH = np.float32(1.0 / 16.0)
+# Taylor coefficients of exp(y), |y| <= 0.36: relative error < 2e-7 before the 4 squarings.
+E2, E3, E4, E5, E6 = (np.float32(1.0 / math.factorial(k)) for k in (2, 3, 4, 5, 6))
+
+
+@numba.njit(cache=True, inline="always")
+def exp_neg(x, lo):
+    """exp(x) for lo <= x <= 0 (x below lo is clamped to lo), float32, vectorisable.
+
+    exp(x) = exp(x/16)^16 with a degree-6 Taylor polynomial for exp(x/16); relative error
+    below 3e-6 on [-5.7, 0]. libm exp would not vectorise (one scalar call per lane)."""
+    y = max(x, lo) * SIXTEENTH
+    p = ONE + y * (ONE + y * (E2 + y * (E3 + y * (E4 + y * (E5 + y * E6)))))
+    p = p * p
+    p = p * p
+    p = p * p
+    return p * p
+
+
+@numba.njit(cache=True, inline="always")
+def _weights_row(row, x0, py, mx, my, ca, cb, cc, opacity, T, live, w, params, exact):
+    """Composite one Gaussian into the 16 pixels of tile row `row`; returns how many stopped.
+
+    x0: first pixel column of the tile; py: pixel-centre y of the row; params = (alpha_max,
+    alpha_min, t_stop, exp_lo) as float32, where a pixel stops when T (1 - alpha) < t_stop."""
+    alpha_max, alpha_min, t_stop, exp_lo = params
+    dy = py - my
+    base = row * 16
+    stopped = 0
+    for c in range(16):
+        p = base + c
+        dx = F32(x0 + c) + HALF - mx
+        power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+        e = F32(math.exp(power)) if exact else exp_neg(power, exp_lo)
+        alpha = min(alpha_max, opacity * e)
+        t_here = T[p]
+        t_next = t_here * (ONE - alpha)
+        ok = (power <= ZERO) & (alpha >= alpha_min) & live[p]
+        stop = ok & (t_next < t_stop)
+        use = ok & ~stop
+        w[p] = alpha * t_here if use else ZERO
+        T[p] = t_next if use else t_here
+        live[p] = live[p] & ~stop
+        stopped += stop
+    return stopped
+
+
+@numba.njit(cache=True, inline="always")
+def _init_tile(t, grid_x, width, height, T, live):
+    """Reset the per-pixel state of tile t; returns (x0, y0, number of pixels inside the image)."""
+    x0 = (t % grid_x) * 16
+    y0 = (t // grid_x) * 16
+    n_live = 0
+    for p in range(256):
+        inside = (y0 + p // 16 < height) & (x0 + p % 16 < width)
+        T[p] = ONE
+        live[p] = inside
+        n_live += inside
+    return x0, y0, n_live
+
+
+@numba.njit(cache=True, inline="always")
+def _row_range(g, y0, alpha_rows):
+    """Tile rows (relative to the tile, inclusive) where Gaussian g's alpha can reach alpha_min."""
+    return max(alpha_rows[g, 0] - y0, 0), min(alpha_rows[g, 1] - y0, 15)
+
+
+@numba.njit(parallel=True, cache=True)
+def _render_kernel(
+    tile_start, ids, grid_x, width, height, means2d, conics, opacities, colors, depths,
+    alpha_rows, params, exact, out_rgb, out_t, out_depth,
+):  # fmt: skip
+    """out_rgb (H,W,3) = sum of w * colour; out_t (H,W) = final transmittance; out_depth (H,W) =
+    sum of w * depth (callers divide by the alpha)."""
+    n_tiles = tile_start.shape[0] - 1
+    for t in numba.prange(n_tiles):
+        T = np.empty(256, F32)
+        live = np.empty(256, np.bool_)
+        w = np.zeros(256, F32)
+        acc = np.zeros((4, 256), F32)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        for j in range(tile_start[t], tile_start[t + 1]):
+            if n_live == 0:
+                break
+            g = ids[j]
+            r0, r1 = _row_range(g, y0, alpha_rows)
+            mx, my = means2d[g, 0], means2d[g, 1]
+            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+            cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
+            for row in range(r0, r1 + 1):
+                py = F32(y0 + row) + HALF
+                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
+                for p in range(row * 16, row * 16 + 16):
+                    acc[0, p] += w[p] * cr
+                    acc[1, p] += w[p] * cg
+                    acc[2, p] += w[p] * cbl
+                    acc[3, p] += w[p] * z
+        for p in range(256):
+            y, x = y0 + p // 16, x0 + p % 16
+            if y < height and x < width:
+                out_rgb[y, x, 0] = acc[0, p]
+                out_rgb[y, x, 1] = acc[1, p]
+                out_rgb[y, x, 2] = acc[2, p]
+                out_t[y, x] = T[p]
+                out_depth[y, x] = acc[3, p]
+
+
+# -- contributions ---------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label):
+    """Map the labels present in tile t to slots, per level.
+
+    labels (L,H,W); fills slot_of_pixel (L,256) with the slot of each pixel's label (-1 outside
+    the image) and slot_label (L,256) with each slot's label; returns n_slots (L,)."""
+    n_levels, height, width = labels.shape
+    x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
+    n_slots = np.zeros(n_levels, np.int64)
+    for lv in range(n_levels):
+        for p in range(256):
+            y, x = y0 + p // 16, x0 + p % 16
+            if y >= height or x >= width:
+                slot_of_pixel[lv, p] = -1
+                continue
+            k = labels[lv, y, x]
+            s = 0
+            while s < n_slots[lv] and slot_label[lv, s] != k:
+                s += 1
+            if s == n_slots[lv]:
+                slot_label[lv, s] = k
+                n_slots[lv] += 1
+            slot_of_pixel[lv, p] = s
+    return n_slots
+
+
+@numba.njit(parallel=True, cache=True)
+def _count_tile_slots(labels, grid_x, n_tiles):
+    """(n_tiles,) total number of (level, label) slots present in each tile."""
+    n_levels = labels.shape[0]
+    out = np.zeros(n_tiles, np.int64)
+    for t in numba.prange(n_tiles):
+        slot_of_pixel = np.empty((n_levels, 256), np.int64)
+        slot_label = np.empty((n_levels, 256), np.int64)
+        out[t] = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label).sum()
+    return out
+
+
+@numba.njit(parallel=True, cache=True)
+def _contrib_kernel(
+    tile_start, ids, grid_x, width, height, labels, level_offsets, means2d, conics, opacities,
+    alpha_rows, params, exact, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
+):  # fmt: skip
+    """For every (Gaussian, tile) pair, write one record (g, column, sum of w) per label slot of
+    the tile that received weight; column = level_offsets[level] + label. Tile t writes at
+    rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records) and sets rec_count[t]."""
+    n_tiles = tile_start.shape[0] - 1
+    n_levels = labels.shape[0]
+    for t in numba.prange(n_tiles):
+        T = np.empty(256, F32)
+        live = np.empty(256, np.bool_)
+        w = np.zeros(256, F32)
+        slot_of_pixel = np.empty((n_levels, 256), np.int64)
+        slot_label = np.empty((n_levels, 256), np.int64)
+        n_slots = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label)
+        # One-hot pixel masks of the slots of levels with more than one label in this tile.
+        total_slots = n_slots.sum()
+        masks = np.zeros((total_slots, 256), F32)
+        slot_col = np.empty(total_slots, np.int64)
+        slot_single = np.empty(total_slots, np.bool_)
+        s0 = 0
+        for lv in range(n_levels):
+            for s in range(n_slots[lv]):
+                slot_col[s0 + s] = level_offsets[lv] + slot_label[lv, s]
+                slot_single[s0 + s] = n_slots[lv] == 1
+            for p in range(256):
+                if slot_of_pixel[lv, p] >= 0:
+                    masks[s0 + slot_of_pixel[lv, p], p] = ONE
+            s0 += n_slots[lv]
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        out = rec_start[t]
+        for j in range(tile_start[t], tile_start[t + 1]):
+            if n_live == 0:
+                break
+            g = ids[j]
+            r0, r1 = _row_range(g, y0, alpha_rows)
+            mx, my = means2d[g, 0], means2d[g, 1]
+            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+            total = ZERO
+            for row in range(r0, r1 + 1):
+                py = F32(y0 + row) + HALF
+                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
+                for p in range(row * 16, row * 16 + 16):
+                    total += w[p]
+            if total == ZERO:
+                continue
+            for s in range(total_slots):
+                if slot_single[s]:
+                    acc = total
+                else:
+                    acc = ZERO
+                    for p in range(r0 * 16, r1 * 16 + 16):
+                        acc += masks[s, p] * w[p]
+                if acc > ZERO:
+                    rec_gauss[out] = g
+                    rec_col[out] = slot_col[s]
+                    rec_weight[out] = acc
+                    out += 1
+        rec_count[t] = out - rec_start[t]
+
+
+# -- label images (for synthetic scenes and visual checks) -----------------------------------
+
+
+@numba.njit(parallel=True, cache=True)
+def _label_render_kernel(
+    tile_start, ids, grid_x, width, height, gaussian_labels, means2d, conics, opacities,
+    alpha_rows, params, exact, out_labels, out_weights, out_t,
+):  # fmt: skip
+    """Per level, per pixel: the label with the largest summed w among the Gaussians' labels
+    (gaussian_labels (L,N)); ties go to the label met first front to back."""
+    n_tiles = tile_start.shape[0] - 1
+    n_levels = gaussian_labels.shape[0]
+    for t in numba.prange(n_tiles):
+        T = np.empty(256, F32)
+        live = np.empty(256, np.bool_)
+        w = np.zeros(256, F32)
+        start, stop = tile_start[t], tile_start[t + 1]
+        # Slots of the distinct labels of this tile's Gaussians, per level.
+        entry_slot = np.empty((n_levels, stop - start), np.int64)
+        slot_label = np.empty((n_levels, max(stop - start, 1)), np.int64)
+        n_slots = np.zeros(n_levels, np.int64)
+        for lv in range(n_levels):
+            for j in range(start, stop):
+                k = gaussian_labels[lv, ids[j]]
+                s = 0
+                while s < n_slots[lv] and slot_label[lv, s] != k:
+                    s += 1
+                if s == n_slots[lv]:
+                    slot_label[lv, s] = k
+                    n_slots[lv] += 1
+                entry_slot[lv, j - start] = s
+        acc = np.zeros((n_levels, max(n_slots.max(), 1), 256), F32)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        for j in range(start, stop):
+            if n_live == 0:
+                break
+            g = ids[j]
+            r0, r1 = _row_range(g, y0, alpha_rows)
+            mx, my = means2d[g, 0], means2d[g, 1]
+            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+            for row in range(r0, r1 + 1):
+                py = F32(y0 + row) + HALF
+                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
+                for lv in range(n_levels):
+                    s = entry_slot[lv, j - start]
+                    for p in range(row * 16, row * 16 + 16):
+                        acc[lv, s, p] += w[p]
+        for p in range(256):
+            y, x = y0 + p // 16, x0 + p % 16
+            if y >= height or x >= width:
+                continue
+            out_t[y, x] = T[p]
+            for lv in range(n_levels):
+                best_s, best_w = -1, ZERO
+                for s in range(n_slots[lv]):
+                    if acc[lv, s, p] > best_w:
+                        best_s, best_w = s, acc[lv, s, p]
+                out_labels[lv, y, x] = slot_label[lv, best_s] if best_s >= 0 else 0
+                out_weights[lv, y, x] = best_w

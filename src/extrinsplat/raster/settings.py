@@ -1,0 +1,68 @@
+"""Rasterization constants, gathered in one object so that a preset can be chosen.
+
+INRIA (the default) follows the reference 3DGS CUDA rasterizer; GSPLAT follows gsplat 1.x.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    """All the constants of projection and compositing.
+
+    near, far         view-depth range in scene units; Gaussians outside are culled
+    eps2d             low-pass dilation added to the 2D covariance diagonal (pixels^2)
+    extent_sigma      footprint radius in standard deviations of the largest 2D eigenvalue
+    eig_floor         floor of (mid^2 - det) under the eigenvalue square root (INRIA 0.1, gsplat 0.01)
+    rules             "inria" or "gsplat": the Jacobian clamp (INRIA clamps x/z to +-1.3 tan(fov/2),
+                      gsplat to the image edge plus 0.3 tan(fov/2)), the tile rectangle (INRIA
+                      truncates in pixel-index coordinates u - 0.5, gsplat floors/ceils u) and
+                      off-image culling (gsplat drops footprints that miss the image)
+    alpha_max         alpha clamp (INRIA 0.99, gsplat 0.999)
+    alpha_min         alpha below this is skipped (1/255)
+    t_min             a pixel stops when T (1 - alpha) < t_min; that Gaussian is not composited
+    t_stop_inclusive  stop when T (1 - alpha) <= t_min instead (gsplat)
+    tile_size         square tile edge in pixels
+    exact_exp         use libm exp in compositing (slow, scalar) instead of the vectorised
+                      polynomial (relative error < 3e-6); for bit-level comparisons
+    """
+
+    near: float = 0.2
+    far: float = float("inf")
+    eps2d: float = 0.3
+    extent_sigma: float = 3.0
+    eig_floor: float = 0.1
+    rules: str = "inria"
+    alpha_max: float = 0.99
+    alpha_min: float = 1.0 / 255.0
+    t_min: float = 1e-4
+    t_stop_inclusive: bool = False
+    tile_size: int = 16
+    exact_exp: bool = False
+
+    def __post_init__(self) -> None:
+        if self.rules not in ("inria", "gsplat"):
+            raise ValueError(f"rules must be 'inria' or 'gsplat', got {self.rules!r}")
+        if self.tile_size != 16:
+            raise ValueError("only 16x16 tiles are supported")
+        if not self.exact_exp and self.alpha_min < 1e-3:
+            raise ValueError("alpha_min below 1e-3 needs exact_exp=True (the fast exp is accurate above it)")
+        if not 0 < self.near < self.far:
+            raise ValueError(f"need 0 < near < far, got near={self.near}, far={self.far}")
+
+    def with_(self, **changes) -> "RasterSettings":
+        """A copy with some constants changed, e.g. INRIA.with_(exact_exp=True)."""
+        return replace(self, **changes)
+
+
+INRIA = RasterSettings()
+GSPLAT = RasterSettings(
+    near=0.01,
+    far=1e10,
+    eig_floor=0.01,
+    rules="gsplat",
+    alpha_max=0.999,
+    t_stop_inclusive=True,
+)
