@@ -161,7 +161,7 @@ class _RecordBuffers:
     """Large record buffers kept between calls: fresh ones cost page faults on every view."""
 
     def __init__(self) -> None:
-        self.size = 0
+        self.size = -1
 
     def get(self, size: int):
         if size > self.size:

@@ -203,10 +203,10 @@ def _project_kernel(
             # dropped tiles would only have seen alpha < alpha_min, so nothing changes.
             c0 = int(math.floor((u - 0.5 - ext_x) / 16))
             c1 = int(math.floor((u - 0.5 + ext_x) / 16)) + 1
-            tile_rects[g, 0] = max(x0, c0)
-            tile_rects[g, 1] = max(tile_rects[g, 0], min(x1, c1))
-            tile_rects[g, 2] = max(y0, alpha_rows[g, 0] // 16)
-            tile_rects[g, 3] = max(tile_rects[g, 2], min(y1, alpha_rows[g, 1] // 16 + 1))
+            lo_x = min(x1, max(x0, c0))
+            lo_y = min(y1, max(y0, alpha_rows[g, 0] // 16))
+            tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
+            tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, alpha_rows[g, 1] // 16 + 1))
         # View-dependent colour.
         dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)

@@ -1,0 +1,277 @@
+"""The Numba rasterizer against the NumPy reference, on small scenes and edge cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from extrinsplat import raster
+from extrinsplat.cameras import Camera
+from extrinsplat.gaussians import Gaussians
+from extrinsplat.raster import reference as ref
+
+EXACT = raster.INRIA.with_(exact_exp=True)
+
+
+def random_gaussians(n, seed=0, log_scale=-2.5, spread=0.7, degree=1, opacity=(0.0, 1.0)):
+    rng = np.random.default_rng(seed)
+    k = (degree + 1) ** 2
+    return Gaussians(
+        rng.normal(size=(n, 3)),
+        rng.normal(size=(n, 4)),
+        np.exp(rng.normal(log_scale, spread, (n, 3))),
+        rng.uniform(*opacity, n),
+        rng.normal(size=(n, k, 3)) * 0.4,
+    )
+
+
+def camera(width=90, height=70, eye=(0.3, -5.0, 1.0), **kw):
+    return Camera.look_at(eye, (0, 0, 0), width=width, height=height, **kw)
+
+
+def assert_render_matches(g, cam, settings=EXACT, atol=1e-5, background=(0, 0, 0)):
+    r = raster.render(g, cam, settings, background=background)
+    rgb, alpha, depth = ref.render_reference(g, cam, settings, background=background)
+    np.testing.assert_allclose(r.rgb, rgb, atol=atol)
+    np.testing.assert_allclose(r.alpha, alpha, atol=atol)
+    np.testing.assert_allclose(r.depth, depth, atol=1e-4 * max(1.0, np.abs(depth).max()))
+    return r
+
+
+# -- projection ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_projection_matches_reference(degree):
+    g = random_gaussians(400, seed=degree, degree=degree)
+    cam = camera(width=120, height=80)
+    p = raster.project(g, cam)
+    r = ref.project_reference(g, cam)
+    vis = r["visible"]
+    np.testing.assert_array_equal(p.visible, vis)
+    np.testing.assert_allclose(p.depths, r["depths"], rtol=1e-6)
+    np.testing.assert_allclose(p.means2d[vis], r["means2d"][vis], rtol=1e-5, atol=1e-4)
+    # float32 storage: compare relative to each matrix's scale (off-diagonals may cancel)
+    scale = r["cov2d"][vis][:, [0, 2]].max(axis=1, keepdims=True)
+    assert (np.abs(p.cov2d[vis] - r["cov2d"][vis]) <= 1e-5 * scale).all()
+    conic_scale = np.abs(r["conics"][vis]).max(axis=1, keepdims=True)
+    assert (np.abs(p.conics[vis] - r["conics"][vis]) <= 1e-4 * conic_scale).all()
+    np.testing.assert_array_equal(p.radii[vis, 0], r["radii"][vis])
+    np.testing.assert_allclose(p.colors[vis], r["colors"][vis], atol=1e-5)
+    # The binned rectangle is the reference's 3-sigma rectangle, tightened, never widened.
+    rect = r["tile_rects"][vis]
+    assert (p.tile_rects[vis, 0] >= rect[:, 0]).all() and (p.tile_rects[vis, 1] <= rect[:, 1]).all()
+    assert (p.tile_rects[vis, 2] >= rect[:, 2]).all() and (p.tile_rects[vis, 3] <= rect[:, 3]).all()
+
+
+def test_projection_culls_behind_camera_and_near_plane():
+    cam = camera()
+    centre = cam.center
+    forward = cam.R[2]
+    means = np.array([centre - forward, centre + 0.1 * forward, centre + 0.25 * forward, centre + 3 * forward])
+    g = Gaussians(means, np.tile([1, 0, 0, 0], (4, 1)), np.full((4, 3), 0.01), np.full(4, 0.9), np.zeros((4, 1, 3)))
+    p = raster.project(g, cam)
+    np.testing.assert_array_equal(p.visible, [False, False, True, True])
+
+
+# -- rendering -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_render_matches_reference(seed):
+    assert_render_matches(random_gaussians(300, seed=seed), camera())
+
+
+def test_render_fast_exp_close_to_reference():
+    g = random_gaussians(300, seed=5)
+    cam = camera()
+    r = raster.render(g, cam)
+    rgb, alpha, _ = ref.render_reference(g, cam)
+    err = np.abs(r.rgb - rgb).max(axis=2)
+    # The polynomial exp is within 3e-6 relative; a threshold decision may flip in rare pixels.
+    assert np.quantile(err, 0.999) < 5e-5
+    assert err.max() < 2e-2
+    assert np.abs(r.alpha - alpha).max() < 2e-2
+
+
+def test_render_background_and_constant_colour_identity():
+    g = random_gaussians(200, seed=3)
+    sh = np.zeros_like(g.sh)
+    colour = np.array([0.2, 0.5, 0.9])
+    sh[:, 0] = (colour - 0.5) / ref.SH_C0
+    flat = g.replace(sh=sh)
+    cam = camera()
+    r = raster.render(flat, cam, EXACT)
+    np.testing.assert_allclose(r.rgb, r.alpha[..., None] * colour, atol=1e-5)
+    bg = (0.1, 0.7, 0.3)
+    rb = assert_render_matches(flat, cam, background=bg)
+    np.testing.assert_allclose(rb.rgb, r.rgb + (1 - r.alpha[..., None]) * np.array(bg), atol=1e-5)
+
+
+def one_gaussian(mean, scale, opacity=0.9, colour=(1.0, 1.0, 1.0)):
+    sh = ((np.asarray(colour) - 0.5) / ref.SH_C0).reshape(1, 1, 3)
+    return Gaussians(np.array([mean]), [[1, 0, 0, 0]], [[scale] * 3], [opacity], sh)
+
+
+@pytest.mark.parametrize(
+    "mean, scale, opacity",
+    [
+        ((0.0, 0.0, 0.0), 1e-5, 0.9),  # tiny: only the 0.3 px dilation remains
+        ((0.0, 0.0, 0.0), 30.0, 0.9),  # huge: covers the image
+        ((0.0, 0.0, 0.0), 0.05, 0.0),  # fully transparent
+        ((0.0, 0.0, 0.0), 0.05, 0.002),  # below 1/255 everywhere
+        ((0.0, 0.0, 0.0), 0.05, 1.0),  # alpha clamped at 0.99
+        ((40.0, 0.0, 0.0), 0.3, 0.9),  # off-screen
+        ((0.0, 8.0, 0.0), 0.3, 0.9),  # behind the camera
+    ],
+)
+def test_render_single_gaussian_edge_cases(mean, scale, opacity):
+    g = one_gaussian(mean, scale, opacity)
+    r = assert_render_matches(g, camera())
+    assert r.alpha.max() <= 0.99 + 1e-6
+
+
+def test_alpha_clamp_and_transmittance_termination():
+    # Large opaque layers: alpha is clamped to 0.99 where the front layer peaks. In float32,
+    # 0.01 * (1 - 0.99) < 1e-4, so the second layer stops the pixel without being composited.
+    n = 6
+    means = np.stack([np.zeros(n), np.linspace(-1, 1, n), np.zeros(n)], 1)
+    colours = np.linspace(0.2, 1, n)[:, None].repeat(3, 1)
+    sh = ((colours - 0.5) / ref.SH_C0)[:, None, :]
+    g = Gaussians(means, np.tile([1, 0, 0, 0], (n, 1)), np.full((n, 3), 3.0), np.ones(n), sh)
+    cam = camera(width=48, height=40)
+    r = assert_render_matches(g, cam)
+    assert r.alpha.max() <= 1 - 1e-4 + 1e-6  # T never goes below t_min
+    front = np.argmin(raster.project(g, cam).depths)
+    clamped = np.isclose(r.alpha, 0.99, atol=1e-6)
+    assert clamped.any()
+    np.testing.assert_allclose(r.rgb[clamped], 0.99 * np.broadcast_to(colours[front], r.rgb[clamped].shape), atol=1e-5)
+
+
+def test_tile_border_crossing_and_odd_image_size():
+    g = random_gaussians(150, seed=7, log_scale=-1.8)
+    assert_render_matches(g, camera(width=37, height=29))  # partial tiles on both edges
+
+
+def test_gsplat_preset_runs_and_differs_only_slightly():
+    g = random_gaussians(300, seed=2)
+    cam = camera()
+    a = raster.render(g, cam).rgb
+    b = raster.render(g, cam, raster.GSPLAT).rgb
+    assert np.abs(a - b).mean() < 0.02
+
+
+def test_empty_scene_and_all_culled():
+    cam = camera()
+    empty = Gaussians(np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 1, 3)))
+    r = raster.render(empty, cam, background=(0.5, 0.5, 0.5))
+    assert (r.alpha == 0).all() and np.allclose(r.rgb, 0.5) and (r.depth == 0).all()
+    c = raster.contributions(empty, cam, np.zeros((1, cam.height, cam.width), np.int32))
+    assert c.weights.shape == (0, 1) and c.total.shape == (0,)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    n=st.integers(1, 60),
+    seed=st.integers(0, 10_000),
+    width=st.integers(1, 50),
+    height=st.integers(1, 40),
+    log_scale=st.floats(-5, 0),
+)
+def test_render_property(n, seed, width, height, log_scale):
+    g = random_gaussians(n, seed=seed, log_scale=log_scale)
+    assert_render_matches(g, camera(width=width, height=height))
+
+
+# -- contributions ---------------------------------------------------------------------------
+
+
+def random_labels(levels, height, width, n_labels, seed=0, blocky=True):
+    rng = np.random.default_rng(seed)
+    if blocky:  # regions, so that tiles hold few labels, like real masks
+        small = rng.integers(0, n_labels, (levels, height // 8 + 1, width // 8 + 1))
+        return np.ascontiguousarray(small.repeat(8, 1).repeat(8, 2)[:, :height, :width]).astype(np.int32)
+    return rng.integers(0, n_labels, (levels, height, width)).astype(np.int32)
+
+
+@pytest.mark.parametrize("levels, blocky", [(1, True), (3, True), (3, False)])
+def test_contributions_match_reference(levels, blocky):
+    g = random_gaussians(300, seed=11)
+    cam = camera()
+    labels = random_labels(levels, cam.height, cam.width, 5, seed=levels, blocky=blocky)
+    c = raster.contributions(g, cam, labels, EXACT)
+    dense = ref.contributions_reference(g, cam, labels)
+    assert c.n_levels == levels
+    for level in range(levels):
+        np.testing.assert_allclose(c.level(level).toarray(), dense[level], rtol=1e-5, atol=1e-5)
+    # Identity: each level's row sums are the Gaussian's total weight.
+    for level in range(levels):
+        np.testing.assert_allclose(np.asarray(c.level(level).sum(axis=1)).ravel(), c.total, rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(c.visible, c.total > 0)
+
+
+def test_contributions_total_equals_alpha_sum():
+    g = random_gaussians(250, seed=4)
+    cam = camera()
+    c = raster.contributions(g, cam, np.zeros((cam.height, cam.width), np.int32))
+    r = raster.render(g, cam)
+    assert np.isclose(c.total.sum(), r.alpha.sum(), rtol=1e-5)
+
+
+def test_contributions_empty_labels_and_sparsity():
+    g = random_gaussians(200, seed=9)
+    cam = camera()
+    labels = np.zeros((3, cam.height, cam.width), np.int32)  # no object anywhere
+    c = raster.contributions(g, cam, labels)
+    assert c.weights.shape == (len(g), 3)
+    assert c.weights.nnz <= 3 * c.visible.sum()
+    assert (c.centre_labels[:, ~c.visible] == -1).all()
+    assert (c.centre_labels[:, c.visible] >= -1).all()
+
+
+def test_contributions_large_label_ids_stay_sparse():
+    g = random_gaussians(100, seed=1)
+    cam = camera(width=40, height=30)
+    labels = np.full((1, 30, 40), 60000, np.int32)
+    labels[0, :, :20] = 7
+    c = raster.contributions(g, cam, labels)
+    assert c.weights.shape == (100, 60001)
+    assert set(np.unique(c.weights.indices)) <= {7, 60000}
+
+
+def test_centre_labels():
+    cam = camera(width=64, height=48)
+    g = one_gaussian((0.0, 0.0, 0.0), 0.2)
+    labels = np.zeros((2, 48, 64), np.int32)
+    u, v = raster.project(g, cam).means2d[0]
+    labels[0, int(v), int(u)] = 4
+    labels[1] = 9
+    c = raster.contributions(g, cam, labels)
+    assert c.visible[0]
+    np.testing.assert_array_equal(c.centre_labels[:, 0], [4, 9])
+
+
+def test_contributions_rejects_bad_labels():
+    g = random_gaussians(10)
+    cam = camera()
+    with pytest.raises(ValueError, match="shape"):
+        raster.contributions(g, cam, np.zeros((2, 5, 5), np.int32))
+    with pytest.raises(ValueError, match="integers"):
+        raster.contributions(g, cam, np.zeros((cam.height, cam.width), np.float32))
+    with pytest.raises(ValueError, match="0 = no object"):
+        raster.contributions(g, cam, -np.ones((cam.height, cam.width), np.int32))
+
+
+# -- label renders ---------------------------------------------------------------------------
+
+
+def test_render_labels_matches_reference():
+    g = random_gaussians(250, seed=13)
+    cam = camera()
+    gl = np.random.default_rng(0).integers(0, 5, (2, len(g)))
+    out = raster.render_labels(g, cam, gl, EXACT)
+    labels, weights = ref.render_labels_reference(g, cam, gl)
+    np.testing.assert_allclose(out.weights, weights, atol=1e-5)
+    decided = weights > 1e-4  # ties only where nothing was composited
+    np.testing.assert_array_equal(out.labels[decided], labels[decided])
