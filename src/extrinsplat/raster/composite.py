@@ -1,6 +1,6 @@
 """Per-tile front-to-back compositing kernels (Numba, parallel over tiles).
 
-All kernels share one inner step, `_weights_row`: for the 16 pixels of one tile row it computes
+All kernels share one inner step, `_weights_span`: for a span of a tile's pixels it computes
 the forward weight w = T * alpha of one Gaussian, updates the transmittance T and the "still
 live" flags, following the INRIA rules (alpha = min(alpha_max, o exp(power)), skip alpha <
 alpha_min, stop a pixel when T (1 - alpha) < t_min without compositing that Gaussian).
@@ -28,6 +28,7 @@ HALF = np.float32(0.5)
 ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
 SIXTEENTH = np.float32(1.0 / 16.0)
+COLUMNS = np.arange(16, dtype=np.float32)  # pixel column offsets inside a tile row
 # Taylor coefficients of exp(y), |y| <= 0.36: relative error < 2e-7 before the 4 squarings.
 E2, E3, E4, E5, E6 = (np.float32(1.0 / math.factorial(k)) for k in (2, 3, 4, 5, 6))
 
@@ -47,41 +48,55 @@ def exp_neg(x, lo):
 
 
 @numba.njit(cache=True, inline="always")
-def _weights_row(row, x0, py, mx, my, ca, cb, cc, opacity, T, live, w, params, exact):
-    """Composite one Gaussian into the 16 pixels of tile row `row`; returns how many stopped.
+def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, params, exact):
+    """Composite one Gaussian into the tile pixels p0 <= p < p1; returns how many stopped.
 
-    x0: first pixel column of the tile; py: pixel-centre y of the row; params = (alpha_max,
-    alpha_min, t_stop, exp_lo) as float32, where a pixel stops when T (1 - alpha) < t_stop."""
+    px, py (256,): pixel-centre coordinates of the tile; T, live, w (256,): transmittance,
+    still-live flags and the weight output T * alpha; e (256,): scratch. params = (alpha_max,
+    alpha_min, t_stop, exp_lo) as float32; a pixel stops when T (1 - alpha) < t_stop."""
     alpha_max, alpha_min, t_stop, exp_lo = params
-    dy = py - my
-    base = row * 16
+    # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
+    # selects) and vectorises. exp gets a loop of its own: a libm call (exact mode) in the
+    # main loop would keep that loop scalar.
+    n = p1 - p0
+    px_s, py_s = px[p0:p1], py[p0:p1]
+    T_s, live_s, w_s = T[p0:p1], live[p0:p1], w[p0:p1]
+    if exact:
+        for i in range(n):
+            dx, dy = px_s[i] - mx, py_s[i] - my
+            e[i] = math.exp(-HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy)
+    else:
+        for i in range(n):
+            dx, dy = px_s[i] - mx, py_s[i] - my
+            e[i] = exp_neg(-HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy, exp_lo)
     stopped = 0
-    for c in range(16):
-        p = base + c
-        dx = F32(x0 + c) + HALF - mx
+    for i in range(n):
+        dx, dy = px_s[i] - mx, py_s[i] - my
         power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-        e = F32(math.exp(power)) if exact else exp_neg(power, exp_lo)
-        alpha = min(alpha_max, opacity * e)
-        t_here = T[p]
+        alpha = min(alpha_max, opacity * e[i])
+        t_here = T_s[i]
         t_next = t_here * (ONE - alpha)
-        ok = (power <= ZERO) & (alpha >= alpha_min) & live[p]
+        ok = (power <= ZERO) & (alpha >= alpha_min) & live_s[i]
         stop = ok & (t_next < t_stop)
         use = ok & ~stop
-        w[p] = alpha * t_here if use else ZERO
-        T[p] = t_next if use else t_here
-        live[p] = live[p] & ~stop
+        w_s[i] = alpha * t_here if use else ZERO
+        T_s[i] = t_next if use else t_here
+        live_s[i] = live_s[i] & ~stop
         stopped += stop
     return stopped
 
 
 @numba.njit(cache=True, inline="always")
-def _init_tile(t, grid_x, width, height, T, live):
-    """Reset the per-pixel state of tile t; returns (x0, y0, number of pixels inside the image)."""
+def _init_tile(t, grid_x, width, height, px, py, T, live):
+    """Reset the per-pixel state of tile t and its pixel-centre coordinates px, py (256,);
+    returns (x0, y0, number of pixels inside the image)."""
     x0 = (t % grid_x) * 16
     y0 = (t // grid_x) * 16
     n_live = 0
     for p in range(256):
         inside = (y0 + p // 16 < height) & (x0 + p % 16 < width)
+        px[p] = F32(x0 + p % 16) + HALF
+        py[p] = F32(y0 + p // 16) + HALF
         T[p] = ONE
         live[p] = inside
         n_live += inside
@@ -89,9 +104,21 @@ def _init_tile(t, grid_x, width, height, T, live):
 
 
 @numba.njit(cache=True, inline="always")
-def _row_range(g, y0, alpha_rows):
-    """Tile rows (relative to the tile, inclusive) where Gaussian g's alpha can reach alpha_min."""
-    return max(alpha_rows[g, 0] - y0, 0), min(alpha_rows[g, 1] - y0, 15)
+def _pixel_span(g, y0, alpha_rows):
+    """Tile pixels [p0, p1) of the rows where Gaussian g's alpha can reach alpha_min."""
+    r0, r1 = max(alpha_rows[g, 0] - y0, 0), min(alpha_rows[g, 1] - y0, 15)
+    return r0 * 16, max(r0, r1 + 1) * 16
+
+
+@numba.njit(cache=True, inline="always")
+def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
+    """acc_*[p] += w[p] * (r, g, b, z) for p0 <= p < p1 (1D accumulators vectorise best)."""
+    w_s, r_s, g_s, b_s, z_s = w[p0:p1], acc_r[p0:p1], acc_g[p0:p1], acc_b[p0:p1], acc_z[p0:p1]
+    for i in range(p1 - p0):
+        r_s[i] += w_s[i] * r
+        g_s[i] += w_s[i] * g
+        b_s[i] += w_s[i] * b
+        z_s[i] += w_s[i] * z
 
 
 @numba.njit(parallel=True, cache=True)
@@ -106,32 +133,30 @@ def _render_kernel(
         T = np.empty(256, F32)
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
-        acc = np.zeros((4, 256), F32)
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        e = np.empty(256, F32)
+        px = np.empty(256, F32)
+        py = np.empty(256, F32)
+        acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
+        acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
             g = ids[j]
-            r0, r1 = _row_range(g, y0, alpha_rows)
+            p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
-            for row in range(r0, r1 + 1):
-                py = F32(y0 + row) + HALF
-                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
-                for p in range(row * 16, row * 16 + 16):
-                    acc[0, p] += w[p] * cr
-                    acc[1, p] += w[p] * cg
-                    acc[2, p] += w[p] * cbl
-                    acc[3, p] += w[p] * z
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
             if y < height and x < width:
-                out_rgb[y, x, 0] = acc[0, p]
-                out_rgb[y, x, 1] = acc[1, p]
-                out_rgb[y, x, 2] = acc[2, p]
+                out_rgb[y, x, 0] = acc_r[p]
+                out_rgb[y, x, 1] = acc_g[p]
+                out_rgb[y, x, 2] = acc_b[p]
                 out_t[y, x] = T[p]
-                out_depth[y, x] = acc[3, p]
+                out_depth[y, x] = acc_z[p]
 
 
 # -- contributions ---------------------------------------------------------------------------
@@ -189,6 +214,9 @@ def _contrib_kernel(
         T = np.empty(256, F32)
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
+        e = np.empty(256, F32)
+        px = np.empty(256, F32)
+        py = np.empty(256, F32)
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label)
@@ -206,21 +234,19 @@ def _contrib_kernel(
                 if slot_of_pixel[lv, p] >= 0:
                     masks[s0 + slot_of_pixel[lv, p], p] = ONE
             s0 += n_slots[lv]
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         out = rec_start[t]
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
             g = ids[j]
-            r0, r1 = _row_range(g, y0, alpha_rows)
+            p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
             total = ZERO
-            for row in range(r0, r1 + 1):
-                py = F32(y0 + row) + HALF
-                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
-                for p in range(row * 16, row * 16 + 16):
-                    total += w[p]
+            for p in range(p0, p1):
+                total += w[p]
             if total == ZERO:
                 continue
             for s in range(total_slots):
@@ -228,7 +254,7 @@ def _contrib_kernel(
                     acc = total
                 else:
                     acc = ZERO
-                    for p in range(r0 * 16, r1 * 16 + 16):
+                    for p in range(p0, p1):
                         acc += masks[s, p] * w[p]
                 if acc > ZERO:
                     rec_gauss[out] = g
@@ -254,6 +280,9 @@ def _label_render_kernel(
         T = np.empty(256, F32)
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
+        e = np.empty(256, F32)
+        px = np.empty(256, F32)
+        py = np.empty(256, F32)
         start, stop = tile_start[t], tile_start[t + 1]
         # Slots of the distinct labels of this tile's Gaussians, per level.
         entry_slot = np.empty((n_levels, stop - start), np.int64)
@@ -270,21 +299,19 @@ def _label_render_kernel(
                     n_slots[lv] += 1
                 entry_slot[lv, j - start] = s
         acc = np.zeros((n_levels, max(n_slots.max(), 1), 256), F32)
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, T, live)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         for j in range(start, stop):
             if n_live == 0:
                 break
             g = ids[j]
-            r0, r1 = _row_range(g, y0, alpha_rows)
+            p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            for row in range(r0, r1 + 1):
-                py = F32(y0 + row) + HALF
-                n_live -= _weights_row(row, x0, py, mx, my, ca, cb, cc, o, T, live, w, params, exact)
-                for lv in range(n_levels):
-                    s = entry_slot[lv, j - start]
-                    for p in range(row * 16, row * 16 + 16):
-                        acc[lv, s, p] += w[p]
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            for lv in range(n_levels):
+                s = entry_slot[lv, j - start]
+                for p in range(p0, p1):
+                    acc[lv, s, p] += w[p]
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
             if y >= height or x >= width:
