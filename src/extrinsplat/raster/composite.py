@@ -48,7 +48,7 @@ def exp_neg(x, lo):
 
 
 @numba.njit(cache=True, inline="always")
-def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, params, exact):
+def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, power, e, params, exact):
     """Composite one Gaussian into the tile pixels p0 <= p < p1; returns how many stopped.
 
     px, py (256,): pixel-centre coordinates of the tile; T, live, w (256,): transmittance,
@@ -61,22 +61,21 @@ def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, pa
     n = p1 - p0
     px_s, py_s = px[p0:p1], py[p0:p1]
     T_s, live_s, w_s = T[p0:p1], live[p0:p1], w[p0:p1]
-    if exact:
-        for i in range(n):
-            dx, dy = px_s[i] - mx, py_s[i] - my
-            e[i] = math.exp(-HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy)
-    else:
-        for i in range(n):
-            dx, dy = px_s[i] - mx, py_s[i] - my
-            e[i] = exp_neg(-HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy, exp_lo)
-    stopped = 0
     for i in range(n):
         dx, dy = px_s[i] - mx, py_s[i] - my
-        power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+        power[i] = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+    if exact:
+        for i in range(n):
+            e[i] = math.exp(power[i])
+    else:
+        for i in range(n):
+            e[i] = exp_neg(power[i], exp_lo)
+    stopped = 0
+    for i in range(n):
         alpha = min(alpha_max, opacity * e[i])
         t_here = T_s[i]
         t_next = t_here * (ONE - alpha)
-        ok = (power <= ZERO) & (alpha >= alpha_min) & live_s[i]
+        ok = (power[i] <= ZERO) & (alpha >= alpha_min) & live_s[i]
         stop = ok & (t_next < t_stop)
         use = ok & ~stop
         w_s[i] = alpha * t_here if use else ZERO
@@ -134,6 +133,7 @@ def _render_kernel(
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
+        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
@@ -147,7 +147,7 @@ def _render_kernel(
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
             _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
@@ -215,6 +215,7 @@ def _contrib_kernel(
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
+        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
@@ -243,7 +244,7 @@ def _contrib_kernel(
             p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
             total = ZERO
             for p in range(p0, p1):
                 total += w[p]
@@ -281,6 +282,7 @@ def _label_render_kernel(
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
+        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         start, stop = tile_start[t], tile_start[t + 1]
@@ -307,7 +309,7 @@ def _label_render_kernel(
             p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]
                 for p in range(p0, p1):
