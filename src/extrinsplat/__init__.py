@@ -1,0 +1,31 @@
+"""extrinsplat: text-searchable 3D Gaussian Splatting scenes, without training.
+
+An extrinsic semantic index over a trained 3DGS scene: objects are sets of Gaussian indices
+found by lifting multi-view masks with the scene's own forward rendering weights, each with a
+few text hypotheses from a vision-language model. See docs/concepts.md.
+"""
+
+from . import _numba_setup  # noqa: F401  (before any kernel is compiled)
+from .cameras import Camera, CameraFormatError, load_cameras, scale_cameras
+from .gaussians import Gaussians, PlyFormatError, load_ply, save_ply
+from .raster import (
+    GSPLAT,
+    INRIA,
+    Contributions,
+    LabelRender,
+    RasterSettings,
+    RenderResult,
+    contributions,
+    project,
+    render,
+    render_labels,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Camera", "CameraFormatError", "load_cameras", "scale_cameras",
+    "Gaussians", "PlyFormatError", "load_ply", "save_ply",
+    "GSPLAT", "INRIA", "Contributions", "LabelRender", "RasterSettings", "RenderResult",
+    "contributions", "project", "render", "render_labels",
+]  # fmt: skip

@@ -169,25 +169,27 @@ def _project_kernel(
             continue
         cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = sxx, sxy, syy
         conics[g, 0], conics[g, 1], conics[g, 2] = syy / det, -sxy / det, sxx / det
-        mid = 0.5 * (sxx + syy)
-        lam = mid + math.sqrt(max(eig_floor, mid * mid - det))
-        r = math.ceil(extent_sigma * math.sqrt(lam))
-        if gsplat_rules:
-            if u + r <= 0 or u - r >= width or v + r <= 0 or v - r >= height:
+        if gsplat_rules:  # per-axis radii from the diagonal, explicit off-image culling
+            rx = math.ceil(extent_sigma * math.sqrt(sxx))
+            ry = math.ceil(extent_sigma * math.sqrt(syy))
+            if u + rx <= 0 or u - rx >= width or v + ry <= 0 or v - ry >= height:
                 continue
-            x0 = min(grid_x, max(0, int(math.floor((u - r) / 16))))
-            x1 = min(grid_x, max(0, int(math.ceil((u + r) / 16))))
-            y0 = min(grid_y, max(0, int(math.floor((v - r) / 16))))
-            y1 = min(grid_y, max(0, int(math.ceil((v + r) / 16))))
-        else:  # INRIA works in pixel-index coordinates (u - 0.5) and truncates
-            x0 = min(grid_x, max(0, int((u - 0.5 - r) / 16)))
-            x1 = min(grid_x, max(0, int((u - 0.5 + r + 15) / 16)))
-            y0 = min(grid_y, max(0, int((v - 0.5 - r) / 16)))
-            y1 = min(grid_y, max(0, int((v - 0.5 + r + 15) / 16)))
+            x0 = min(grid_x, max(0, int(math.floor((u - rx) / 16))))
+            x1 = min(grid_x, max(0, int(math.ceil((u + rx) / 16))))
+            y0 = min(grid_y, max(0, int(math.floor((v - ry) / 16))))
+            y1 = min(grid_y, max(0, int(math.ceil((v + ry) / 16))))
+        else:  # one radius from the largest eigenvalue, in pixel-index coordinates (u - 0.5)
+            mid = 0.5 * (sxx + syy)
+            lam = mid + math.sqrt(max(eig_floor, mid * mid - det))
+            rx = ry = math.ceil(extent_sigma * math.sqrt(lam))
+            x0 = min(grid_x, max(0, int((u - 0.5 - rx) / 16)))
+            x1 = min(grid_x, max(0, int((u - 0.5 + rx + 15) / 16)))
+            y0 = min(grid_y, max(0, int((v - 0.5 - ry) / 16)))
+            y1 = min(grid_y, max(0, int((v - 0.5 + ry + 15) / 16)))
         if (x1 - x0) * (y1 - y0) == 0:
             continue
-        radii[g, 0] = r
-        radii[g, 1] = r
+        radii[g, 0] = rx
+        radii[g, 1] = ry
         tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
         # Rows and columns where o exp(power) >= alpha_min: the ellipse d^T conic d <= 2 ln(o / alpha_min)
         # has half-extents sqrt(r2 * cov_xx), sqrt(r2 * cov_yy). A small margin keeps it conservative.

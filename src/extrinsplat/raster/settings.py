@@ -14,12 +14,15 @@ class RasterSettings:
 
     near, far         view-depth range in scene units; Gaussians outside are culled
     eps2d             low-pass dilation added to the 2D covariance diagonal (pixels^2)
-    extent_sigma      footprint radius in standard deviations of the largest 2D eigenvalue
-    eig_floor         floor of (mid^2 - det) under the eigenvalue square root (INRIA 0.1, gsplat 0.01)
+    extent_sigma      footprint radius in standard deviations: of the largest 2D eigenvalue
+                      (INRIA, 3), or per axis of the 2D covariance diagonal (gsplat 1.5, 3.33)
+    eig_floor         floor of (mid^2 - det) under the eigenvalue square root (INRIA rules)
     rules             "inria" or "gsplat": the Jacobian clamp (INRIA clamps x/z to +-1.3 tan(fov/2),
-                      gsplat to the image edge plus 0.3 tan(fov/2)), the tile rectangle (INRIA
+                      gsplat to the image edge plus 0.3 tan(fov/2)), the radius (INRIA: one, from
+                      the largest eigenvalue; gsplat: per axis), the tile rectangle (INRIA
                       truncates in pixel-index coordinates u - 0.5, gsplat floors/ceils u) and
-                      off-image culling (gsplat drops footprints that miss the image)
+                      off-image culling (gsplat drops footprints that miss the image).
+                      See docs/gsplat_conventions.md.
     alpha_max         alpha clamp (INRIA 0.99, gsplat 0.999)
     alpha_min         alpha below this is skipped (1/255)
     t_min             a pixel stops when T (1 - alpha) < t_min; that Gaussian is not composited
@@ -61,7 +64,7 @@ INRIA = RasterSettings()
 GSPLAT = RasterSettings(
     near=0.01,
     far=1e10,
-    eig_floor=0.01,
+    extent_sigma=3.33,
     rules="gsplat",
     alpha_max=0.999,
     t_stop_inclusive=True,
