@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import os
 import re
-import secrets
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import plyfile
+
+from .fileio import write_atomically
 
 SH_COUNTS = {1: 0, 4: 1, 9: 2, 16: 3}  # number of SH coefficients -> degree
 
@@ -383,7 +384,7 @@ def save_ply(path: str | os.PathLike, g: Gaussians, *, overwrite: bool = False) 
         raise FileExistsError(f"{path}: file exists; pass overwrite=True to replace it")
     _check_saveable(g)
     ply = plyfile.PlyData([plyfile.PlyElement.describe(_vertex_records(g), "vertex")], byte_order="<")
-    _write_atomically(path, ply, overwrite)
+    write_atomically(path, ply.write, overwrite)
 
 
 def _check_saveable(g: Gaussians) -> None:
@@ -429,33 +430,3 @@ def _vertex_records(g: Gaussians) -> np.ndarray:
     )
     dtype = np.dtype([(name, "<f4") for name in _vertex_names(k)])
     return np.ascontiguousarray(table, dtype="<f4").view(dtype).reshape(n)
-
-
-def _write_atomically(path: Path, ply: plyfile.PlyData, overwrite: bool) -> None:
-    """Write to a temporary file beside `path`, then move it into place."""
-    tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies
-    try:
-        with os.fdopen(fd, "wb") as f:
-            ply.write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        if overwrite:
-            os.replace(tmp, path)
-        else:
-            _move_no_clobber(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _move_no_clobber(tmp: Path, path: Path) -> None:
-    """Move tmp to path, failing with FileExistsError if path appeared meanwhile."""
-    try:
-        os.link(tmp, path)  # atomic, and fails if path exists
-    except FileExistsError:
-        raise FileExistsError(f"{path}: file exists; pass overwrite=True to replace it") from None
-    except OSError:  # no hard links on this file system
-        if path.exists():
-            raise FileExistsError(f"{path}: file exists; pass overwrite=True to replace it") from None
-        os.replace(tmp, path)
