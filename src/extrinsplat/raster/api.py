@@ -147,14 +147,96 @@ def check_labels(labels, cam: Camera) -> np.ndarray:
 
 
 @numba.njit(parallel=True, cache=True)
-def _compact_records(rec_start, rec_count, out_start, rec_gauss, rec_col, rec_weight, g_out, c_out, w_out):
-    """Gather each tile's records into one contiguous run."""
-    for t in numba.prange(rec_start.shape[0]):
-        src, dst = rec_start[t], out_start[t]
-        for i in range(rec_count[t]):
-            g_out[dst + i] = rec_gauss[src + i]
-            c_out[dst + i] = rec_col[src + i]
-            w_out[dst + i] = rec_weight[src + i]
+def _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_chunks):
+    """Counting sort of the tiles' records by Gaussian, in parallel over chunks of tiles:
+    returns (row_start (n+1,), cols (m,), weights (m,)) with Gaussian g's records at
+    row_start[g]:row_start[g+1]. Values are copied (not indices), so that the per-Gaussian pass
+    reads contiguous memory."""
+    n_tiles = rec_start.shape[0]
+    counts = np.zeros((n_chunks, n), np.int64)
+    for c in numba.prange(n_chunks):
+        for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
+            for i in range(rec_start[t], rec_start[t] + rec_count[t]):
+                counts[c, rec_gauss[i]] += 1
+    # cursor[c, g]: where chunk c writes its first record of g (after earlier Gaussians and chunks).
+    row_start = np.zeros(n + 1, np.int64)
+    cursor = np.empty((n_chunks, n), np.int64)
+    for g in range(n):
+        pos = row_start[g]
+        for c in range(n_chunks):
+            cursor[c, g] = pos
+            pos += counts[c, g]
+        row_start[g + 1] = pos
+    cols = np.empty(row_start[n], np.int32)
+    weights = np.empty(row_start[n], np.float32)
+    for c in numba.prange(n_chunks):
+        for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
+            for i in range(rec_start[t], rec_start[t] + rec_count[t]):
+                g = rec_gauss[i]
+                cols[cursor[c, g]] = rec_col[i]
+                weights[cursor[c, g]] = rec_weight[i]
+                cursor[c, g] += 1
+    return row_start, cols, weights
+
+
+@numba.njit(parallel=True, cache=True)
+def _compact_rows(row_start, row_length, cols, weights, indptr, indices, data):
+    """Copy row g's first row_length[g] entries from row_start[g] to indptr[g]."""
+    for g in numba.prange(row_length.shape[0]):
+        src, dst = row_start[g], indptr[g]
+        for i in range(row_length[g]):
+            indices[dst + i] = cols[src + i]
+            data[dst + i] = weights[src + i]
+
+
+@numba.njit(parallel=True, cache=True)
+def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
+    """Per Gaussian g, in place on its segment row_start[g]:row_start[g+1]: sum the records of
+    equal column into the segment's first row_length[g] entries (columns then sorted), and
+    total[g] = the sum over the level-0 columns (float64). A Gaussian's records repeat a few
+    columns (its labels) over many tiles, so a linear search among the columns found so far
+    beats sorting all of its records."""
+    for g in numba.prange(row_start.shape[0] - 1):
+        a, b = row_start[g], row_start[g + 1]
+        out = a
+        tot = 0.0
+        for i in range(a, b):
+            col, wgt = cols[i], weights[i]
+            if col < level0_end:
+                tot += wgt
+            j = a
+            while j < out and cols[j] != col:
+                j += 1
+            if j < out:
+                weights[j] += wgt
+            else:
+                cols[out], weights[out] = col, wgt
+                out += 1
+        for i in range(a + 1, out):  # insertion sort of the few unique columns
+            col, wgt = cols[i], weights[i]
+            j = i - 1
+            while j >= a and cols[j] > col:
+                cols[j + 1], weights[j + 1] = cols[j], weights[j]
+                j -= 1
+            cols[j + 1], weights[j + 1] = col, wgt
+        row_length[g] = out - a
+        total[g] = tot
+
+
+def merge_records(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_cols, level0_end):
+    """The tiles' (Gaussian, column, weight) records as a CSR (n, n_cols) with duplicates summed,
+    and the per-Gaussian total over the level-0 columns (float64)."""
+    n_chunks = max(1, numba.get_num_threads())
+    row_start, cols, weights = _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_chunks)
+    row_length = np.zeros(n, np.int64)
+    total = np.zeros(n, np.float64)
+    _sum_duplicates(row_start, cols, weights, level0_end, row_length, total)
+    indptr = np.zeros(n + 1, np.int64)
+    np.cumsum(row_length, out=indptr[1:])
+    indices = np.empty(indptr[-1], np.int32)
+    data = np.empty(indptr[-1], np.float32)
+    _compact_rows(row_start, row_length, cols, weights, indptr, indices, data)
+    return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
 class _RecordBuffers:
@@ -201,16 +283,9 @@ def contributions(
         proj.means2d, proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
     )  # fmt: skip
-    out_start = np.zeros_like(rec_count)
-    np.cumsum(rec_count[:-1], out=out_start[1:])
-    m = int(rec_count.sum())
-    gs, cs, ws = np.empty(m, np.int32), np.empty(m, np.int32), np.empty(m, np.float32)
-    _compact_records(rec_start, rec_count, out_start, rec_gauss, rec_col, rec_weight, gs, cs, ws)
-
-    weights = sp.coo_matrix((ws, (gs, cs)), shape=(n, int(level_offsets[-1]))).tocsr()
-    weights.sum_duplicates()
-    level0 = cs < level_offsets[1]
-    total = np.bincount(gs[level0], weights=ws[level0], minlength=n)
+    weights, total = merge_records(
+        rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, int(level_offsets[-1]), int(level_offsets[1])
+    )
     visible = total > 0
     return Contributions(weights, level_offsets, total, visible, centre_labels(proj, labels, visible), cam.name)
 

@@ -200,6 +200,30 @@ def _count_tile_slots(labels, grid_x, n_tiles):
     return out
 
 
+# Float sums over a span: a running sum is a reduction that LLVM vectorises only when allowed
+# to reassociate it. These small functions carry that permission alone (LLVM keeps fast-math
+# flags per instruction when it inlines them), so the weights themselves are computed exactly
+# as in the other kernels.
+@numba.njit(cache=True, fastmath={"reassoc", "nsz"})
+def _span_sum(w, p0, p1):
+    """Sum of w[p0:p1]."""
+    w_s = w[p0:p1]
+    total = ZERO
+    for i in range(p1 - p0):
+        total += w_s[i]
+    return total
+
+
+@numba.njit(cache=True, fastmath={"reassoc", "nsz"})
+def _span_masked_sum(masks, s, w, p0, p1):
+    """Sum of masks[s, p0:p1] * w[p0:p1]."""
+    m_s, w_s = masks[s, p0:p1], w[p0:p1]
+    total = ZERO
+    for i in range(p1 - p0):
+        total += m_s[i] * w_s[i]
+    return total
+
+
 @numba.njit(parallel=True, cache=True)
 def _contrib_kernel(
     tile_start, ids, grid_x, width, height, labels, level_offsets, means2d, conics, opacities,
@@ -226,14 +250,19 @@ def _contrib_kernel(
         masks = np.zeros((total_slots, 256), F32)
         slot_col = np.empty(total_slots, np.int64)
         slot_single = np.empty(total_slots, np.bool_)
+        slot_span = np.empty((total_slots, 2), np.int64)  # pixels [first row, last row + 1) of the slot
         s0 = 0
         for lv in range(n_levels):
             for s in range(n_slots[lv]):
                 slot_col[s0 + s] = level_offsets[lv] + slot_label[lv, s]
                 slot_single[s0 + s] = n_slots[lv] == 1
+                slot_span[s0 + s, 0], slot_span[s0 + s, 1] = 256, 0
             for p in range(256):
-                if slot_of_pixel[lv, p] >= 0:
-                    masks[s0 + slot_of_pixel[lv, p], p] = ONE
+                s = slot_of_pixel[lv, p]
+                if s >= 0:
+                    masks[s0 + s, p] = ONE
+                    slot_span[s0 + s, 0] = min(slot_span[s0 + s, 0], (p // 16) * 16)
+                    slot_span[s0 + s, 1] = max(slot_span[s0 + s, 1], (p // 16 + 1) * 16)
             s0 += n_slots[lv]
         x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         out = rec_start[t]
@@ -245,18 +274,15 @@ def _contrib_kernel(
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
-            total = ZERO
-            for p in range(p0, p1):
-                total += w[p]
+            total = _span_sum(w, p0, p1)
             if total == ZERO:
                 continue
             for s in range(total_slots):
                 if slot_single[s]:
                     acc = total
-                else:
-                    acc = ZERO
-                    for p in range(p0, p1):
-                        acc += masks[s, p] * w[p]
+                else:  # only the rows that both the Gaussian and the slot's pixels reach
+                    q0, q1 = max(p0, slot_span[s, 0]), min(p1, slot_span[s, 1])
+                    acc = _span_masked_sum(masks, s, w, q0, q1) if q1 > q0 else ZERO
                 if acc > ZERO:
                     rec_gauss[out] = g
                     rec_col[out] = slot_col[s]
