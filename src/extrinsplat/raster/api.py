@@ -113,17 +113,13 @@ def render(
     proj, bins = rasterize_setup(g, cam, settings)
     h, w = cam.height, cam.width
     rgb = np.empty((h, w, 3), np.float32)
-    trans = np.empty((h, w), np.float32)
+    alpha = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     _render_kernel(
         bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, proj.means2d, proj.conics,
         proj.opacities, proj.colors, proj.depths, proj.alpha_rows, _kernel_params(settings),
-        settings.exact_exp, rgb, trans, depth,
+        settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth,
     )  # fmt: skip
-    rgb += trans[..., None] * background
-    alpha = 1.0 - trans
-    np.divide(depth, alpha, out=depth, where=alpha > 0)
-    depth[alpha <= 0] = 0.0
     return RenderResult(rgb, alpha, depth)
 
 
@@ -321,10 +317,10 @@ def render_labels(
     n_levels, h, w = gaussian_labels.shape[0], cam.height, cam.width
     out_labels = np.zeros((n_levels, h, w), np.int32)
     out_weights = np.zeros((n_levels, h, w), np.float32)
-    trans = np.empty((h, w), np.float32)
+    alpha = np.empty((h, w), np.float32)
     _label_render_kernel(
         bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, gaussian_labels, proj.means2d,
         proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings), settings.exact_exp,
-        out_labels, out_weights, trans,
+        out_labels, out_weights, alpha,
     )  # fmt: skip
-    return LabelRender(out_labels, out_weights, 1.0 - trans)
+    return LabelRender(out_labels, out_weights, alpha)

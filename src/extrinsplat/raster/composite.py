@@ -48,7 +48,26 @@ def exp_neg(x, lo):
 
 
 @numba.njit(cache=True, inline="always")
-def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, power, e, params, exact):
+def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max, exp_lo, exact):
+    """alpha = min(alpha_max, o exp(power)) at offset (dx, dy) from the mean; 0 where power > 0
+    (INRIA skips those, and alpha = 0 is always skipped)."""
+    power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+    e = F32(math.exp(power)) if exact else exp_neg(power, exp_lo)
+    return min(alpha_max, opacity * e) if power <= ZERO else ZERO
+
+
+@numba.njit(cache=True, inline="always")
+def _step(alpha, t_here, live_here, alpha_min, t_stop):
+    """One front-to-back step at one pixel: (weight T alpha, new T, still live, stopped)."""
+    t_next = t_here * (ONE - alpha)
+    ok = (alpha >= alpha_min) & live_here
+    stop = ok & (t_next < t_stop)
+    use = ok & ~stop
+    return (alpha * t_here if use else ZERO), (t_next if use else t_here), live_here & ~stop, stop
+
+
+@numba.njit(cache=True, inline="always")
+def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, params, exact):
     """Composite one Gaussian into the tile pixels p0 <= p < p1; returns how many stopped.
 
     px, py (256,): pixel-centre coordinates of the tile; T, live, w (256,): transmittance,
@@ -56,31 +75,21 @@ def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, power
     alpha_min, t_stop, exp_lo) as float32; a pixel stops when T (1 - alpha) < t_stop."""
     alpha_max, alpha_min, t_stop, exp_lo = params
     # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
-    # selects) and vectorises. exp gets a loop of its own: a libm call (exact mode) in the
-    # main loop would keep that loop scalar.
+    # selects) and vectorises the loops.
     n = p1 - p0
     px_s, py_s = px[p0:p1], py[p0:p1]
     T_s, live_s, w_s = T[p0:p1], live[p0:p1], w[p0:p1]
-    for i in range(n):
-        dx, dy = px_s[i] - mx, py_s[i] - my
-        power[i] = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+    # alpha gets a loop of its own: in exact mode it holds a libm call, which would keep the
+    # update loop scalar; in fast mode two simple loops also vectorise better than one.
     if exact:
         for i in range(n):
-            e[i] = math.exp(power[i])
+            e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max, exp_lo, True)
     else:
         for i in range(n):
-            e[i] = exp_neg(power[i], exp_lo)
+            e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max, exp_lo, False)
     stopped = 0
     for i in range(n):
-        alpha = min(alpha_max, opacity * e[i])
-        t_here = T_s[i]
-        t_next = t_here * (ONE - alpha)
-        ok = (power[i] <= ZERO) & (alpha >= alpha_min) & live_s[i]
-        stop = ok & (t_next < t_stop)
-        use = ok & ~stop
-        w_s[i] = alpha * t_here if use else ZERO
-        T_s[i] = t_next if use else t_here
-        live_s[i] = live_s[i] & ~stop
+        w_s[i], T_s[i], live_s[i], stop = _step(e[i], T_s[i], live_s[i], alpha_min, t_stop)
         stopped += stop
     return stopped
 
@@ -123,17 +132,16 @@ def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
 @numba.njit(parallel=True, cache=True)
 def _render_kernel(
     tile_start, ids, grid_x, width, height, means2d, conics, opacities, colors, depths,
-    alpha_rows, params, exact, out_rgb, out_t, out_depth,
+    alpha_rows, params, exact, background, out_rgb, out_alpha, out_depth,
 ):  # fmt: skip
-    """out_rgb (H,W,3) = sum of w * colour; out_t (H,W) = final transmittance; out_depth (H,W) =
-    sum of w * depth (callers divide by the alpha)."""
+    """out_rgb (H,W,3) = sum of w * colour + T * background; out_alpha (H,W) = 1 - T;
+    out_depth (H,W) = sum of w * depth / alpha (0 where alpha = 0)."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
         T = np.empty(256, F32)
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
-        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
@@ -147,16 +155,17 @@ def _render_kernel(
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
             _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
             if y < height and x < width:
-                out_rgb[y, x, 0] = acc_r[p]
-                out_rgb[y, x, 1] = acc_g[p]
-                out_rgb[y, x, 2] = acc_b[p]
-                out_t[y, x] = T[p]
-                out_depth[y, x] = acc_z[p]
+                alpha = ONE - T[p]
+                out_rgb[y, x, 0] = acc_r[p] + T[p] * background[0]
+                out_rgb[y, x, 1] = acc_g[p] + T[p] * background[1]
+                out_rgb[y, x, 2] = acc_b[p] + T[p] * background[2]
+                out_alpha[y, x] = alpha
+                out_depth[y, x] = acc_z[p] / alpha if alpha > ZERO else ZERO
 
 
 # -- contributions ---------------------------------------------------------------------------
@@ -239,7 +248,6 @@ def _contrib_kernel(
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
-        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
@@ -273,7 +281,7 @@ def _contrib_kernel(
             p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
             total = _span_sum(w, p0, p1)
             if total == ZERO:
                 continue
@@ -297,7 +305,7 @@ def _contrib_kernel(
 @numba.njit(parallel=True, cache=True)
 def _label_render_kernel(
     tile_start, ids, grid_x, width, height, gaussian_labels, means2d, conics, opacities,
-    alpha_rows, params, exact, out_labels, out_weights, out_t,
+    alpha_rows, params, exact, out_labels, out_weights, out_alpha,
 ):  # fmt: skip
     """Per level, per pixel: the label with the largest summed w among the Gaussians' labels
     (gaussian_labels (L,N)); ties go to the label met first front to back."""
@@ -308,7 +316,6 @@ def _label_render_kernel(
         live = np.empty(256, np.bool_)
         w = np.zeros(256, F32)
         e = np.empty(256, F32)
-        power = np.empty(256, F32)
         px = np.empty(256, F32)
         py = np.empty(256, F32)
         start, stop = tile_start[t], tile_start[t + 1]
@@ -335,7 +342,7 @@ def _label_render_kernel(
             p0, p1 = _pixel_span(g, y0, alpha_rows)
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, power, e, params, exact)
+            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]
                 for p in range(p0, p1):
@@ -344,7 +351,7 @@ def _label_render_kernel(
             y, x = y0 + p // 16, x0 + p % 16
             if y >= height or x >= width:
                 continue
-            out_t[y, x] = T[p]
+            out_alpha[y, x] = ONE - T[p]
             for lv in range(n_levels):
                 best_s, best_w = -1, ZERO
                 for s in range(n_slots[lv]):
