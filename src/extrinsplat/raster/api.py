@@ -116,8 +116,8 @@ def render(
     alpha = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     _render_kernel(
-        bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, proj.means2d, proj.conics,
-        proj.opacities, proj.colors, proj.depths, proj.alpha_rows, _kernel_params(settings),
+        bins.tile_start, bins.gaussian_ids, bins.rows, bins.grid[0], w, h, proj.means2d, proj.conics,
+        proj.opacities, proj.colors, proj.depths, _kernel_params(settings),
         settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth,
     )  # fmt: skip
     return RenderResult(rgb, alpha, depth)
@@ -275,8 +275,8 @@ def contributions(
     rec_gauss, rec_col, rec_weight = _records.get(int(capacity.sum()))
     rec_count = np.zeros_like(capacity)
     _contrib_kernel(
-        bins.tile_start, bins.gaussian_ids, grid_x, cam.width, cam.height, labels, level_offsets,
-        proj.means2d, proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings),
+        bins.tile_start, bins.gaussian_ids, bins.rows, grid_x, cam.width, cam.height, labels, level_offsets,
+        proj.means2d, proj.conics, proj.opacities, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(
@@ -319,8 +319,8 @@ def render_labels(
     out_weights = np.zeros((n_levels, h, w), np.float32)
     alpha = np.empty((h, w), np.float32)
     _label_render_kernel(
-        bins.tile_start, bins.gaussian_ids, bins.grid[0], w, h, gaussian_labels, proj.means2d,
-        proj.conics, proj.opacities, proj.alpha_rows, _kernel_params(settings), settings.exact_exp,
+        bins.tile_start, bins.gaussian_ids, bins.rows, bins.grid[0], w, h, gaussian_labels, proj.means2d,
+        proj.conics, proj.opacities, _kernel_params(settings), settings.exact_exp,
         out_labels, out_weights, alpha,
     )  # fmt: skip
     return LabelRender(out_labels, out_weights, alpha)

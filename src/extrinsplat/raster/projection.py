@@ -3,7 +3,7 @@
 For every Gaussian this computes, in one parallel pass: view depth, pixel centre, 2D covariance
 (with the low-pass dilation), its inverse (the conic), the footprint radius, the rectangle of
 16x16 tiles it is binned to, its colour in this view, and the pixel rows where its alpha can
-reach the skip threshold (used to skip dead rows exactly, see `alpha_rows`).
+reach the skip threshold (used to skip dead pixels exactly, see `alpha_ellipse`).
 """
 
 from __future__ import annotations
@@ -39,7 +39,10 @@ class Projection:
     radii       (N, 2) int32    footprint radius in pixels along x and y; 0 = culled
     tile_rects  (N, 4) int32    tiles [tx0, tx1) x [ty0, ty1) the Gaussian is binned to: the
                                 footprint's tiles that its alpha >= alpha_min ellipse touches
-    alpha_rows  (N, 2) int32    first and last pixel row where alpha can reach alpha_min
+    alpha_ellipse (N, 4) float32  alpha >= alpha_min only inside the ellipse d^T conic d <= r2,
+                                r2 = 2 ln(o / alpha_min) slightly enlarged (-1: never); stored as
+                                (r2, y_ext, x_top, 1 / c): its half-height, the dx of its top
+                                point, and the inverse of conic c (y_ext = inf: degenerate)
     colors      (N, 3) float32  RGB in this view (SH + 0.5, clamped at 0)
     opacities   (N,)   float32
     """
@@ -50,7 +53,7 @@ class Projection:
     conics: np.ndarray
     radii: np.ndarray
     tile_rects: np.ndarray
-    alpha_rows: np.ndarray
+    alpha_ellipse: np.ndarray
     colors: np.ndarray
     opacities: np.ndarray
 
@@ -92,8 +95,8 @@ def _sh_to_rgb(sh, g, degree, dx, dy, dz, out, c):
 def _cov3d(quats, scales, g):
     """World-space covariance R diag(s^2) R^T of Gaussian g, as its 6 unique entries."""
     w, x, y, z = quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3]
-    n = math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w / n, x / n, y / n, z / n
+    inv_n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * inv_n, x * inv_n, y * inv_n, z * inv_n
     r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
     r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
     r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
@@ -107,10 +110,24 @@ def _cov3d(quats, scales, g):
     return c00, c01, c02, c11, c12, c22
 
 
+@numba.njit(cache=True, inline="always")
+def _ellipse_shape(conics, g, r2, ellipse):
+    """ellipse[g] = (r2, half-height, dx of the top point, 1 / c) of the ellipse
+    a dx^2 + 2 b dx dy + c dy^2 <= r2, from the float32 conic the kernels evaluate."""
+    a, b, c = np.float64(conics[g, 0]), np.float64(conics[g, 1]), np.float64(conics[g, 2])
+    det = a * c - b * b
+    ellipse[g, 0] = r2
+    if det > 0.0 and a > 0.0 and c > 0.0:
+        y_ext = math.sqrt(r2 * a / det)
+        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = y_ext, -b * y_ext / a, 1.0 / c
+    else:  # degenerate after rounding to float32
+        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
+
+
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(
     means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
-    gsplat_rules, depths, means2d, cov2d, conics, radii, tile_rects, alpha_rows, colors,
+    gsplat_rules, depths, means2d, cov2d, conics, radii, tile_rects, ellipse, colors,
 ):  # fmt: skip
     """Fill the Projection arrays. intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
     extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
@@ -137,15 +154,16 @@ def _project_kernel(
         depths[g] = tz
         if not (tz > near and tz < far):
             continue
-        u = fx * tx / tz + cx
-        v = fy * ty / tz + cy
+        inv_z = 1.0 / tz
+        u = fx * tx * inv_z + cx
+        v = fy * ty * inv_z + cy
         means2d[g, 0] = u
         means2d[g, 1] = v
         # EWA: Jacobian of the perspective map at the (clamped) mean.
-        jx = min(lim_x_pos, max(-lim_x_neg, tx / tz)) * tz
-        jy = min(lim_y_pos, max(-lim_y_neg, ty / tz)) * tz
-        j00, j02 = fx / tz, -fx * jx / (tz * tz)
-        j11, j12 = fy / tz, -fy * jy / (tz * tz)
+        jx = min(lim_x_pos, max(-lim_x_neg, tx * inv_z)) * tz
+        jy = min(lim_y_pos, max(-lim_y_neg, ty * inv_z)) * tz
+        j00, j02 = fx * inv_z, -fx * jx * inv_z * inv_z
+        j11, j12 = fy * inv_z, -fy * jy * inv_z * inv_z
         # T = J W (2x3), W = world->camera rotation.
         t00 = j00 * viewmat[0, 0] + j02 * viewmat[2, 0]
         t01 = j00 * viewmat[0, 1] + j02 * viewmat[2, 1]
@@ -168,7 +186,8 @@ def _project_kernel(
         if not det > 0.0:
             continue
         cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = sxx, sxy, syy
-        conics[g, 0], conics[g, 1], conics[g, 2] = syy / det, -sxy / det, sxx / det
+        inv_det = 1.0 / det
+        conics[g, 0], conics[g, 1], conics[g, 2] = syy * inv_det, -sxy * inv_det, sxx * inv_det
         if gsplat_rules:  # per-axis radii from the diagonal, explicit off-image culling
             rx = math.ceil(extent_sigma * math.sqrt(sxx))
             ry = math.ceil(extent_sigma * math.sqrt(syy))
@@ -191,24 +210,26 @@ def _project_kernel(
         radii[g, 0] = rx
         radii[g, 1] = ry
         tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
-        # Rows and columns where o exp(power) >= alpha_min: the ellipse d^T conic d <= 2 ln(o / alpha_min)
-        # has half-extents sqrt(r2 * cov_xx), sqrt(r2 * cov_yy). A small margin keeps it conservative.
+        # Where o exp(power) >= alpha_min: the ellipse d^T conic d <= r2 = 2 ln(o / alpha_min),
+        # with half-extents sqrt(r2 cov_xx), sqrt(r2 cov_yy). It is enlarged a little (the
+        # kernels evaluate alpha in float32) so that every bound below stays conservative.
         r2 = 2.0 * math.log(max(opacities[g], 1e-30) / alpha_min)
         if r2 <= 0.0:
-            alpha_rows[g, 0], alpha_rows[g, 1] = 1, 0  # alpha never reaches the threshold
+            ellipse[g, 0] = -1.0  # alpha never reaches the threshold
+            tile_rects[g, 1], tile_rects[g, 3] = x0, y0
         else:
-            ext_y = math.sqrt(r2 * syy) * 1.001 + 1e-3
-            ext_x = math.sqrt(r2 * sxx) * 1.001 + 1e-3
-            alpha_rows[g, 0] = max(0, int(math.ceil(v - 0.5 - ext_y)))
-            alpha_rows[g, 1] = min(height - 1, int(math.floor(v - 0.5 + ext_y)))
-            # Tighten the tile rectangle to the tiles the alpha ellipse's box touches: the
-            # dropped tiles would only have seen alpha < alpha_min, so nothing changes.
-            c0 = int(math.floor((u - 0.5 - ext_x) / 16))
-            c1 = int(math.floor((u - 0.5 + ext_x) / 16)) + 1
-            lo_x = min(x1, max(x0, c0))
-            lo_y = min(y1, max(y0, alpha_rows[g, 0] // 16))
+            r2 = r2 * 1.002 + 1e-3
+            _ellipse_shape(conics, g, r2, ellipse)
+            ext_x, ext_y = math.sqrt(r2 * sxx) + 1e-3, math.sqrt(r2 * syy) + 1e-3
+            # Tighten the tile rectangle to the tiles the ellipse's box touches: the dropped
+            # tiles would only have seen alpha < alpha_min, so nothing changes.
+            c0 = int(math.floor((u - 0.5 - ext_x) * 0.0625))
+            c1 = int(math.floor((u - 0.5 + ext_x) * 0.0625)) + 1
+            q0 = int(math.floor((v - 0.5 - ext_y) * 0.0625))
+            q1 = int(math.floor((v - 0.5 + ext_y) * 0.0625)) + 1
+            lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
             tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
-            tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, alpha_rows[g, 1] // 16 + 1))
+            tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
         # View-dependent colour.
         dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)
@@ -227,7 +248,7 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA) -> Proj
     conics = np.zeros((n, 3), np.float32)
     radii = np.zeros((n, 2), np.int32)
     tile_rects = np.zeros((n, 4), np.int32)
-    alpha_rows = np.zeros((n, 2), np.int32)
+    alpha_ellipse = np.zeros((n, 4), np.float32)
     colors = np.zeros((n, 3), np.float32)
     consts = (
         float(settings.near), float(settings.far), float(settings.eps2d),
@@ -237,6 +258,6 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA) -> Proj
     _project_kernel(
         g.means, g.quats, g.scales, g.opacities, g.sh, g.sh_degree, cam.viewmat, cam.center, intr,
         cam.width, cam.height, consts, settings.rules == "gsplat",
-        depths, means2d, cov2d, conics, radii, tile_rects, alpha_rows, colors,
+        depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors,
     )  # fmt: skip
-    return Projection(depths, means2d, cov2d, conics, radii, tile_rects, alpha_rows, colors, g.opacities)
+    return Projection(depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors, g.opacities)
