@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import numba
@@ -29,11 +30,13 @@ class RenderResult:
     rgb    (H, W, 3) float32  colour composited over the background (not clamped)
     alpha  (H, W)    float32  accumulated opacity 1 - T
     depth  (H, W)    float32  expected view depth sum(w z) / alpha (0 where alpha = 0)
+    n_evaluated      int      Gaussian-pixel pairs the compositing evaluated (a work measure)
     """
 
     rgb: np.ndarray
     alpha: np.ndarray
     depth: np.ndarray
+    n_evaluated: int = 0
 
 
 @dataclass
@@ -115,16 +118,18 @@ def render(
     rgb = np.empty((h, w, 3), np.float32)
     alpha = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
+    evaluated = np.empty(bins.tile_start.shape[0] - 1, np.int64)
     _render_kernel(
         bins.tile_start, bins.gaussian_ids, bins.rows, bins.grid[0], w, h, proj.means2d, proj.conics,
         proj.opacities, proj.colors, proj.depths, _kernel_params(settings),
-        settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth,
+        settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth, evaluated,
     )  # fmt: skip
-    return RenderResult(rgb, alpha, depth)
+    return RenderResult(rgb, alpha, depth, int(evaluated.sum()))
 
 
-def check_labels(labels, cam: Camera) -> np.ndarray:
-    """Label images as a C-contiguous (L, H, W) int32 array, with clear errors."""
+def check_labels(labels, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Label images as a C-contiguous (L, H, W) int32 array and each level's largest label (L,),
+    with clear errors."""
     labels = np.asarray(labels)
     if labels.ndim == 2:
         labels = labels[None]
@@ -137,9 +142,50 @@ def check_labels(labels, cam: Camera) -> np.ndarray:
         raise ValueError(f"labels for view {cam.name!r} have no level (L = 0)")
     if not np.issubdtype(labels.dtype, np.integer):
         raise ValueError(f"labels for view {cam.name!r} must be integers, got {labels.dtype}")
-    if labels.size and (labels.min() < 0 or labels.max() > np.iinfo(np.int32).max):
+    if labels.dtype.itemsize > 4 or labels.dtype == np.uint32:  # values may not fit in int32
+        if labels.size and labels.max() > np.iinfo(np.int32).max:
+            raise ValueError(f"labels for view {cam.name!r} must be in 0..2^31-1 (0 = no object)")
+    labels = np.ascontiguousarray(labels, dtype=np.int32)
+    lowest, largest = _level_min_max(labels)
+    if labels.size and lowest.min() < 0:
         raise ValueError(f"labels for view {cam.name!r} must be in 0..2^31-1 (0 = no object)")
-    return np.ascontiguousarray(labels, dtype=np.int32)
+    return labels, largest
+
+
+@numba.njit(parallel=True, cache=True)
+def _level_min_max(labels):
+    """(min (L,), max (L,)) of each level of labels (L, H, W), one parallel pass over rows."""
+    n_levels, h, w = labels.shape
+    row_min = np.zeros((n_levels, h), np.int64)
+    row_max = np.zeros((n_levels, h), np.int64)
+    for k in numba.prange(n_levels * h):
+        lv, y = k // h, k % h
+        lo, hi = labels[lv, y, 0], labels[lv, y, 0]
+        for x in range(w):
+            lo, hi = min(lo, labels[lv, y, x]), max(hi, labels[lv, y, x])
+        row_min[lv, y], row_max[lv, y] = lo, hi
+    out_min, out_max = np.zeros(n_levels, np.int64), np.zeros(n_levels, np.int64)
+    for lv in range(n_levels):
+        out_min[lv], out_max[lv] = row_min[lv].min(), row_max[lv].max()
+    return out_min, out_max
+
+
+@numba.njit(parallel=True, cache=True)
+def _centre_labels(means2d, labels, visible, out):
+    """out[:, g] = label under the projected centre of visible Gaussian g (-1 elsewhere)."""
+    n_levels, h, w = labels.shape
+    for g in numba.prange(visible.shape[0]):
+        x, y = math.floor(means2d[g, 0]), math.floor(means2d[g, 1])
+        inside = visible[g] and 0 <= x < w and 0 <= y < h
+        for lv in range(n_levels):
+            out[lv, g] = labels[lv, int(y), int(x)] if inside else -1
+
+
+def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere."""
+    out = np.empty((labels.shape[0], visible.shape[0]), np.int32)
+    _centre_labels(proj.means2d, labels, visible, out)
+    return out
 
 
 @numba.njit(parallel=True, cache=True)
@@ -191,16 +237,19 @@ def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
     equal column into the segment's first row_length[g] entries (columns then sorted), and
     total[g] = the sum over the level-0 columns (float64). A Gaussian's records repeat a few
     columns (its labels) over many tiles, so a linear search among the columns found so far
-    beats sorting all of its records."""
+    beats sorting its records, except for the large Gaussians with many records."""
     for g in numba.prange(row_start.shape[0] - 1):
         a, b = row_start[g], row_start[g + 1]
+        if b - a > 64:  # a large Gaussian seen by many tiles: sort its records by column
+            order = np.argsort(cols[a:b], kind="mergesort")
+            cols[a:b], weights[a:b] = cols[a:b][order], weights[a:b][order]
         out = a
         tot = 0.0
         for i in range(a, b):
             col, wgt = cols[i], weights[i]
             if col < level0_end:
                 tot += wgt
-            j = a
+            j = max(a, out - 1) if b - a > 64 else a  # sorted: only the last column can match
             while j < out and cols[j] != col:
                 j += 1
             if j < out:
@@ -235,8 +284,9 @@ def merge_records(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_col
     return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
-class _RecordBuffers:
-    """Large record buffers kept between calls: fresh ones cost page faults on every view."""
+class _RecordBuffers(threading.local):
+    """Large record buffers kept between calls (fresh ones cost page faults on every view),
+    one set per Python thread so that concurrent calls never share them."""
 
     def __init__(self) -> None:
         self.size = -1
@@ -261,11 +311,11 @@ def contributions(
 ) -> Contributions:
     """Per-Gaussian forward weights T * alpha summed per (level, label) of `labels` (L, H, W),
     in a single rasterization of the view. See `Contributions`."""
-    labels = check_labels(labels, cam)
+    labels, largest = check_labels(labels, cam)
     proj, bins = rasterize_setup(g, cam, settings)
     n, (grid_x, grid_y) = len(g), bins.grid
     level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
-    level_offsets[1:] = np.cumsum(labels.reshape(labels.shape[0], -1).max(axis=1).astype(np.int64) + 1)
+    level_offsets[1:] = np.cumsum(largest + 1)
 
     # Room for one record per (Gaussian of the tile, label slot of the tile).
     slots = _count_tile_slots(labels, grid_x, grid_x * grid_y)
@@ -284,17 +334,6 @@ def contributions(
     )
     visible = total > 0
     return Contributions(weights, level_offsets, total, visible, centre_labels(proj, labels, visible), cam.name)
-
-
-def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
-    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere."""
-    n_levels, h, w = labels.shape
-    out = np.full((n_levels, visible.shape[0]), -1, np.int32)
-    col = np.floor(proj.means2d[:, 0]).astype(np.int64)
-    row = np.floor(proj.means2d[:, 1]).astype(np.int64)
-    ok = visible & (col >= 0) & (col < w) & (row >= 0) & (row < h)
-    out[:, ok] = labels[:, row[ok], col[ok]]
-    return out
 
 
 def render_labels(

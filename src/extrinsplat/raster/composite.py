@@ -128,10 +128,11 @@ def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _render_kernel(
     tile_start, ids, rows, grid_x, width, height, means2d, conics, opacities, colors, depths,
-    params, exact, background, out_rgb, out_alpha, out_depth,
+    params, exact, background, out_rgb, out_alpha, out_depth, out_evaluated,
 ):  # fmt: skip
     """out_rgb (H,W,3) = sum of w * colour + T * background; out_alpha (H,W) = 1 - T;
-    out_depth (H,W) = sum of w * depth / alpha (0 where alpha = 0)."""
+    out_depth (H,W) = sum of w * depth / alpha (0 where alpha = 0); out_evaluated (n_tiles,) =
+    the Gaussian-pixel pairs evaluated in each tile."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
         T = np.empty(256, F32)
@@ -142,12 +143,14 @@ def _render_kernel(
         py = np.empty(256, F32)
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
         acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
+        evaluated = 0
         x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
             g = ids[j]
             p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
+            evaluated += p1 - p0
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
@@ -162,6 +165,7 @@ def _render_kernel(
                 out_rgb[y, x, 2] = acc_b[p] + T[p] * background[2]
                 out_alpha[y, x] = alpha
                 out_depth[y, x] = acc_z[p] / alpha if alpha > ZERO else ZERO
+        out_evaluated[t] = evaluated
 
 
 # -- contributions ---------------------------------------------------------------------------
