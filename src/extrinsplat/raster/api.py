@@ -114,14 +114,15 @@ def render(
     """Render `g` from `cam`: colour (SH degree 0-3) over `background`, alpha and depth."""
     background = np.asarray(background, np.float32).reshape(3)
     proj, bins = rasterize_setup(g, cam, settings)
+    srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     h, w = cam.height, cam.width
     rgb = np.empty((h, w, 3), np.float32)
     alpha = np.empty((h, w), np.float32)
     depth = np.empty((h, w), np.float32)
     evaluated = np.empty(bins.tile_start.shape[0] - 1, np.int64)
     _render_kernel(
-        bins.tile_start, bins.gaussian_ids, bins.rows, bins.grid[0], w, h, proj.means2d, proj.conics,
-        proj.opacities, proj.colors, proj.depths, _kernel_params(settings),
+        bins.tile_start, bins.entries, bins.rows, bins.grid[0], w, h, srt.means2d, srt.conics,
+        srt.opacities, srt.colors, srt.depths, _kernel_params(settings),
         settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth, evaluated,
     )  # fmt: skip
     return RenderResult(rgb, alpha, depth, int(evaluated.sum()))
@@ -313,6 +314,7 @@ def contributions(
     in a single rasterization of the view. See `Contributions`."""
     labels, largest = check_labels(labels, cam)
     proj, bins = rasterize_setup(g, cam, settings)
+    srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     n, (grid_x, grid_y) = len(g), bins.grid
     level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
     level_offsets[1:] = np.cumsum(largest + 1)
@@ -325,8 +327,8 @@ def contributions(
     rec_gauss, rec_col, rec_weight = _records.get(int(capacity.sum()))
     rec_count = np.zeros_like(capacity)
     _contrib_kernel(
-        bins.tile_start, bins.gaussian_ids, bins.rows, grid_x, cam.width, cam.height, labels, level_offsets,
-        proj.means2d, proj.conics, proj.opacities, _kernel_params(settings),
+        bins.tile_start, bins.entries, bins.rows, bins.order, grid_x, cam.width, cam.height, labels,
+        level_offsets, srt.means2d, srt.conics, srt.opacities, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(
@@ -353,13 +355,14 @@ def render_labels(
         raise ValueError(f"gaussian_labels must be integers, got {gaussian_labels.dtype}")
     gaussian_labels = np.ascontiguousarray(gaussian_labels, dtype=np.int64)
     proj, bins = rasterize_setup(g, cam, settings)
+    srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     n_levels, h, w = gaussian_labels.shape[0], cam.height, cam.width
     out_labels = np.zeros((n_levels, h, w), np.int32)
     out_weights = np.zeros((n_levels, h, w), np.float32)
     alpha = np.empty((h, w), np.float32)
     _label_render_kernel(
-        bins.tile_start, bins.gaussian_ids, bins.rows, bins.grid[0], w, h, gaussian_labels, proj.means2d,
-        proj.conics, proj.opacities, _kernel_params(settings), settings.exact_exp,
+        bins.tile_start, bins.entries, bins.rows, bins.order, bins.grid[0], w, h, gaussian_labels,
+        srt.means2d, srt.conics, srt.opacities, _kernel_params(settings), settings.exact_exp,
         out_labels, out_weights, alpha,
     )  # fmt: skip
     return LabelRender(out_labels, out_weights, alpha)

@@ -25,23 +25,49 @@ from .projection import Projection
 
 
 @dataclass
+class DepthSorted:
+    """The per-Gaussian inputs of the compositing kernels, gathered in depth order (row i is
+    the i-th visible Gaussian front to back), so that a tile's front-to-back list reads them
+    at increasing addresses instead of scattered ones.
+
+    means2d (M, 2), conics (M, 3), opacities (M,), colors (M, 3), depths (M,): float32.
+    """
+
+    means2d: np.ndarray
+    conics: np.ndarray
+    opacities: np.ndarray
+    colors: np.ndarray
+    depths: np.ndarray
+
+
+@dataclass
 class TileBins:
     """Tile lists for one view.
 
     grid         (tiles_x, tiles_y)
-    tile_start   (tiles_x * tiles_y + 1,) int64  tile t's entries are gaussian_ids[tile_start[t]:tile_start[t+1]]
-    gaussian_ids (n_intersections,) int32        Gaussian indices, front to back within each tile
-    rows         (n_intersections, 2) uint8      tile rows [r0, r1) that entry's ellipse reaches
+    order        (M,) int32  the visible Gaussians front to back (ties in index order)
+    tile_start   (tiles_x * tiles_y + 1,) int64  tile t's entries are entries[tile_start[t]:tile_start[t+1]]
+    entries      (n_intersections,) int32  depth ranks (rows of `order` and `sorted`), increasing
+                                           within each tile, i.e. front to back
+    rows         (n_intersections, 2) uint8  tile rows [r0, r1) that entry's ellipse reaches
+    sorted       DepthSorted: the kernels' per-Gaussian inputs in depth order
     """
 
     grid: tuple[int, int]
+    order: np.ndarray
     tile_start: np.ndarray
-    gaussian_ids: np.ndarray
+    entries: np.ndarray
     rows: np.ndarray
+    sorted: DepthSorted
 
     @property
     def n_intersections(self) -> int:
-        return int(self.gaussian_ids.shape[0])
+        return int(self.entries.shape[0])
+
+    @property
+    def gaussian_ids(self) -> np.ndarray:
+        """(n_intersections,) int32: the Gaussian index of every entry."""
+        return self.order[self.entries]
 
 
 def depth_order(proj: Projection) -> np.ndarray:
@@ -118,14 +144,14 @@ def _strip_rows(g, x0, means2d, conics, ellipse):
 
 
 @numba.njit(parallel=True, cache=True)
-def _count_per_chunk(order, means2d, conics, ellipse, tile_rects, strip_start, grid_x, n_tiles, n_chunks, strips):
-    """counts[c, t] = number of entries chunk c of the depth order puts in tile t. Also keeps
-    each (Gaussian, tile column) strip's rows in strips[strip_start[g] + k] for the fill."""
+def _count_per_chunk(means2d, conics, ellipse, tile_rects, strip_start, grid_x, n_tiles, n_chunks, strips):
+    """counts[c, t] = number of entries chunk c of the depth-sorted Gaussians puts in tile t.
+    Also keeps each (Gaussian, tile column) strip's rows in strips[strip_start[g] + k] for the
+    fill. All arrays are in depth order."""
     counts = np.zeros((n_chunks, n_tiles), np.int64)
-    m = order.shape[0]
+    m = means2d.shape[0]
     for c in numba.prange(n_chunks):
-        for i in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            g = order[i]
+        for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
                 lo, hi = _strip_rows(g, tx * 16, means2d, conics, ellipse)
                 k = strip_start[g] + tx - tile_rects[g, 0]
@@ -138,13 +164,13 @@ def _count_per_chunk(order, means2d, conics, ellipse, tile_rects, strip_start, g
 
 
 @numba.njit(parallel=True, cache=True)
-def _fill_per_chunk(order, tile_rects, strip_start, strips, grid_x, cursor, out_ids, out_rows):
-    """Write each chunk's entries at its own cursors (cursor[c, t] = first free slot)."""
+def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, out_rows):
+    """Write each chunk's entries (depth ranks) at its own cursors (cursor[c, t] = first free
+    slot of chunk c in tile t)."""
     n_chunks = cursor.shape[0]
-    m = order.shape[0]
+    m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
-        for i in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            g = order[i]
+        for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
                 k = strip_start[g] + tx - tile_rects[g, 0]
                 lo, hi = strips[k, 0], strips[k, 1]
@@ -159,26 +185,33 @@ def _fill_per_chunk(order, tile_rects, strip_start, strips, grid_x, cursor, out_
                     cursor[c, t] = slot + 1
 
 
+@numba.njit(parallel=True, cache=True)
+def _gather(order, a):
+    out = np.empty((order.shape[0],) + a.shape[1:], a.dtype)
+    for i in numba.prange(order.shape[0]):
+        out[i] = a[order[i]]
+    return out
+
+
 def bin_tiles(proj: Projection, width: int, height: int, order: np.ndarray | None = None) -> TileBins:
     """Build the per-tile front-to-back lists of the visible Gaussians of `proj`."""
     grid_x, grid_y = (width + 15) // 16, (height + 15) // 16
     n_tiles = grid_x * grid_y
     if order is None:
         order = depth_order(proj)
+    gather = lambda a: _gather(order, a)  # noqa: E731
+    means2d, conics, ellipse, rects = (gather(a) for a in (proj.means2d, proj.conics, proj.alpha_ellipse, proj.tile_rects))
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
-    columns = np.where(proj.visible, proj.tile_rects[:, 1] - proj.tile_rects[:, 0], 0)
-    strip_start = np.zeros(len(columns) + 1, np.int64)
-    np.cumsum(columns, out=strip_start[1:])
+    strip_start = np.zeros(order.shape[0] + 1, np.int64)
+    np.cumsum(rects[:, 1] - rects[:, 0], out=strip_start[1:])
     strips = np.empty((int(strip_start[-1]), 2), np.int64)
-    counts = _count_per_chunk(
-        order, proj.means2d, proj.conics, proj.alpha_ellipse, proj.tile_rects, strip_start, grid_x, n_tiles, n_chunks, strips
-    )
+    counts = _count_per_chunk(means2d, conics, ellipse, rects, strip_start, grid_x, n_tiles, n_chunks, strips)
     # Slot of (chunk c, tile t): all entries of earlier tiles, then those of earlier chunks in t.
-    per_tile = counts.sum(axis=0)
     tile_start = np.zeros(n_tiles + 1, np.int64)
-    np.cumsum(per_tile, out=tile_start[1:])
+    np.cumsum(counts.sum(axis=0), out=tile_start[1:])
     cursor = tile_start[:-1][None, :] + np.cumsum(counts, axis=0) - counts
-    gaussian_ids = np.empty(int(tile_start[-1]), np.int32)
+    entries = np.empty(int(tile_start[-1]), np.int32)
     rows = np.empty((int(tile_start[-1]), 2), np.uint8)
-    _fill_per_chunk(order, proj.tile_rects, strip_start, strips, grid_x, np.ascontiguousarray(cursor), gaussian_ids, rows)
-    return TileBins((grid_x, grid_y), tile_start, gaussian_ids, rows)
+    _fill_per_chunk(rects, strip_start, strips, grid_x, np.ascontiguousarray(cursor), entries, rows)
+    sorted_ = DepthSorted(means2d, conics, gather(proj.opacities), gather(proj.colors), gather(proj.depths))
+    return TileBins((grid_x, grid_y), order, tile_start, entries, rows, sorted_)

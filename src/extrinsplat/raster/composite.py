@@ -148,7 +148,7 @@ def _render_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g = ids[j]
+            g = ids[j]  # depth rank: row of the depth-sorted arrays
             p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
             evaluated += p1 - p0
             mx, my = means2d[g, 0], means2d[g, 1]
@@ -235,7 +235,7 @@ def _span_masked_sum(masks, s, w, p0, p1):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
-    tile_start, ids, rows, grid_x, width, height, labels, level_offsets, means2d, conics, opacities,
+    tile_start, ids, rows, order, grid_x, width, height, labels, level_offsets, means2d, conics, opacities,
     params, exact, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
     """For every (Gaussian, tile) pair, write one record (g, column, sum of w) per label slot of
@@ -277,7 +277,7 @@ def _contrib_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g = ids[j]
+            g = ids[j]  # depth rank: row of the depth-sorted arrays
             p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
@@ -292,7 +292,7 @@ def _contrib_kernel(
                     q0, q1 = max(p0, slot_span[s, 0]), min(p1, slot_span[s, 1])
                     acc = _span_masked_sum(masks, s, w, q0, q1) if q1 > q0 else ZERO
                 if acc > ZERO:
-                    rec_gauss[out] = g
+                    rec_gauss[out] = order[g]
                     rec_col[out] = slot_col[s]
                     rec_weight[out] = acc
                     out += 1
@@ -304,7 +304,7 @@ def _contrib_kernel(
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _label_render_kernel(
-    tile_start, ids, rows, grid_x, width, height, gaussian_labels, means2d, conics, opacities,
+    tile_start, ids, rows, order, grid_x, width, height, gaussian_labels, means2d, conics, opacities,
     params, exact, out_labels, out_weights, out_alpha,
 ):  # fmt: skip
     """Per level, per pixel: the label with the largest summed w among the Gaussians' labels
@@ -325,7 +325,7 @@ def _label_render_kernel(
         n_slots = np.zeros(n_levels, np.int64)
         for lv in range(n_levels):
             for j in range(start, stop):
-                k = gaussian_labels[lv, ids[j]]
+                k = gaussian_labels[lv, order[ids[j]]]
                 s = 0
                 while s < n_slots[lv] and slot_label[lv, s] != k:
                     s += 1
@@ -338,7 +338,7 @@ def _label_render_kernel(
         for j in range(start, stop):
             if n_live == 0:
                 break
-            g = ids[j]
+            g = ids[j]  # depth rank: row of the depth-sorted arrays
             p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
             mx, my = means2d[g, 0], means2d[g, 1]
             ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
