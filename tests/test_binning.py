@@ -9,8 +9,9 @@ FMA stand-in; libm-style and the kernels' polynomial exp). A pixel where alpha >
 any of these evaluations must lie in a binned (tile, rows [r0, r1)) entry of that Gaussian.
 
 The kernel's own arithmetic is checked too: rendering with the tight bins must be bit-identical
-to rendering with every Gaussian binned to every row of its untightened rectangle. Two known
-violations (needle-like Gaussians far from their mean) are kept as strict xfail tests at the end.
+to rendering with every Gaussian binned to every row of its untightened rectangle, including
+needle-like Gaussians far from their mean (the float32 rounding of the power and the float32
+conic's own extent are what the binning's margins must cover).
 """
 
 from __future__ import annotations
@@ -545,26 +546,12 @@ BOX_CASES = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: r2 is enlarged by 0.2 % + 1e-3 only, but the kernels' float32 power "
-    "-(a dx^2 + c dy^2)/2 - b dx dy cancels for elongated Gaussians: its error ~ 2^-24 (a + c) "
-    "|d|^2 exceeds that margin (sigma ~ 185 px along, 0.55 px across, ~600 px from the mean "
-    "suffices), so pixels where the kernel computes alpha >= 1/255 are left out of the bins",
-)
-def test_far_needles_float32_power_error_exceeds_margin(monkeypatch):
+def test_far_needles_within_float32_power_margin(monkeypatch):
     worst = [lost_by_binning(*far_needle(*case), monkeypatch).max() for case in FLOAT32_EVAL_CASES]
     assert max(worst) == 0, f"alpha the kernel composites without the binning's skip, per case: {worst}"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: the tile rectangle is tightened to the box of the float64 cov2d ellipse "
-    "(sqrt(r2 sxx), sqrt(r2 syy)), but the kernels and _strip_rows use the float32 conic, whose "
-    "ellipse can be much larger for ill-conditioned cov2d; here the tightened rectangle is empty "
-    "although the kernel composites alpha up to 0.85 in the untightened one",
-)
-def test_far_needle_tightened_box_misses_float32_conic_ellipse(monkeypatch):
+def test_far_needle_box_from_float32_conic(monkeypatch):
     for case in BOX_CASES:
         g, cam = far_needle(*case)
         p = raster.project(g, cam)

@@ -111,17 +111,31 @@ def _cov3d(quats, scales, g):
 
 
 @numba.njit(cache=True, inline="always")
+def _rounding_margin(conics, g, sxx, syy):
+    """Factor >= 1 for r2 that covers the kernels' float32 rounding of the power.
+
+    The power -(a dx^2 + c dy^2) / 2 - b dx dy cancels for elongated Gaussians: its float32
+    error is about 2^-24 (a + c) |d|^2, and on the ellipse |d|^2 <= r2 (sxx + syy), so the error
+    relative to r2 is about 2^-24 (a + c)(sxx + syy), large when the footprint is a needle.
+    A factor 16 on that, and 0.2 % for the exp polynomial and the comparisons."""
+    a, c = np.float64(conics[g, 0]), np.float64(conics[g, 2])
+    return 1.002 + 16.0 * 2.0**-24 * (abs(a) + abs(c)) * (sxx + syy)
+
+
+@numba.njit(cache=True, inline="always")
 def _ellipse_shape(conics, g, r2, ellipse):
     """ellipse[g] = (r2, half-height, dx of the top point, 1 / c) of the ellipse
-    a dx^2 + 2 b dx dy + c dy^2 <= r2, from the float32 conic the kernels evaluate."""
+    a dx^2 + 2 b dx dy + c dy^2 <= r2 of the float32 conic the kernels evaluate; returns its
+    half-width and half-height in pixels (inf when rounding made it degenerate)."""
     a, b, c = np.float64(conics[g, 0]), np.float64(conics[g, 1]), np.float64(conics[g, 2])
     det = a * c - b * b
     ellipse[g, 0] = r2
     if det > 0.0 and a > 0.0 and c > 0.0:
-        y_ext = math.sqrt(r2 * a / det)
+        x_ext, y_ext = math.sqrt(r2 * c / det), math.sqrt(r2 * a / det)
         ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = y_ext, -b * y_ext / a, 1.0 / c
-    else:  # degenerate after rounding to float32
-        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
+        return x_ext + 1e-3, y_ext + 1e-3
+    ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
+    return np.inf, np.inf
 
 
 @numba.njit(parallel=True, cache=True)
@@ -210,23 +224,21 @@ def _project_kernel(
         radii[g, 0] = rx
         radii[g, 1] = ry
         tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
-        # Where o exp(power) >= alpha_min: the ellipse d^T conic d <= r2 = 2 ln(o / alpha_min),
-        # with half-extents sqrt(r2 cov_xx), sqrt(r2 cov_yy). It is enlarged a little (the
-        # kernels evaluate alpha in float32) so that every bound below stays conservative.
+        # Where o exp(power) >= alpha_min: inside the ellipse d^T conic d <= r2, r2 = 2 ln(o /
+        # alpha_min), taken with the float32 conic that the kernels evaluate and enlarged by
+        # their float32 rounding, so that every bound below stays conservative.
         r2 = 2.0 * math.log(max(opacities[g], 1e-30) / alpha_min)
         if r2 <= 0.0:
             ellipse[g, 0] = -1.0  # alpha never reaches the threshold
             tile_rects[g, 1], tile_rects[g, 3] = x0, y0
         else:
-            r2 = r2 * 1.002 + 1e-3
-            _ellipse_shape(conics, g, r2, ellipse)
-            ext_x, ext_y = math.sqrt(r2 * sxx) + 1e-3, math.sqrt(r2 * syy) + 1e-3
+            x_ext, y_ext = _ellipse_shape(conics, g, r2 * _rounding_margin(conics, g, sxx, syy) + 1e-3, ellipse)
             # Tighten the tile rectangle to the tiles the ellipse's box touches: the dropped
             # tiles would only have seen alpha < alpha_min, so nothing changes.
-            c0 = int(math.floor((u - 0.5 - ext_x) * 0.0625))
-            c1 = int(math.floor((u - 0.5 + ext_x) * 0.0625)) + 1
-            q0 = int(math.floor((v - 0.5 - ext_y) * 0.0625))
-            q1 = int(math.floor((v - 0.5 + ext_y) * 0.0625)) + 1
+            c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
+            c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
+            q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
+            q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
             lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
             tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
             tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))

@@ -1,0 +1,60 @@
+"""pytest-benchmark entry points for the rasterizer (not part of the test run):
+
+    .venv/bin/python -m pytest benchmarks/ --benchmark-only
+
+Figures for the README and docs/performance.md come from bench_raster.py, which prints stage
+times, ratios and peak memory; these give pytest-benchmark's statistics for the same calls.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import extrinsplat as xs
+
+import bench_raster
+
+
+@pytest.fixture(scope="module")
+def biker():
+    w = bench_raster.biker_workload(2)
+    if w is None:
+        pytest.skip("biker.ply not available")
+    return w
+
+
+@pytest.fixture(scope="module")
+def room():
+    return bench_raster.room_workload(2, 200_000)
+
+
+def _warm(fn):
+    fn()
+    return fn
+
+
+def test_render_biker(benchmark, biker):
+    _, g, cams, _ = biker
+    benchmark(_warm(lambda: xs.render(g, cams[1])))
+
+
+def test_contributions_biker(benchmark, biker):
+    _, g, cams, labels = biker
+    benchmark(_warm(lambda: xs.contributions(g, cams[1], labels[1])))
+
+
+def test_render_room(benchmark, room):
+    _, g, cams, _ = room
+    benchmark(_warm(lambda: xs.render(g, cams[1])))
+
+
+def test_contributions_room(benchmark, room):
+    _, g, cams, labels = room
+    benchmark(_warm(lambda: xs.contributions(g, cams[1], labels[1])))
+
+
+def test_label_render_room(benchmark, room):
+    _, g, cams, _ = room
+    scene_labels = np.zeros((1, len(g)), np.int32)
+    benchmark(_warm(lambda: xs.render_labels(g, cams[1], scene_labels)))
