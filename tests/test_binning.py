@@ -488,8 +488,8 @@ def untightened_render(g: Gaussians, cam: Camera, preset, monkeypatch):
     compositing kernel gives when nothing is skipped by the binning."""
     real = api.project
 
-    def project_untightened(g_, cam_, settings_):
-        p = real(g_, cam_, settings_)
+    def project_untightened(g_, cam_, settings_, **kwargs):
+        p = real(g_, cam_, settings_, **kwargs)
         if settings_.rules == "inria":
             rects = ref.project_reference(g_, cam_, settings_)["tile_rects"]
         else:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import threading
 from dataclasses import dataclass
 
 import numba
@@ -21,6 +20,7 @@ from .composite import (
 )
 from .projection import Projection, project
 from .settings import INRIA, RasterSettings
+from .workspace import scratch
 
 
 @dataclass
@@ -101,8 +101,8 @@ def rasterize_setup(g: Gaussians, cam: Camera, settings: RasterSettings) -> tupl
         raise TypeError(f"expected Gaussians, got {type(g).__name__}")
     if not isinstance(cam, Camera):
         raise TypeError(f"expected Camera, got {type(cam).__name__}")
-    proj = project(g, cam, settings)
-    return proj, bin_tiles(proj, cam.width, cam.height)
+    proj = project(g, cam, settings, workspace=scratch)
+    return proj, bin_tiles(proj, cam.width, cam.height, workspace=scratch)
 
 
 def render(
@@ -176,10 +176,12 @@ def _centre_labels(means2d, labels, visible, out):
     """out[:, g] = label under the projected centre of visible Gaussian g (-1 elsewhere)."""
     n_levels, h, w = labels.shape
     for g in numba.prange(visible.shape[0]):
-        x, y = math.floor(means2d[g, 0]), math.floor(means2d[g, 1])
-        inside = visible[g] and 0 <= x < w and 0 <= y < h
+        x, y = -1, -1  # means2d is defined for visible Gaussians only
+        if visible[g]:
+            x, y = int(math.floor(means2d[g, 0])), int(math.floor(means2d[g, 1]))
+        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
         for lv in range(n_levels):
-            out[lv, g] = labels[lv, int(y), int(x)] if inside else -1
+            out[lv, g] = labels[lv, y, x] if inside else -1
 
 
 def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
@@ -285,25 +287,6 @@ def merge_records(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_col
     return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
-class _RecordBuffers(threading.local):
-    """Large record buffers kept between calls (fresh ones cost page faults on every view),
-    one set per Python thread so that concurrent calls never share them."""
-
-    def __init__(self) -> None:
-        self.size = -1
-
-    def get(self, size: int):
-        if size > self.size:
-            self.size = max(size, int(self.size * 1.5))
-            self.gauss = np.empty(self.size, np.int32)
-            self.col = np.empty(self.size, np.int32)
-            self.weight = np.empty(self.size, np.float32)
-        return self.gauss, self.col, self.weight
-
-
-_records = _RecordBuffers()
-
-
 def contributions(
     g: Gaussians,
     cam: Camera,
@@ -324,7 +307,10 @@ def contributions(
     capacity = np.diff(bins.tile_start) * slots
     rec_start = np.zeros_like(capacity)
     np.cumsum(capacity[:-1], out=rec_start[1:])
-    rec_gauss, rec_col, rec_weight = _records.get(int(capacity.sum()))
+    size = int(capacity.sum())
+    rec_gauss = scratch.array("records.gauss", size, np.int32)
+    rec_col = scratch.array("records.col", size, np.int32)
+    rec_weight = scratch.array("records.weight", size, np.float32)
     rec_count = np.zeros_like(capacity)
     _contrib_kernel(
         bins.tile_start, bins.entries, bins.rows, bins.order, grid_x, cam.width, cam.height, labels,

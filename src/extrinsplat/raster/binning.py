@@ -186,32 +186,45 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
 
 
 @numba.njit(parallel=True, cache=True)
-def _gather(order, a):
-    out = np.empty((order.shape[0],) + a.shape[1:], a.dtype)
+def _gather(order, a, out):
+    """out[i] = a[order[i]] (rows), in parallel."""
     for i in numba.prange(order.shape[0]):
         out[i] = a[order[i]]
     return out
 
 
-def bin_tiles(proj: Projection, width: int, height: int, order: np.ndarray | None = None) -> TileBins:
-    """Build the per-tile front-to-back lists of the visible Gaussians of `proj`."""
+def bin_tiles(
+    proj: Projection, width: int, height: int, order: np.ndarray | None = None, workspace=None
+) -> TileBins:
+    """Build the per-tile front-to-back lists of the visible Gaussians of `proj`. With a
+    `workspace` (raster.workspace.Workspace) the arrays are its reused buffers."""
     grid_x, grid_y = (width + 15) // 16, (height + 15) // 16
     n_tiles = grid_x * grid_y
     if order is None:
         order = depth_order(proj)
-    gather = lambda a: _gather(order, a)  # noqa: E731
-    means2d, conics, ellipse, rects = (gather(a) for a in (proj.means2d, proj.conics, proj.alpha_ellipse, proj.tile_rects))
+
+    def array(name, shape, dtype):
+        return np.empty(shape, dtype) if workspace is None else workspace.array("bin." + name, shape, dtype)
+
+    def gather(name, a):
+        return _gather(order, a, array(name, (order.shape[0],) + a.shape[1:], a.dtype))
+
+    means2d, conics = gather("means2d", proj.means2d), gather("conics", proj.conics)
+    ellipse, rects = gather("ellipse", proj.alpha_ellipse), gather("rects", proj.tile_rects)
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
-    strip_start = np.zeros(order.shape[0] + 1, np.int64)
+    strip_start = array("strip_start", order.shape[0] + 1, np.int64)
+    strip_start[0] = 0
     np.cumsum(rects[:, 1] - rects[:, 0], out=strip_start[1:])
-    strips = np.empty((int(strip_start[-1]), 2), np.int64)
+    strips = array("strips", (int(strip_start[-1]), 2), np.int64)
     counts = _count_per_chunk(means2d, conics, ellipse, rects, strip_start, grid_x, n_tiles, n_chunks, strips)
     # Slot of (chunk c, tile t): all entries of earlier tiles, then those of earlier chunks in t.
     tile_start = np.zeros(n_tiles + 1, np.int64)
     np.cumsum(counts.sum(axis=0), out=tile_start[1:])
     cursor = tile_start[:-1][None, :] + np.cumsum(counts, axis=0) - counts
-    entries = np.empty(int(tile_start[-1]), np.int32)
-    rows = np.empty((int(tile_start[-1]), 2), np.uint8)
-    _fill_per_chunk(rects, strip_start, strips, grid_x, np.ascontiguousarray(cursor), entries, rows)
-    sorted_ = DepthSorted(means2d, conics, gather(proj.opacities), gather(proj.colors), gather(proj.depths))
+    entries = array("entries", int(tile_start[-1]), np.int32)
+    rows = array("rows", (int(tile_start[-1]), 2), np.uint8)
+    _fill_per_chunk(rects, strip_start, strips, grid_x, cursor, entries, rows)
+    sorted_ = DepthSorted(
+        means2d, conics, gather("opacities", proj.opacities), gather("colors", proj.colors), gather("depths", proj.depths)
+    )
     return TileBins((grid_x, grid_y), order, tile_start, entries, rows, sorted_)

@@ -251,17 +251,24 @@ def _project_kernel(
             _sh_to_rgb(sh, g, degree, dx, dy, dz, colors, c)
 
 
-def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA) -> Projection:
-    """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0."""
+def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None) -> Projection:
+    """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0.
+
+    With a `workspace` (raster.workspace.Workspace) the arrays are its reused buffers, and only
+    depths and radii are defined for culled Gaussians; without one they are fresh and zeroed."""
     n = len(g)
-    depths = np.zeros(n, np.float32)
-    means2d = np.zeros((n, 2), np.float32)
-    cov2d = np.zeros((n, 3), np.float32)
-    conics = np.zeros((n, 3), np.float32)
-    radii = np.zeros((n, 2), np.int32)
-    tile_rects = np.zeros((n, 4), np.int32)
-    alpha_ellipse = np.zeros((n, 4), np.float32)
-    colors = np.zeros((n, 3), np.float32)
+
+    def array(name, shape, dtype):
+        return np.zeros(shape, dtype) if workspace is None else workspace.array("project." + name, shape, dtype)
+
+    depths = array("depths", n, np.float32)
+    means2d = array("means2d", (n, 2), np.float32)
+    cov2d = array("cov2d", (n, 3), np.float32)
+    conics = array("conics", (n, 3), np.float32)
+    radii = array("radii", (n, 2), np.int32)
+    tile_rects = array("tile_rects", (n, 4), np.int32)
+    alpha_ellipse = array("alpha_ellipse", (n, 4), np.float32)
+    colors = array("colors", (n, 3), np.float32)
     consts = (
         float(settings.near), float(settings.far), float(settings.eps2d),
         float(settings.extent_sigma), float(settings.eig_floor), float(settings.alpha_min),
