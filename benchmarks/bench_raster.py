@@ -32,6 +32,7 @@ import numpy as np
 import extrinsplat as xs
 from extrinsplat import synthetic
 from extrinsplat.raster.binning import bin_tiles, depth_order
+from extrinsplat.raster.workspace import scratch
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
@@ -88,9 +89,9 @@ def room_workload(n_views: int, n_gaussians: int):
 def time_view(g, cam, labels) -> dict:
     """Stage times (s) of one view, plus the evaluation count."""
     t0 = time.perf_counter()
-    proj = xs.project(g, cam)
+    proj = xs.project(g, cam, workspace=scratch)  # as render() does: reused buffers
     t1 = time.perf_counter()
-    bin_tiles(proj, cam.width, cam.height, depth_order(proj))
+    bin_tiles(proj, cam.width, cam.height, depth_order(proj), workspace=scratch)
     t2 = time.perf_counter()
     r = xs.render(g, cam)
     t3 = time.perf_counter()
