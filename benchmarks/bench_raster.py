@@ -63,6 +63,20 @@ def cluster_labels(g: xs.Gaussians, counts=(15, 50, 150), seed=0) -> np.ndarray:
     return np.stack(levels).astype(np.int32)
 
 
+class LazyLabels:
+    """Label images rendered when a view is timed (and not kept), so that the peak memory
+    reported is the rasterizer's, not that of a stack of label images."""
+
+    def __init__(self, make, cams):
+        self.make, self.cams = make, cams
+
+    def __getitem__(self, i):
+        return self.make(self.cams[i])
+
+    def __len__(self):
+        return len(self.cams)
+
+
 def biker_workload(n_views: int):
     path = DATA / "splats" / "biker.ply"
     if not path.exists():
@@ -73,14 +87,14 @@ def biker_workload(n_views: int):
     center = (lo + hi) / 2
     cams = orbit(center, 1.15 * np.linalg.norm(hi - lo), n_views, 1280, 720)
     gaussian_labels = cluster_labels(g)
-    labels = [xs.render_labels(g, cam, gaussian_labels).labels for cam in cams]
+    labels = LazyLabels(lambda cam: xs.render_labels(g, cam, gaussian_labels).labels, cams)
     return "biker (152,746 Gaussians, 1280x720)", g, cams, labels
 
 
 def room_workload(n_views: int, n_gaussians: int):
     scene = synthetic.make_room(n_gaussians=n_gaussians, n_views=max(n_views, 8), seed=0)
     cams = scene.cameras[:: max(1, len(scene.cameras) // n_views)][:n_views]
-    labels = [synthetic.render_label_images(scene, cam) for cam in cams]
+    labels = LazyLabels(lambda cam: synthetic.render_label_images(scene, cam), cams)
     size = np.median(scene.gaussians.scales.max(axis=1)) / scene.extent
     name = f"room ({n_gaussians:,} Gaussians, 986x728, median splat {100 * size:.2f} % of the scene)"
     return name, scene.gaussians, cams, labels
@@ -103,7 +117,7 @@ def time_view(g, cam, labels) -> dict:
 def run(name, g, cams, labels, threads: int) -> dict:
     numba.set_num_threads(threads)
     time_view(g, cams[0], labels[0])  # warm-up (compilation or cache load)
-    rows = [time_view(g, cam, lab) for cam, lab in zip(cams, labels)]
+    rows = [time_view(g, cam, labels[i]) for i, cam in enumerate(cams)]
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     compositing = med["render"] - med["project"] - med["binning"]
     return dict(

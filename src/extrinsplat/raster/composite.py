@@ -115,6 +115,25 @@ def _init_tile(t, grid_x, width, height, px, py, T, live):
 
 
 @numba.njit(cache=True, inline="always")
+def _tile_state():
+    """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T, live flags, weights
+    w, and the scratch e."""
+    return (np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.empty(256, np.bool_),
+            np.zeros(256, F32), np.empty(256, F32))  # fmt: skip
+
+
+@numba.njit(cache=True, inline="always")
+def _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact):
+    """Composite tile-list entry j (its Gaussian over its rows, see _weights_span); returns
+    (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped)."""
+    g = ids[j]  # depth rank: row of the depth-sorted arrays
+    p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
+    mx, my = means2d[g, 0], means2d[g, 1]
+    ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+    return g, p0, p1, _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+
+
+@numba.njit(cache=True, inline="always")
 def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
     """acc_*[p] += w[p] * (r, g, b, z) for p0 <= p < p1 (1D accumulators vectorise best)."""
     w_s, r_s, g_s, b_s, z_s = w[p0:p1], acc_r[p0:p1], acc_g[p0:p1], acc_b[p0:p1], acc_z[p0:p1]
@@ -135,12 +154,7 @@ def _render_kernel(
     the Gaussian-pixel pairs evaluated in each tile."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
-        T = np.empty(256, F32)
-        live = np.empty(256, np.bool_)
-        w = np.zeros(256, F32)
-        e = np.empty(256, F32)
-        px = np.empty(256, F32)
-        py = np.empty(256, F32)
+        px, py, T, live, w, e = _tile_state()
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
         acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
         evaluated = 0
@@ -148,13 +162,10 @@ def _render_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g = ids[j]  # depth rank: row of the depth-sorted arrays
-            p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            n_live -= stopped
             evaluated += p1 - p0
-            mx, my = means2d[g, 0], means2d[g, 1]
-            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
             cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
             _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
@@ -244,12 +255,7 @@ def _contrib_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = labels.shape[0]
     for t in numba.prange(n_tiles):
-        T = np.empty(256, F32)
-        live = np.empty(256, np.bool_)
-        w = np.zeros(256, F32)
-        e = np.empty(256, F32)
-        px = np.empty(256, F32)
-        py = np.empty(256, F32)
+        px, py, T, live, w, e = _tile_state()
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label)
@@ -277,11 +283,8 @@ def _contrib_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g = ids[j]  # depth rank: row of the depth-sorted arrays
-            p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
-            mx, my = means2d[g, 0], means2d[g, 1]
-            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            n_live -= stopped
             total = _span_sum(w, p0, p1)
             if total == ZERO:
                 continue
@@ -312,12 +315,7 @@ def _label_render_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = gaussian_labels.shape[0]
     for t in numba.prange(n_tiles):
-        T = np.empty(256, F32)
-        live = np.empty(256, np.bool_)
-        w = np.zeros(256, F32)
-        e = np.empty(256, F32)
-        px = np.empty(256, F32)
-        py = np.empty(256, F32)
+        px, py, T, live, w, e = _tile_state()
         start, stop = tile_start[t], tile_start[t + 1]
         # Slots of the distinct labels of this tile's Gaussians, per level.
         entry_slot = np.empty((n_levels, stop - start), np.int64)
@@ -338,11 +336,8 @@ def _label_render_kernel(
         for j in range(start, stop):
             if n_live == 0:
                 break
-            g = ids[j]  # depth rank: row of the depth-sorted arrays
-            p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
-            mx, my = means2d[g, 0], means2d[g, 1]
-            ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
-            n_live -= _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            n_live -= stopped
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]
                 for p in range(p0, p1):
