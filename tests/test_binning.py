@@ -342,7 +342,8 @@ def test_binning_loses_nothing_inria(cam_kw, seed):
     check_nothing_lost(varied_gaussians(70, seed=seed * 31 + len(cam_kw)), camera(**cam_kw))
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@pytest.mark.parametrize("preset", [raster.INRIA, raster.GSPLAT], ids=["inria", "gsplat"])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     n=st.integers(1, 40),
     seed=st.integers(0, 100_000),
@@ -351,8 +352,8 @@ def test_binning_loses_nothing_inria(cam_kw, seed):
     cx=st.floats(-0.5, 1.5),
     cy=st.floats(-0.5, 1.5),
 )
-def test_binning_loses_nothing_property(n, seed, width, height, cx, cy):
-    check_nothing_lost(varied_gaussians(n, seed), camera(width=width, height=height, cx=cx, cy=cy))
+def test_binning_loses_nothing_property(preset, n, seed, width, height, cx, cy):
+    check_nothing_lost(varied_gaussians(n, seed), camera(width=width, height=height, cx=cx, cy=cy), preset)
 
 
 def one(mean, scales, opacity, quat=(1, 0, 0, 0)):
@@ -442,17 +443,6 @@ def test_binning_loses_nothing_gsplat(cam_kw, seed):
     check_nothing_lost(varied_gaussians(70, seed=seed * 17 + 3 + len(cam_kw)), camera(**cam_kw), raster.GSPLAT)
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(
-    n=st.integers(1, 40),
-    seed=st.integers(0, 100_000),
-    width=st.integers(1, 70),
-    height=st.integers(1, 50),
-    cx=st.floats(-0.5, 1.5),
-    cy=st.floats(-0.5, 1.5),
-)
-def test_binning_loses_nothing_gsplat_property(n, seed, width, height, cx, cy):
-    check_nothing_lost(varied_gaussians(n, seed), camera(width=width, height=height, cx=cx, cy=cy), raster.GSPLAT)
 
 
 # -- tightness (reported) --------------------------------------------------------------------
