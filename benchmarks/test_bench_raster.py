@@ -29,32 +29,28 @@ def room():
     return bench_raster.room_workload(2, 200_000)
 
 
+@pytest.fixture(scope="module", params=["biker", "room"])
+def workload(request):
+    return request.getfixturevalue(request.param)
+
+
 def _warm(fn):
     fn()
     return fn
 
 
-def test_render_biker(benchmark, biker):
-    _, g, cams, _ = biker
+def test_render(benchmark, workload):
+    _, g, cams, _ = workload
     benchmark(_warm(lambda: xs.render(g, cams[1])))
 
 
-def test_contributions_biker(benchmark, biker):
-    _, g, cams, labels = biker
-    benchmark(_warm(lambda: xs.contributions(g, cams[1], labels[1])))
+def test_contributions(benchmark, workload):
+    _, g, cams, labels = workload
+    view_labels = labels[1]
+    benchmark(_warm(lambda: xs.contributions(g, cams[1], view_labels)))
 
 
-def test_render_room(benchmark, room):
-    _, g, cams, _ = room
-    benchmark(_warm(lambda: xs.render(g, cams[1])))
-
-
-def test_contributions_room(benchmark, room):
-    _, g, cams, labels = room
-    benchmark(_warm(lambda: xs.contributions(g, cams[1], labels[1])))
-
-
-def test_label_render_room(benchmark, room):
-    _, g, cams, _ = room
-    scene_labels = np.zeros((1, len(g)), np.int32)
-    benchmark(_warm(lambda: xs.render_labels(g, cams[1], scene_labels)))
+def test_label_render(benchmark, workload):
+    _, g, cams, _ = workload
+    one_label = np.ones((1, len(g)), np.int32)
+    benchmark(_warm(lambda: xs.render_labels(g, cams[1], one_label)))

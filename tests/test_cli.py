@@ -165,23 +165,12 @@ def test_demo_size_is_case_insensitive(tmp_path, capsys):
         assert im.size == (3 * 40 + 2 * GAP, 30)  # one view, one row
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="demo --views 0 (or negative) is not validated: run_demo renders no view and "
-    "stack_rows([]) raises IndexError ('list index out of range') as a traceback instead of exit code 2",
-)
 @pytest.mark.parametrize("views", ["0", "-1"])
 def test_demo_zero_views_is_a_clean_error(views, tmp_path, capsys):
     argv = ["demo", "--views", views, "--gaussians-per-object", "60", "--size", "40x30", "--out", tmp_path / "o"]
     assert exit_code(*argv) == 2
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="prepare_out_dir calls out_dir.iterdir() on an existing *file*: NotADirectoryError is an "
-    "OSError that cli.main does not catch (it catches FileNotFoundError, FileExistsError, ValueError), "
-    "so `--out FILE` ends in a traceback instead of exit code 2",
-)
 @pytest.mark.parametrize("command", ["demo", "render"])
 def test_out_naming_an_existing_file_is_a_clean_error(command, tmp_path, capsys):
     target = tmp_path / "afile"
@@ -234,12 +223,6 @@ def test_info_not_a_ply(tmp_path, capsys):
     assert str(path) in capsys.readouterr().err
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="info on a valid empty PLY (0 Gaussians, written by save_ply and read by load_ply) "
-    "fails: g.means.min(axis=0) raises 'zero-size array to reduction operation minimum which has "
-    "no identity', reported as an error with exit code 2",
-)
 def test_info_empty_ply(tmp_path, capsys):
     path = tmp_path / "empty.ply"
     save_ply(path, gaussians(0))
@@ -363,12 +346,6 @@ def test_render_output_folder_rules(tmp_path, capsys):
     assert png_names(foreign) == ["front.png", "side.png"]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="render names each PNG by the camera's name, the image stem: cameras 'cam0/0001.png' and "
-    "'cam1/0001.png' (a multi-camera rig) both become '0001.png' and the second silently "
-    "overwrites the first (save_png(..., overwrite=True)), so one view is lost",
-)
 def test_render_cameras_sharing_a_stem_keep_both_views(tmp_path, capsys):
     ply, cams, _ = write_scene(tmp_path, img_names=["cam0/0001.png", "cam1/0001.png"])
     out = tmp_path / "renders"

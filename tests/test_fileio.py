@@ -147,12 +147,6 @@ def test_to_uint8_keeps_the_shape():
     assert to_uint8(np.zeros((5, 4))).shape == (5, 4)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="to_uint8 does not handle NaN: np.clip keeps NaN and the NaN -> uint8 cast is undefined "
-    "in NumPy (0 on this x86 machine, platform-dependent) and emits 'RuntimeWarning: invalid value "
-    "encountered in cast'; NaN should map to a defined value (e.g. 0) explicitly, without a warning",
-)
 def test_to_uint8_nan_is_black_without_warning():
     image = np.array([[np.nan, 0.5], [1.0, np.nan]], np.float32)
     with warnings.catch_warnings():

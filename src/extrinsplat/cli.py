@@ -33,10 +33,11 @@ def cmd_info(args) -> int:
     from .gaussians import load_ply
 
     g = load_ply(args.ply)
-    lo, hi = g.means.min(axis=0), g.means.max(axis=0)
     print(f"{args.ply}: {len(g):,} Gaussians, SH degree {g.sh_degree}")
-    print(f"  bounds  min {np.array2string(lo, precision=3)}  max {np.array2string(hi, precision=3)}")
-    print(f"  opacity median {np.median(g.opacities):.3f}; max scale median {np.median(g.scales.max(axis=1)):.4g}")
+    if len(g):
+        lo, hi = g.means.min(axis=0), g.means.max(axis=0)
+        print(f"  bounds  min {np.array2string(lo, precision=3)}  max {np.array2string(hi, precision=3)}")
+        print(f"  opacity median {np.median(g.opacities):.3f}; max scale median {np.median(g.scales.max(axis=1)):.4g}")
     return 0
 
 
@@ -60,13 +61,28 @@ def cmd_render(args) -> int:
     out = Path(args.out)
     prepare_out_dir(out, args.overwrite)
     background = (1.0, 1.0, 1.0) if args.white else (0.0, 0.0, 0.0)
-    for cam in cams:
+    for cam, name in zip(cams, _unique_names(cams)):
         t = time.perf_counter()
         result = render(g, cam, background=background)
         ms = 1e3 * (time.perf_counter() - t)
-        path = save_png(out / f"{cam.name or 'view'}.png", result.rgb, overwrite=True)
+        path = save_png(out / f"{name}.png", result.rgb, overwrite=True)
         print(f"{path}  {cam.width}x{cam.height}  {ms:.1f} ms")
     return 0
+
+
+def _unique_names(cams) -> list[str]:
+    """Output file stems: the camera names, numbered where several cameras share one (a rig of
+    cameras whose images have the same stem in different folders)."""
+    names = [c.name or "view" for c in cams]
+    repeated = {n for n in names if names.count(n) > 1}
+    return [f"{i:04d}_{n}" if n in repeated else n for i, n in enumerate(names)]
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,8 +92,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="run the method on a built-in synthetic scene (no network, no models)")
     demo.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--views", type=int, default=24)
-    demo.add_argument("--gaussians-per-object", type=int, default=3000)
+    demo.add_argument("--views", type=_positive_int, default=24)
+    demo.add_argument("--gaussians-per-object", type=_positive_int, default=3000)
     demo.add_argument("--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)")
     demo.add_argument("--overwrite", action="store_true", help="write into a non-empty folder the demo did not make")
     demo.set_defaults(func=cmd_demo)

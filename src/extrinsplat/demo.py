@@ -31,6 +31,8 @@ class DemoResult:
 
 def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
     """Create `out_dir`; refuse a non-empty folder the demo did not make unless overwrite."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"{out_dir}: exists and is not a folder; choose another --out")
     if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / MARKER).exists() and not overwrite:
         raise FileExistsError(f"{out_dir}: folder exists and is not empty; choose another --out or pass --overwrite")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -65,6 +67,8 @@ def run_demo(
     log=print,
 ) -> DemoResult:
     """Run the demo, write demo.png and summary.json into out_dir, and return the summary."""
+    if n_views < 1:
+        raise ValueError(f"the demo needs at least one view, got {n_views}")
     out_dir = Path(out_dir)
     prepare_out_dir(out_dir, overwrite)
     t0 = time.perf_counter()

@@ -49,8 +49,9 @@ def _move_no_clobber(tmp: Path, path: Path) -> None:
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
-    """Float image in [0, 1] (H,W) or (H,W,3) -> uint8, clamped and rounded."""
-    return (np.clip(np.asarray(image, np.float64), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    """Float image in [0, 1] (H,W) or (H,W,3) -> uint8, clamped and rounded; NaN becomes 0."""
+    image = np.nan_to_num(np.asarray(image, np.float64), nan=0.0, posinf=1.0, neginf=0.0)
+    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
 
 
 def save_png(path: str | os.PathLike, image: np.ndarray, overwrite: bool = False) -> Path:
