@@ -182,19 +182,6 @@ def _render_kernel(
 # -- contributions ---------------------------------------------------------------------------
 
 
-@numba.njit(cache=True, inline="always")
-def _slot_of(k, lv, slot_label, n_slots):
-    """Slot of label k at level lv among the tile's slots slot_label[lv, :n_slots[lv]], added
-    at the end when new (a tile holds few labels, so a linear search is the fastest)."""
-    s = 0
-    while s < n_slots[lv] and slot_label[lv, s] != k:
-        s += 1
-    if s == n_slots[lv]:
-        slot_label[lv, s] = k
-        n_slots[lv] += 1
-    return s
-
-
 @numba.njit(cache=True)
 def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label):
     """Map the labels present in tile t to slots, per level.
@@ -210,7 +197,16 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label):
             if y >= height or x >= width:
                 slot_of_pixel[lv, p] = -1
                 continue
-            slot_of_pixel[lv, p] = _slot_of(labels[lv, y, x], lv, slot_label, n_slots)
+            k = labels[lv, y, x]
+            # The same small linear search as in _label_render_kernel, written out in both: as a
+            # shared helper (inlined or not) this loop ran 13x slower (measured, 2.4 -> 31 ms).
+            s = 0
+            while s < n_slots[lv] and slot_label[lv, s] != k:
+                s += 1
+            if s == n_slots[lv]:
+                slot_label[lv, s] = k
+                n_slots[lv] += 1
+            slot_of_pixel[lv, p] = s
     return n_slots
 
 
@@ -329,7 +325,14 @@ def _label_render_kernel(
         n_slots = np.zeros(n_levels, np.int64)
         for lv in range(n_levels):
             for j in range(start, stop):
-                entry_slot[lv, j - start] = _slot_of(gaussian_labels[lv, order[ids[j]]], lv, slot_label, n_slots)
+                k = gaussian_labels[lv, order[ids[j]]]
+                s = 0
+                while s < n_slots[lv] and slot_label[lv, s] != k:
+                    s += 1
+                if s == n_slots[lv]:
+                    slot_label[lv, s] = k
+                    n_slots[lv] += 1
+                entry_slot[lv, j - start] = s
         acc = np.zeros((n_levels, max(n_slots.max(), 1), 256), F32)
         x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
         for j in range(start, stop):
