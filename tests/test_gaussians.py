@@ -366,15 +366,20 @@ def test_overwrite_protection(tmp_path):
 @pytest.mark.parametrize(
     "change, problem",
     [
-        ({"opacities": np.array([0.5, 1.5, 0.5])}, "opacities outside"),
+        ({"opacities": np.array([0.5, 1.5, 0.5])}, r"opacities must be in \[0, 1\]"),
         ({"opacities": np.array([0.5, np.nan, 0.5])}, "opacities has 1 NaN"),
-        ({"scales": -np.ones((3, 3))}, "negative scales"),
+        ({"scales": -np.ones((3, 3))}, "scales must be >= 0"),
         ({"means": np.full((3, 3), np.inf)}, "means has 9 NaN/inf"),
         ({"quats": np.zeros((3, 4))}, "zero quaternions"),
     ],
 )
-def test_save_rejects_unrepresentable_values(tmp_path, change, problem):
-    g = random_gaussians(3, 0).replace(**change)
+def test_unrepresentable_values_are_refused(tmp_path, change, problem):
+    with pytest.raises(ValueError, match=problem):
+        random_gaussians(3, 0).replace(**change)
+    # values changed in place after construction are caught when saving
+    g = random_gaussians(3, 0)
+    name, value = next(iter(change.items()))
+    getattr(g, name)[...] = value
     with pytest.raises(ValueError, match=problem):
         save_ply(tmp_path / "bad.ply", g)
     assert os.listdir(tmp_path) == []

@@ -52,6 +52,27 @@ class Gaussians:
             raise ValueError(
                 f"Gaussians.sh must have shape (N, K, 3) with N = {n} and K in 1, 4, 9, 16; got {self.sh.shape}"
             )
+        self._check_values()
+
+    def _check_values(self) -> None:
+        """ValueError for values the rasterizer would turn into silent garbage (and a PLY could
+        not hold): NaN/inf, negative scales, opacities outside [0, 1], zero quaternions."""
+        for name in ("means", "quats", "scales", "opacities", "sh"):
+            bad = int(np.count_nonzero(~np.isfinite(getattr(self, name))))
+            if bad:
+                raise ValueError(f"Gaussians.{name} has {bad} NaN/inf values")
+        if len(self) == 0:
+            return
+        if self.scales.min() < 0:
+            raise ValueError(f"Gaussians.scales must be >= 0 (linear, not log), got min {self.scales.min():g}")
+        if self.opacities.min() < 0 or self.opacities.max() > 1:
+            raise ValueError(
+                "Gaussians.opacities must be in [0, 1] (not logits), got "
+                f"[{self.opacities.min():g}, {self.opacities.max():g}]"
+            )
+        zero = int(np.count_nonzero(~np.any(self.quats, axis=1)))
+        if zero:
+            raise ValueError(f"Gaussians.quats has {zero} zero quaternions")
 
     def __len__(self) -> int:
         return self.means.shape[0]
@@ -382,26 +403,9 @@ def save_ply(path: str | os.PathLike, g: Gaussians, *, overwrite: bool = False) 
     path = Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: file exists; pass overwrite=True to replace it")
-    _check_saveable(g)
+    g._check_values()  # again: the arrays may have been changed in place since construction
     ply = plyfile.PlyData([plyfile.PlyElement.describe(_vertex_records(g), "vertex")], byte_order="<")
     write_atomically(path, ply.write, overwrite)
-
-
-def _check_saveable(g: Gaussians) -> None:
-    """ValueError unless every value of g can be written and read back by load_ply."""
-    problems = []
-    for name in ("means", "quats", "scales", "opacities", "sh"):
-        n_bad = int(np.sum(~np.isfinite(getattr(g, name))))
-        if n_bad:
-            problems.append(f"{name} has {n_bad} NaN/inf values")
-    if np.any((g.opacities < 0) | (g.opacities > 1)):
-        problems.append("opacities outside [0, 1]")
-    if np.any(g.scales < 0):
-        problems.append("negative scales")
-    if np.any(np.all(g.quats == 0, axis=1)):
-        problems.append("zero quaternions")
-    if problems:
-        raise ValueError("cannot save Gaussians as PLY: " + "; ".join(problems))
 
 
 def _vertex_names(sh_count: int) -> list[str]:
