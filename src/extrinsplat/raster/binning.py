@@ -75,34 +75,49 @@ def depth_order(proj: Projection) -> np.ndarray:
     return _radix_depth_order(proj.radii[:, 0] > 0, proj.depths)
 
 
-@numba.njit(cache=True)
+@numba.njit(parallel=True, cache=True)
 def _radix_depth_order(visible, depths):
-    """Stable LSD radix sort (3 passes of 11 bits) of the visible Gaussians by depth.
+    """Stable LSD radix sort (3 passes of 11 bits) of the visible Gaussians by depth, in
+    parallel over chunks: each chunk counts its digits, the counts are prefix-summed digit by
+    digit and chunk by chunk (which keeps the sort stable), and each chunk scatters its own.
 
     Depths of visible Gaussians are positive (beyond the near plane), and the bit patterns of
     positive float32 numbers sort like the numbers, so the sort runs on those 32-bit keys."""
-    n = 0
-    for g in range(visible.shape[0]):
-        n += visible[g]
+    n_all = visible.shape[0]
+    n_chunks = max(1, min(64, n_all // 16384 + 1))
+    # Compact the visible Gaussians (ids, keys), in index order.
+    chunk_visible = np.zeros(n_chunks + 1, np.int64)
+    for c in numba.prange(n_chunks):
+        for g in range(c * n_all // n_chunks, (c + 1) * n_all // n_chunks):
+            chunk_visible[c + 1] += visible[g]
+    for c in range(n_chunks):
+        chunk_visible[c + 1] += chunk_visible[c]
+    n = chunk_visible[n_chunks]
     ids = np.empty(n, np.int32)
     keys = np.empty(n, np.uint32)
     bits = depths.view(np.uint32)
-    k = 0
-    for g in range(visible.shape[0]):
-        if visible[g]:
-            ids[k], keys[k] = g, bits[g]
-            k += 1
+    for c in numba.prange(n_chunks):
+        k = chunk_visible[c]
+        for g in range(c * n_all // n_chunks, (c + 1) * n_all // n_chunks):
+            if visible[g]:
+                ids[k], keys[k] = g, bits[g]
+                k += 1
     ids_tmp, keys_tmp = np.empty_like(ids), np.empty_like(keys)
+    count = np.zeros((n_chunks, 2048), np.int64)
     for shift in (0, 11, 22):
-        count = np.zeros(2049, np.int64)
-        for i in range(n):
-            count[((keys[i] >> shift) & 2047) + 1] += 1
-        for d in range(2048):
-            count[d + 1] += count[d]
-        for i in range(n):
-            d = (keys[i] >> shift) & 2047
-            ids_tmp[count[d]], keys_tmp[count[d]] = ids[i], keys[i]
-            count[d] += 1
+        count[:] = 0
+        for c in numba.prange(n_chunks):
+            for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+                count[c, (keys[i] >> shift) & 2047] += 1
+        pos = 0
+        for d in range(2048):  # digit-major, then chunk order: stable
+            for c in range(n_chunks):
+                pos, count[c, d] = pos + count[c, d], pos
+        for c in numba.prange(n_chunks):
+            for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+                d = (keys[i] >> shift) & 2047
+                ids_tmp[count[c, d]], keys_tmp[count[c, d]] = ids[i], keys[i]
+                count[c, d] += 1
         ids, ids_tmp = ids_tmp, ids
         keys, keys_tmp = keys_tmp, keys
     return ids
