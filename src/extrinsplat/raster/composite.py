@@ -10,10 +10,12 @@ The kernels differ only in what they do with w:
   _contrib_kernel        per (Gaussian, level, label) sums of w over the pixels with that label
   _label_render_kernel   per pixel, the label whose Gaussians accumulated the most w
 
-Loop order (measured, see docs/performance.md): for each Gaussian of a tile, loop over pixels
-with per-pixel state, branch-free so that LLVM vectorises the 16-pixel rows; only the rows that
-the Gaussian's alpha >= alpha_min ellipse reaches are visited (exactly the rows where it can
-contribute), and a tile stops as soon as every pixel is done.
+Loop order (measured, see docs/performance.md): for each Gaussian of a tile, front to back,
+loop over the tile's pixels with per-pixel state, branch-free so that LLVM vectorises; only the
+tile rows that the Gaussian's alpha >= alpha_min ellipse reaches there are visited (the rows the
+binning stored with the entry, TileBins.rows), and a tile stops as soon as every pixel is done.
+Each tile list holds depth ranks: the per-Gaussian inputs are the depth-sorted arrays of
+TileBins.sorted, and `order` maps a rank back to the Gaussian's index.
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ HALF = np.float32(0.5)
 ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
 SIXTEENTH = np.float32(1.0 / 16.0)
-COLUMNS = np.arange(16, dtype=np.float32)  # pixel column offsets inside a tile row
 # Kernels may fuse a * b + c into one FMA instruction (13 % faster, measured); no other
 # fast-math liberty is taken, so comparisons and NaN/inf behave as written.
 FMA = {"contract"}
