@@ -172,22 +172,27 @@ def _level_min_max(labels):
 
 
 @numba.njit(parallel=True, cache=True)
-def _centre_labels(means2d, labels, visible, out):
-    """out[:, g] = label under the projected centre of visible Gaussian g (-1 elsewhere)."""
+def _centre_labels(candidates, means2d, labels, visible, out):
+    """out[:, g] = label under the projected centre of each visible Gaussian g among
+    `candidates` (out holds -1 elsewhere)."""
     n_levels, h, w = labels.shape
-    for g in numba.prange(visible.shape[0]):
-        x, y = -1, -1  # means2d is defined for visible Gaussians only
-        if visible[g]:
-            x, y = int(math.floor(means2d[g, 0])), int(math.floor(means2d[g, 1]))
-        inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
-        for lv in range(n_levels):
-            out[lv, g] = labels[lv, y, x] if inside else -1
+    for i in numba.prange(candidates.shape[0]):
+        g = candidates[i]
+        if not visible[g]:
+            continue
+        x, y = int(math.floor(means2d[g, 0])), int(math.floor(means2d[g, 1]))
+        if 0 <= x < w and 0 <= y < h:
+            for lv in range(n_levels):
+                out[lv, g] = labels[lv, y, x]
 
 
-def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
-    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere."""
-    out = np.empty((labels.shape[0], visible.shape[0]), np.int32)
-    _centre_labels(proj.means2d, labels, visible, out)
+def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray, candidates=None) -> np.ndarray:
+    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere.
+    candidates: the indices that may be visible (default all); means2d is read only for them."""
+    out = np.full((labels.shape[0], visible.shape[0]), -1, np.int32)
+    if candidates is None:
+        candidates = np.flatnonzero(visible)
+    _centre_labels(np.ascontiguousarray(candidates, dtype=np.int64), proj.means2d, labels, visible, out)
     return out
 
 
@@ -321,7 +326,8 @@ def contributions(
         rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, int(level_offsets[-1]), int(level_offsets[1])
     )
     visible = total > 0
-    return Contributions(weights, level_offsets, total, visible, centre_labels(proj, labels, visible), cam.name)
+    centres = centre_labels(proj, labels, visible, bins.order)
+    return Contributions(weights, level_offsets, total, visible, centres, cam.name)
 
 
 def render_labels(
