@@ -197,36 +197,33 @@ def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray, can
 
 
 @numba.njit(parallel=True, cache=True)
-def _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_chunks):
-    """Counting sort of the tiles' records by Gaussian, in parallel over chunks of tiles:
-    returns (row_start (n+1,), cols (m,), weights (m,)) with Gaussian g's records at
-    row_start[g]:row_start[g+1]. Values are copied (not indices), so that the per-Gaussian pass
-    reads contiguous memory."""
+def _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, counts, row_start, cols, weights):
+    """Counting sort of the tiles' records by Gaussian, in parallel over chunks of tiles (one
+    chunk per row of counts (n_chunks, n), scratch): fills row_start (n+1,), cols (m,) and
+    weights (m,) so that Gaussian g's records sit at row_start[g]:row_start[g+1]. Values are
+    copied (not indices), so that the per-Gaussian pass reads contiguous memory."""
+    n_chunks, n = counts.shape
     n_tiles = rec_start.shape[0]
-    counts = np.zeros((n_chunks, n), np.int64)
     for c in numba.prange(n_chunks):
+        counts[c, :] = 0
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
             for i in range(rec_start[t], rec_start[t] + rec_count[t]):
                 counts[c, rec_gauss[i]] += 1
-    # cursor[c, g]: where chunk c writes its first record of g (after earlier Gaussians and chunks).
-    row_start = np.zeros(n + 1, np.int64)
-    cursor = np.empty((n_chunks, n), np.int64)
+    # counts[c, g] becomes the cursor where chunk c writes its first record of g (after the
+    # records of earlier Gaussians, and of earlier chunks for g).
+    row_start[0] = 0
     for g in range(n):
         pos = row_start[g]
         for c in range(n_chunks):
-            cursor[c, g] = pos
-            pos += counts[c, g]
+            pos, counts[c, g] = pos + counts[c, g], pos
         row_start[g + 1] = pos
-    cols = np.empty(row_start[n], np.int32)
-    weights = np.empty(row_start[n], np.float32)
     for c in numba.prange(n_chunks):
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
             for i in range(rec_start[t], rec_start[t] + rec_count[t]):
                 g = rec_gauss[i]
-                cols[cursor[c, g]] = rec_col[i]
-                weights[cursor[c, g]] = rec_weight[i]
-                cursor[c, g] += 1
-    return row_start, cols, weights
+                cols[counts[c, g]] = rec_col[i]
+                weights[counts[c, g]] = rec_weight[i]
+                counts[c, g] += 1
 
 
 @numba.njit(parallel=True, cache=True)
@@ -278,11 +275,17 @@ def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
 
 def merge_records(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_cols, level0_end):
     """The tiles' (Gaussian, column, weight) records as a CSR (n, n_cols) with duplicates summed,
-    and the per-Gaussian total over the level-0 columns (float64)."""
+    and the per-Gaussian total over the level-0 columns (float64). Temporaries are scratch
+    buffers; the returned arrays are fresh."""
     n_chunks = max(1, numba.get_num_threads())
-    row_start, cols, weights = _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_chunks)
-    row_length = np.zeros(n, np.int64)
-    total = np.zeros(n, np.float64)
+    m = int(rec_count.sum())
+    row_start = scratch.array("merge.row_start", n + 1, np.int64)
+    cols = scratch.array("merge.cols", m, np.int32)
+    weights = scratch.array("merge.weights", m, np.float32)
+    counts = scratch.array("merge.counts", (n_chunks, n), np.int64)
+    _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, counts, row_start, cols, weights)
+    row_length = scratch.array("merge.row_length", n, np.int64)
+    total = np.empty(n, np.float64)
     _sum_duplicates(row_start, cols, weights, level0_end, row_length, total)
     indptr = np.zeros(n + 1, np.int64)
     np.cumsum(row_length, out=indptr[1:])
