@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .projection import Projection
+from .projection import PACKED_WIDTH, Projection, packed_views
 
 
 @dataclass
@@ -201,11 +201,15 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
 
 
 @numba.njit(parallel=True, cache=True)
-def _gather(order, a, out):
-    """out[i] = a[order[i]] (rows), in parallel."""
+def _gather_sorted(order, rows, opacities, depths, out_rows, out_opacities, out_depths):
+    """out_rows[i], out_opacities[i], out_depths[i] = rows[order[i]], opacities[order[i]],
+    depths[order[i]], in parallel. rows are the packed kernel inputs (projection.PACKED_COLUMNS)
+    viewed as int32, so that the copy moves bits: one or two cache lines per Gaussian."""
     for i in numba.prange(order.shape[0]):
-        out[i] = a[order[i]]
-    return out
+        g = order[i]
+        for k in range(rows.shape[1]):
+            out_rows[i, k] = rows[g, k]
+        out_opacities[i], out_depths[i] = opacities[g], depths[g]
 
 
 def bin_tiles(
@@ -221,11 +225,13 @@ def bin_tiles(
     def array(name, shape, dtype):
         return np.empty(shape, dtype) if workspace is None else workspace.array("bin." + name, shape, dtype)
 
-    def gather(name, a):
-        return _gather(order, a, array(name, (order.shape[0],) + a.shape[1:], a.dtype))
-
-    means2d, conics = gather("means2d", proj.means2d), gather("conics", proj.conics)
-    ellipse, rects = gather("ellipse", proj.alpha_ellipse), gather("rects", proj.tile_rects)
+    m = order.shape[0]
+    packed = array("packed", (m, PACKED_WIDTH), np.float32)
+    opacities, depths = array("opacities", m, np.float32), array("depths", m, np.float32)
+    source = proj.packed_rows().view(np.int32)
+    _gather_sorted(order, source, proj.opacities, proj.depths, packed.view(np.int32), opacities, depths)
+    views = packed_views(packed)
+    means2d, conics, ellipse, rects = views["means2d"], views["conics"], views["alpha_ellipse"], views["tile_rects"]
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
     strip_start = array("strip_start", order.shape[0] + 1, np.int64)
     strip_start[0] = 0
@@ -239,7 +245,5 @@ def bin_tiles(
     entries = array("entries", int(tile_start[-1]), np.int32)
     rows = array("rows", (int(tile_start[-1]), 2), np.uint8)
     _fill_per_chunk(rects, strip_start, strips, grid_x, cursor, entries, rows)
-    sorted_ = DepthSorted(
-        means2d, conics, gather("opacities", proj.opacities), gather("colors", proj.colors), gather("depths", proj.depths)
-    )
+    sorted_ = DepthSorted(means2d, conics, opacities, views["colors"], depths)
     return TileBins((grid_x, grid_y), order, tile_start, entries, rows, sorted_)

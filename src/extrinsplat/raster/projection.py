@@ -56,6 +56,19 @@ class Projection:
     alpha_ellipse: np.ndarray
     colors: np.ndarray
     opacities: np.ndarray
+    packed: np.ndarray | None = None  # (N, PACKED_WIDTH) float32 whose columns the arrays above view
+
+    def packed_rows(self) -> np.ndarray:
+        """(N, PACKED_WIDTH) float32 rows of means2d, conics, alpha_ellipse, colors and tile_rects
+        (int32 bits), see PACKED_COLUMNS: `packed` itself when those arrays are still its views,
+        else a fresh copy of them (a Projection built or changed by hand)."""
+        views = packed_views(self.packed) if self.packed is not None else {}
+        if views and all(_same_view(getattr(self, name), view) for name, view in views.items()):
+            return self.packed
+        packed = np.empty((self.depths.shape[0], PACKED_WIDTH), np.float32)
+        for name, view in packed_views(packed).items():
+            view[...] = getattr(self, name)
+        return packed
 
     @property
     def visible(self) -> np.ndarray:
@@ -251,6 +264,30 @@ def _project_kernel(
             _sh_to_rgb(sh, g, degree, dx, dy, dz, colors, c)
 
 
+# The binning gathers each visible Gaussian's kernel inputs in depth order. Kept side by side in
+# one row per Gaussian, they are one or two cache lines to fetch instead of one per array
+# (measured on the 1M room: 12 ms instead of 56 ms for the gather, 1 thread). The Projection's
+# arrays are views of these columns; tile_rects are int32 columns of the same rows.
+PACKED_COLUMNS = {"means2d": (0, 2), "conics": (2, 5), "alpha_ellipse": (5, 9), "colors": (9, 12), "tile_rects": (12, 16)}
+PACKED_WIDTH = 16  # 64 bytes
+
+
+def packed_views(packed: np.ndarray) -> dict[str, np.ndarray]:
+    """The named column views of a (N, PACKED_WIDTH) float32 array (tile_rects as int32)."""
+    ints = packed.view(np.int32)
+    return {
+        name: (ints if name == "tile_rects" else packed)[:, lo:hi] for name, (lo, hi) in PACKED_COLUMNS.items()
+    }
+
+
+def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
+    """a and b are the same view of the same memory."""
+    return (
+        a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
+        and a.shape == b.shape and a.strides == b.strides and a.dtype == b.dtype
+    )  # fmt: skip
+
+
 def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None) -> Projection:
     """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0.
 
@@ -262,13 +299,12 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspa
         return np.zeros(shape, dtype) if workspace is None else workspace.array("project." + name, shape, dtype)
 
     depths = array("depths", n, np.float32)
-    means2d = array("means2d", (n, 2), np.float32)
     cov2d = array("cov2d", (n, 3), np.float32)
-    conics = array("conics", (n, 3), np.float32)
     radii = array("radii", (n, 2), np.int32)
-    tile_rects = array("tile_rects", (n, 4), np.int32)
-    alpha_ellipse = array("alpha_ellipse", (n, 4), np.float32)
-    colors = array("colors", (n, 3), np.float32)
+    packed = array("packed", (n, PACKED_WIDTH), np.float32)
+    views = packed_views(packed)
+    means2d, conics, alpha_ellipse = views["means2d"], views["conics"], views["alpha_ellipse"]
+    colors, tile_rects = views["colors"], views["tile_rects"]
     consts = (
         float(settings.near), float(settings.far), float(settings.eps2d),
         float(settings.extent_sigma), float(settings.eig_floor), float(settings.alpha_min),
@@ -279,4 +315,4 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspa
         cam.width, cam.height, consts, settings.rules == "gsplat",
         depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors,
     )  # fmt: skip
-    return Projection(depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors, g.opacities)
+    return Projection(depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors, g.opacities, packed)

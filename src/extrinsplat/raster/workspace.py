@@ -27,9 +27,17 @@ class Workspace(threading.local):
         dtype = np.dtype(dtype)
         buf = self._buffers.get(name)
         if buf is None or buf.dtype != dtype or buf.size < size:
-            buf = np.empty(max(size, int(1.25 * size)) if buf is not None else size, dtype)
+            buf = _aligned_empty(max(size, int(1.25 * size)) if buf is not None else size, dtype)
             self._buffers[name] = buf
         return buf[:size].reshape(shape)
+
+
+def _aligned_empty(size: int, dtype: np.dtype) -> np.ndarray:
+    """np.empty(size, dtype) starting on a 64-byte cache line (rows of 64 bytes then sit on one
+    line each)."""
+    raw = np.empty(size * dtype.itemsize + 64, np.uint8)
+    start = -raw.ctypes.data % 64
+    return raw[start : start + size * dtype.itemsize].view(dtype)
 
 
 scratch = Workspace()
