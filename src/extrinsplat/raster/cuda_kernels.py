@@ -155,7 +155,7 @@ def _cov3d(quats, scales, g):
 
 @cuda.jit(device=True, inline=True)
 def _ellipse_shape(conics, g, r2, ellipse):
-    """As projection._ellipse_shape: ellipse[g] = (r2, half-height, dx of the top point, 1 / c)
+    """As projection._alpha_support: ellipse[g] = (r2, half-height, dx of the top point, 1 / c)
     of the float32 conic; returns the half-width and half-height (inf when degenerate)."""
     a, b, c = float(conics[g, 0]), float(conics[g, 1]), float(conics[g, 2])
     det = a * c - b * b
@@ -256,7 +256,7 @@ def project(
         ellipse[g, 0] = -1.0
         tile_rects[g, 1], tile_rects[g, 3] = x0, y0
     else:
-        # projection._rounding_margin, on the stored float32 conic
+        # the rounding margin of projection._screen_shapes, on the stored float32 conic
         margin = 1.002 + 16.0 * 2.0**-24 * (abs(float(conics[g, 0])) + abs(float(conics[g, 2]))) * (sxx + syy)
         x_ext, y_ext = _ellipse_shape(conics, g, r2 * margin + 1e-3, ellipse)
         c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))

@@ -105,15 +105,15 @@ def _sh_to_rgb(sh, g, degree, dx, dy, dz, out, c):
 
 
 @numba.njit(cache=True, inline="always")
-def _cov3d(quats, scales, g):
-    """World-space covariance R diag(s^2) R^T of Gaussian g, as its 6 unique entries."""
-    w, x, y, z = quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3]
+def _cov3d(w, x, y, z, s0, s1, s2):
+    """World-space covariance R diag(s^2) R^T for quaternion (w, x, y, z) and scales s, as its
+    6 unique entries."""
     inv_n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * inv_n, x * inv_n, y * inv_n, z * inv_n
     r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
     r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
     r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    s0, s1, s2 = scales[g, 0] ** 2, scales[g, 1] ** 2, scales[g, 2] ** 2
+    s0, s1, s2 = s0 * s0, s1 * s1, s2 * s2
     c00 = r00 * r00 * s0 + r01 * r01 * s1 + r02 * r02 * s2
     c01 = r00 * r10 * s0 + r01 * r11 * s1 + r02 * r12 * s2
     c02 = r00 * r20 * s0 + r01 * r21 * s1 + r02 * r22 * s2
@@ -123,82 +123,59 @@ def _cov3d(quats, scales, g):
     return c00, c01, c02, c11, c12, c22
 
 
-@numba.njit(cache=True, inline="always")
-def _rounding_margin(conics, g, sxx, syy):
-    """Factor >= 1 for r2 that covers the kernels' float32 rounding of the power.
-
-    The power -(a dx^2 + c dy^2) / 2 - b dx dy cancels for elongated Gaussians: its float32
-    error is about 2^-24 (a + c) |d|^2, and on the ellipse |d|^2 <= r2 (sxx + syy), so the error
-    relative to r2 is about 2^-24 (a + c)(sxx + syy), large when the footprint is a needle.
-    A factor 16 on that, and 0.2 % for the exp polynomial and the comparisons."""
-    a, c = np.float64(conics[g, 0]), np.float64(conics[g, 2])
-    return 1.002 + 16.0 * 2.0**-24 * (abs(a) + abs(c)) * (sxx + syy)
+BLOCK = 256  # Gaussians per block of the projection kernel
+# Rows of the per-block arrays of _screen_shapes: inputs (SoA copies of the block's rows) and outputs.
+IN_ROWS = 10  # mean xyz, quaternion wxyz, scale xyz
+OUT_ROWS = 16
 
 
 @numba.njit(cache=True, inline="always")
-def _ellipse_shape(conics, g, r2, ellipse):
-    """ellipse[g] = (r2, half-height, dx of the top point, 1 / c) of the ellipse
-    a dx^2 + 2 b dx dy + c dy^2 <= r2 of the float32 conic the kernels evaluate; returns its
-    half-width and half-height in pixels (inf when rounding made it degenerate)."""
-    a, b, c = np.float64(conics[g, 0]), np.float64(conics[g, 1]), np.float64(conics[g, 2])
-    det = a * c - b * b
-    ellipse[g, 0] = r2
-    if det > 0.0 and a > 0.0 and c > 0.0:
-        x_ext, y_ext = math.sqrt(r2 * c / det), math.sqrt(r2 * a / det)
-        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = y_ext, -b * y_ext / a, 1.0 / c
-        return x_ext + 1e-3, y_ext + 1e-3
-    ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
-    return np.inf, np.inf
+def _block_inputs(means, quats, scales, g0, g1, inp):
+    """inp[:, i] = (mean, quaternion, scale) of Gaussian g0 + i, as float64 columns, so that
+    _screen_shapes reads unit-stride rows (strided rows kept LLVM from vectorising it)."""
+    for i in range(g1 - g0):
+        g = g0 + i
+        inp[0, i], inp[1, i], inp[2, i] = means[g, 0], means[g, 1], means[g, 2]
+        inp[3, i], inp[4, i], inp[5, i], inp[6, i] = quats[g, 0], quats[g, 1], quats[g, 2], quats[g, 3]
+        inp[7, i], inp[8, i], inp[9, i] = scales[g, 0], scales[g, 1], scales[g, 2]
 
 
-@numba.njit(parallel=True, cache=True)
-def _project_kernel(
-    means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
-    gsplat_rules, depths, means2d, cov2d, conics, radii, tile_rects, ellipse, colors,
-):  # fmt: skip
-    """Fill the Projection arrays. intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
-    extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
-    rectangle and off-image culling to gsplat's."""
+@numba.njit(cache=True, inline="always")
+def _screen_shapes(n, inp, viewmat, intr, consts, lims, gsplat_rules, out):
+    """The branch-free arithmetic of the projection for the n Gaussians of a block (columns of
+    inp, see _block_inputs). Per Gaussian i, out[:, i] holds:
+
+      0 view depth z          1, 2 pixel centre u, v     3, 4, 5 2D covariance xx, xy, yy
+      6 its determinant       7, 8 radii rx, ry (pixels, integral values)
+      9, 10, 11 the conic a, b, c rounded to float32 (what the kernels evaluate)
+      12 c / det, 13 a / det of that conic (-1 in row 12 when its det <= 0: degenerate)
+      14 -b / a               15 the rounding margin of r2 (below)
+
+    Written without branches so that LLVM vectorises it; the culling decisions are taken
+    afterwards from these values (culled Gaussians may hold inf or NaN here)."""
     near, far, eps2d, extent_sigma, eig_floor, alpha_min = consts
     fx, fy, cx, cy = intr
-    grid_x = (width + 15) // 16
-    grid_y = (height + 15) // 16
-    tan_x = 0.5 * width / fx
-    tan_y = 0.5 * height / fy
-    if gsplat_rules:
-        lim_x_pos, lim_x_neg = (width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x
-        lim_y_pos, lim_y_neg = (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y
-    else:
-        lim_x_pos = lim_x_neg = 1.3 * tan_x
-        lim_y_pos = lim_y_neg = 1.3 * tan_y
-    for g in numba.prange(means.shape[0]):
-        radii[g, 0] = 0
-        radii[g, 1] = 0
-        px, py, pz = means[g, 0], means[g, 1], means[g, 2]
-        tx = viewmat[0, 0] * px + viewmat[0, 1] * py + viewmat[0, 2] * pz + viewmat[0, 3]
-        ty = viewmat[1, 0] * px + viewmat[1, 1] * py + viewmat[1, 2] * pz + viewmat[1, 3]
-        tz = viewmat[2, 0] * px + viewmat[2, 1] * py + viewmat[2, 2] * pz + viewmat[2, 3]
-        depths[g] = tz
-        if not (tz > near and tz < far):
-            continue
+    lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = lims
+    v00, v01, v02, v03 = viewmat[0, 0], viewmat[0, 1], viewmat[0, 2], viewmat[0, 3]
+    v10, v11, v12, v13 = viewmat[1, 0], viewmat[1, 1], viewmat[1, 2], viewmat[1, 3]
+    v20, v21, v22, v23 = viewmat[2, 0], viewmat[2, 1], viewmat[2, 2], viewmat[2, 3]
+    mx, my, mz, qw, qx, qy, qz = inp[0], inp[1], inp[2], inp[3], inp[4], inp[5], inp[6]
+    sx, sy, sz = inp[7], inp[8], inp[9]
+    for i in range(n):
+        px, py, pz = mx[i], my[i], mz[i]
+        tx = v00 * px + v01 * py + v02 * pz + v03
+        ty = v10 * px + v11 * py + v12 * pz + v13
+        tz = v20 * px + v21 * py + v22 * pz + v23
         inv_z = 1.0 / tz
-        u = fx * tx * inv_z + cx
-        v = fy * ty * inv_z + cy
-        means2d[g, 0] = u
-        means2d[g, 1] = v
         # EWA: Jacobian of the perspective map at the (clamped) mean.
         jx = min(lim_x_pos, max(-lim_x_neg, tx * inv_z)) * tz
         jy = min(lim_y_pos, max(-lim_y_neg, ty * inv_z)) * tz
         j00, j02 = fx * inv_z, -fx * jx * inv_z * inv_z
         j11, j12 = fy * inv_z, -fy * jy * inv_z * inv_z
         # T = J W (2x3), W = world->camera rotation.
-        t00 = j00 * viewmat[0, 0] + j02 * viewmat[2, 0]
-        t01 = j00 * viewmat[0, 1] + j02 * viewmat[2, 1]
-        t02 = j00 * viewmat[0, 2] + j02 * viewmat[2, 2]
-        t10 = j11 * viewmat[1, 0] + j12 * viewmat[2, 0]
-        t11 = j11 * viewmat[1, 1] + j12 * viewmat[2, 1]
-        t12 = j11 * viewmat[1, 2] + j12 * viewmat[2, 2]
-        c00, c01, c02, c11, c12, c22 = _cov3d(quats, scales, g)
+        t00, t01, t02 = j00 * v00 + j02 * v20, j00 * v01 + j02 * v21, j00 * v02 + j02 * v22
+        t10, t11, t12 = j11 * v10 + j12 * v20, j11 * v11 + j12 * v21, j11 * v12 + j12 * v22
+        c00, c01, c02, c11, c12, c22 = _cov3d(qw[i], qx[i], qy[i], qz[i], sx[i], sy[i], sz[i])
         # (T Sigma) rows, then (T Sigma T^T).
         a0 = t00 * c00 + t01 * c01 + t02 * c02
         a1 = t00 * c01 + t01 * c11 + t02 * c12
@@ -210,58 +187,129 @@ def _project_kernel(
         sxy = a0 * t10 + a1 * t11 + a2 * t12
         syy = b0 * t10 + b1 * t11 + b2 * t12 + eps2d
         det = sxx * syy - sxy * sxy
-        if not det > 0.0:
-            continue
-        cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = sxx, sxy, syy
-        inv_det = 1.0 / det
-        conics[g, 0], conics[g, 1], conics[g, 2] = syy * inv_det, -sxy * inv_det, sxx * inv_det
-        if gsplat_rules:  # per-axis radii from the diagonal, explicit off-image culling
-            rx = math.ceil(extent_sigma * math.sqrt(sxx))
-            ry = math.ceil(extent_sigma * math.sqrt(syy))
-            if u + rx <= 0 or u - rx >= width or v + ry <= 0 or v - ry >= height:
-                continue
-            x0 = min(grid_x, max(0, int(math.floor((u - rx) / 16))))
-            x1 = min(grid_x, max(0, int(math.ceil((u + rx) / 16))))
-            y0 = min(grid_y, max(0, int(math.floor((v - ry) / 16))))
-            y1 = min(grid_y, max(0, int(math.ceil((v + ry) / 16))))
-        else:  # one radius from the largest eigenvalue, in pixel-index coordinates (u - 0.5)
+        out[0, i], out[1, i], out[2, i] = tz, fx * tx * inv_z + cx, fy * ty * inv_z + cy
+        out[3, i], out[4, i], out[5, i], out[6, i] = sxx, sxy, syy, det
+        if gsplat_rules:  # per-axis radii from the diagonal
+            out[7, i], out[8, i] = math.ceil(extent_sigma * math.sqrt(sxx)), math.ceil(extent_sigma * math.sqrt(syy))
+        else:  # one radius from the largest eigenvalue
             mid = 0.5 * (sxx + syy)
-            lam = mid + math.sqrt(max(eig_floor, mid * mid - det))
-            rx = ry = math.ceil(extent_sigma * math.sqrt(lam))
-            x0 = min(grid_x, max(0, int((u - 0.5 - rx) / 16)))
-            x1 = min(grid_x, max(0, int((u - 0.5 + rx + 15) / 16)))
-            y0 = min(grid_y, max(0, int((v - 0.5 - ry) / 16)))
-            y1 = min(grid_y, max(0, int((v - 0.5 + ry + 15) / 16)))
-        if (x1 - x0) * (y1 - y0) == 0:
-            continue
-        radii[g, 0] = rx
-        radii[g, 1] = ry
-        tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
-        # Where o exp(power) >= alpha_min: inside the ellipse d^T conic d <= r2, r2 = 2 ln(o /
-        # alpha_min), taken with the float32 conic that the kernels evaluate and enlarged by
-        # their float32 rounding, so that every bound below stays conservative.
-        r2 = 2.0 * math.log(max(opacities[g], 1e-30) / alpha_min)
-        if r2 <= 0.0:
-            ellipse[g, 0] = -1.0  # alpha never reaches the threshold
-            tile_rects[g, 1], tile_rects[g, 3] = x0, y0
-        else:
-            x_ext, y_ext = _ellipse_shape(conics, g, r2 * _rounding_margin(conics, g, sxx, syy) + 1e-3, ellipse)
-            # Tighten the tile rectangle to the tiles the ellipse's box touches: the dropped
-            # tiles would only have seen alpha < alpha_min, so nothing changes.
-            c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
-            c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
-            q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
-            q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
-            lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
-            tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
-            tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
-        # View-dependent colour.
-        dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
+            r = math.ceil(extent_sigma * math.sqrt(mid + math.sqrt(max(eig_floor, mid * mid - det))))
+            out[7, i], out[8, i] = r, r
+        inv_det = 1.0 / det
+        ca = np.float64(np.float32(syy * inv_det))
+        cb = np.float64(np.float32(-sxy * inv_det))
+        cc = np.float64(np.float32(sxx * inv_det))
+        det_c = ca * cc - cb * cb
+        out[9, i], out[10, i], out[11, i] = ca, cb, cc
+        out[12, i], out[13, i], out[14, i] = cc / det_c if det_c > 0.0 else -1.0, ca / det_c, -cb / ca
+        # A factor >= 1 for r2 that covers the kernels' float32 rounding of the power
+        # -(a dx^2 + c dy^2) / 2 - b dx dy. It cancels for elongated Gaussians: its error is about
+        # 2^-24 (a + c) |d|^2, and on the ellipse |d|^2 <= r2 (sxx + syy), so the error relative
+        # to r2 is about 2^-24 (a + c)(sxx + syy), large when the footprint is a needle. A factor
+        # 16 on that, and 0.2 % for the exp polynomial and the comparisons.
+        out[15, i] = 1.002 + 16.0 * 2.0**-24 * (abs(ca) + abs(cc)) * (sxx + syy)
+
+
+@numba.njit(parallel=True, cache=True)
+def _project_kernel(
+    means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
+    gsplat_rules, depths, means2d, cov2d, conics, radii, tile_rects, ellipse, colors,
+):  # fmt: skip
+    """Fill the Projection arrays. intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
+    extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
+    rectangle and off-image culling to gsplat's. Blocks of BLOCK Gaussians in parallel: the
+    arithmetic for the whole block first (vectorised), then the culling and the rest."""
+    near, far, alpha_min = consts[0], consts[1], consts[5]
+    fx, fy, cx, cy = intr
+    grid_x = (width + 15) // 16
+    grid_y = (height + 15) // 16
+    tan_x = 0.5 * width / fx
+    tan_y = 0.5 * height / fy
+    if gsplat_rules:
+        lims = ((width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x, (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y)
+    else:
+        lims = (1.3 * tan_x, 1.3 * tan_x, 1.3 * tan_y, 1.3 * tan_y)
+    n = means.shape[0]
+    for block in numba.prange((n + BLOCK - 1) // BLOCK):
+        g0, g1 = block * BLOCK, min(n, (block + 1) * BLOCK)
+        inp, shape = np.empty((IN_ROWS, BLOCK)), np.empty((OUT_ROWS, BLOCK))
+        _block_inputs(means, quats, scales, g0, g1, inp)
+        _screen_shapes(g1 - g0, inp, viewmat, intr, consts, lims, gsplat_rules, shape)
+        for i in range(g1 - g0):
+            g = g0 + i
+            tz, u, v, rx, ry = shape[0, i], shape[1, i], shape[2, i], shape[7, i], shape[8, i]
+            depths[g] = tz
+            radii[g, 0] = 0
+            radii[g, 1] = 0
+            if not (tz > near and tz < far and shape[6, i] > 0.0):
+                continue
+            if gsplat_rules:  # explicit off-image culling
+                if u + rx <= 0 or u - rx >= width or v + ry <= 0 or v - ry >= height:
+                    continue
+                x0 = min(grid_x, max(0, int(math.floor((u - rx) / 16))))
+                x1 = min(grid_x, max(0, int(math.ceil((u + rx) / 16))))
+                y0 = min(grid_y, max(0, int(math.floor((v - ry) / 16))))
+                y1 = min(grid_y, max(0, int(math.ceil((v + ry) / 16))))
+            else:  # in pixel-index coordinates (u - 0.5)
+                x0 = min(grid_x, max(0, int((u - 0.5 - rx) / 16)))
+                x1 = min(grid_x, max(0, int((u - 0.5 + rx + 15) / 16)))
+                y0 = min(grid_y, max(0, int((v - 0.5 - ry) / 16)))
+                y1 = min(grid_y, max(0, int((v - 0.5 + ry + 15) / 16)))
+            if (x1 - x0) * (y1 - y0) == 0:
+                continue
+            means2d[g, 0], means2d[g, 1] = u, v
+            cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = shape[3, i], shape[4, i], shape[5, i]
+            conics[g, 0], conics[g, 1], conics[g, 2] = shape[9, i], shape[10, i], shape[11, i]
+            radii[g, 0] = int(rx)
+            radii[g, 1] = int(ry)
+            tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
+            _alpha_support(g, u, v, shape, i, x0, x1, y0, y1, opacities, alpha_min, ellipse, tile_rects)
+            _view_colour(g, means, campos, sh, degree, colors)
+
+
+@numba.njit(cache=True, inline="always")
+def _alpha_support(g, u, v, shape, i, x0, x1, y0, y1, opacities, alpha_min, ellipse, tile_rects):
+    """Where o exp(power) >= alpha_min: inside the ellipse d^T conic d <= r2, r2 = 2 ln(o /
+    alpha_min), taken with the float32 conic that the kernels evaluate and enlarged by their
+    float32 rounding, so that every bound stays conservative. Fills ellipse[g] = (r2,
+    half-height, dx of the top point, 1 / c) and tightens tile_rects[g] to the tiles the
+    ellipse's box touches: the dropped tiles would only have seen alpha < alpha_min, so nothing
+    changes. shape[:, i]: this Gaussian's column of _screen_shapes."""
+    r2 = 2.0 * math.log(max(opacities[g], 1e-30) / alpha_min)
+    if r2 <= 0.0:
+        ellipse[g, 0] = -1.0  # alpha never reaches the threshold
+        tile_rects[g, 1], tile_rects[g, 3] = x0, y0
+        return
+    r2 = r2 * shape[15, i] + 1e-3
+    ca, cc = shape[9, i], shape[11, i]
+    ellipse[g, 0] = r2
+    if shape[12, i] > 0.0 and ca > 0.0 and cc > 0.0:  # det > 0, a > 0, c > 0
+        x_ext, y_ext = math.sqrt(r2 * shape[12, i]), math.sqrt(r2 * shape[13, i])
+        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = y_ext, shape[14, i] * y_ext, 1.0 / cc
+        x_ext, y_ext = x_ext + 1e-3, y_ext + 1e-3
+    else:  # rounding made the float32 conic degenerate: every tile of the rectangle
+        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
+        return
+    c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
+    c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
+    q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
+    q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
+    lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
+    tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
+    tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
+
+
+@numba.njit(cache=True, inline="always")
+def _view_colour(g, means, campos, sh, degree, colors):
+    """colors[g] = RGB of Gaussian g seen from campos."""
+    dx = dy = dz = 0.0  # degree 0 does not depend on the direction
+    if degree > 0:
+        dx, dy, dz = means[g, 0] - campos[0], means[g, 1] - campos[1], means[g, 2] - campos[2]
         dn = math.sqrt(dx * dx + dy * dy + dz * dz)
         if dn > 0:
             dx, dy, dz = dx / dn, dy / dn, dz / dn
-        for c in range(3):
-            _sh_to_rgb(sh, g, degree, dx, dy, dz, colors, c)
+    for c in range(3):
+        _sh_to_rgb(sh, g, degree, dx, dy, dz, colors, c)
 
 
 # The binning gathers each visible Gaussian's kernel inputs in depth order. Kept side by side in
