@@ -177,8 +177,8 @@ def render(
     depth = np.empty((h, w), np.float32)
     evaluated = np.empty(bins.tile_start.shape[0] - 1, np.int64)
     _render_kernel(
-        bins.tile_start, bins.entries, bins.rows, bins.grid[0], w, h, srt.means2d, srt.conics,
-        srt.opacities, srt.colors, srt.depths, _kernel_params(settings),
+        bins.tile_start, bins.entries, bins.rows, bins.grid[0], w, h, srt.packed, srt.opacities,
+        srt.depths, _kernel_params(settings),
         settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth, evaluated,
     )  # fmt: skip
     return RenderResult(rgb, alpha, depth, int(evaluated.sum()))
@@ -389,7 +389,7 @@ def contributions(
     rec_count = np.zeros_like(capacity)
     _contrib_kernel(
         bins.tile_start, bins.entries, bins.rows, bins.order, grid_x, cam.width, cam.height, labels,
-        level_offsets, srt.means2d, srt.conics, srt.opacities, _kernel_params(settings),
+        level_offsets, srt.packed, srt.opacities, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(
@@ -424,7 +424,7 @@ def render_labels(
     alpha = np.empty((h, w), np.float32)
     _label_render_kernel(
         bins.tile_start, bins.entries, bins.rows, bins.order, bins.grid[0], w, h, gaussian_labels,
-        srt.means2d, srt.conics, srt.opacities, _kernel_params(settings), settings.exact_exp,
+        srt.packed, srt.opacities, _kernel_params(settings), settings.exact_exp,
         out_labels, out_weights, alpha,
     )  # fmt: skip
     return LabelRender(out_labels, out_weights, alpha)

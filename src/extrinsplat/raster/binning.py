@@ -30,14 +30,22 @@ class DepthSorted:
     the i-th visible Gaussian front to back), so that a tile's front-to-back list reads them
     at increasing addresses instead of scattered ones.
 
-    means2d (M, 2), conics (M, 3), opacities (M,), colors (M, 3), depths (M,): float32.
+    packed     (M, PACKED_WIDTH) float32: means2d, conics, alpha_ellipse, colors, tile_rects
+               (int32 bits), columns as projection.PACKED_COLUMNS
+    opacities  (M,) float32
+    depths     (M,) float32
     """
 
-    means2d: np.ndarray
-    conics: np.ndarray
+    packed: np.ndarray
     opacities: np.ndarray
-    colors: np.ndarray
     depths: np.ndarray
+
+    def _column(self, name):
+        return packed_views(self.packed)[name]
+
+    means2d = property(lambda self: self._column("means2d"), doc="(M, 2) float32 view of packed")
+    conics = property(lambda self: self._column("conics"), doc="(M, 3) float32 view of packed")
+    colors = property(lambda self: self._column("colors"), doc="(M, 3) float32 view of packed")
 
 
 @dataclass
@@ -245,5 +253,5 @@ def bin_tiles(
     entries = array("entries", int(tile_start[-1]), np.int32)
     rows = array("rows", (int(tile_start[-1]), 2), np.uint8)
     _fill_per_chunk(rects, strip_start, strips, grid_x, cursor, entries, rows)
-    sorted_ = DepthSorted(means2d, conics, opacities, views["colors"], depths)
+    sorted_ = DepthSorted(packed, opacities, depths)
     return TileBins((grid_x, grid_y), order, tile_start, entries, rows, sorted_)

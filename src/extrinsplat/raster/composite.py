@@ -15,7 +15,8 @@ loop over the tile's pixels with per-pixel state, branch-free so that LLVM vecto
 tile rows that the Gaussian's alpha >= alpha_min ellipse reaches there are visited (the rows the
 binning stored with the entry, TileBins.rows), and a tile stops as soon as every pixel is done.
 Each tile list holds depth ranks: the per-Gaussian inputs are the depth-sorted arrays of
-TileBins.sorted, and `order` maps a rank back to the Gaussian's index.
+TileBins.sorted (one packed row per Gaussian, columns as projection.PACKED_COLUMNS, plus
+opacities and depths), and `order` maps a rank back to the Gaussian's index.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import math
 
 import numba
 import numpy as np
+
+from .projection import BLUE, CONIC_A, CONIC_B, CONIC_C, GREEN, MEAN_U, MEAN_V, RED
 
 F32 = np.float32
 HALF = np.float32(0.5)
@@ -124,13 +127,14 @@ def _tile_state():
 
 
 @numba.njit(cache=True, inline="always")
-def _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact):
+def _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact):
     """Composite tile-list entry j (its Gaussian over its rows, see _weights_span); returns
-    (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped)."""
+    (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped).
+    packed (M, 16): the depth-sorted kernel inputs (columns as projection.PACKED_COLUMNS)."""
     g = ids[j]  # depth rank: row of the depth-sorted arrays
     p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
-    mx, my = means2d[g, 0], means2d[g, 1]
-    ca, cb, cc, o = conics[g, 0], conics[g, 1], conics[g, 2], opacities[g]
+    mx, my = packed[g, MEAN_U], packed[g, MEAN_V]
+    ca, cb, cc, o = packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C], opacities[g]
     return g, p0, p1, _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
 
 
@@ -147,7 +151,7 @@ def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _render_kernel(
-    tile_start, ids, rows, grid_x, width, height, means2d, conics, opacities, colors, depths,
+    tile_start, ids, rows, grid_x, width, height, packed, opacities, depths,
     params, exact, background, out_rgb, out_alpha, out_depth, out_evaluated,
 ):  # fmt: skip
     """out_rgb (H,W,3) = sum of w * colour + T * background; out_alpha (H,W) = 1 - T;
@@ -163,10 +167,10 @@ def _render_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
             n_live -= stopped
             evaluated += p1 - p0
-            cr, cg, cbl, z = colors[g, 0], colors[g, 1], colors[g, 2], depths[g]
+            cr, cg, cbl, z = packed[g, RED], packed[g, GREEN], packed[g, BLUE], depths[g]
             _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
@@ -249,7 +253,7 @@ def _span_masked_sum(masks, s, w, p0, p1):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
-    tile_start, ids, rows, order, grid_x, width, height, labels, level_offsets, means2d, conics, opacities,
+    tile_start, ids, rows, order, grid_x, width, height, labels, level_offsets, packed, opacities,
     params, exact, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
     """For every (Gaussian, tile) pair, write one record (g, column, sum of w) per label slot of
@@ -286,7 +290,7 @@ def _contrib_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
             n_live -= stopped
             total = _span_sum(w, p0, p1)
             if total == ZERO:
@@ -310,7 +314,7 @@ def _contrib_kernel(
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _label_render_kernel(
-    tile_start, ids, rows, order, grid_x, width, height, gaussian_labels, means2d, conics, opacities,
+    tile_start, ids, rows, order, grid_x, width, height, gaussian_labels, packed, opacities,
     params, exact, out_labels, out_weights, out_alpha,
 ):  # fmt: skip
     """Per level, per pixel: the label with the largest summed w among the Gaussians' labels
@@ -339,7 +343,7 @@ def _label_render_kernel(
         for j in range(start, stop):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, means2d, conics, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
             n_live -= stopped
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]

@@ -318,6 +318,8 @@ def _view_colour(g, means, campos, sh, degree, colors):
 # arrays are views of these columns; tile_rects are int32 columns of the same rows.
 PACKED_COLUMNS = {"means2d": (0, 2), "conics": (2, 5), "alpha_ellipse": (5, 9), "colors": (9, 12), "tile_rects": (12, 16)}
 PACKED_WIDTH = 16  # 64 bytes
+# The single columns the compositing kernels read.
+MEAN_U, MEAN_V, CONIC_A, CONIC_B, CONIC_C, RED, GREEN, BLUE = 0, 1, 2, 3, 4, 9, 10, 11
 
 
 def packed_views(packed: np.ndarray) -> dict[str, np.ndarray]:
