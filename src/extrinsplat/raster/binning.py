@@ -208,6 +208,14 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
                     cursor[c, t] = slot + 1
 
 
+@numba.njit(cache=True)
+def _strip_starts(tile_rects, out):
+    """out[g] = first strip of Gaussian g: one strip per tile column of its rectangle."""
+    out[0] = 0
+    for g in range(tile_rects.shape[0]):
+        out[g + 1] = out[g] + tile_rects[g, 1] - tile_rects[g, 0]
+
+
 @numba.njit(parallel=True, cache=True)
 def _gather_sorted(order, rows, opacities, depths, out_rows, out_opacities, out_depths):
     """out_rows[i], out_opacities[i], out_depths[i] = rows[order[i]], opacities[order[i]],
@@ -241,17 +249,17 @@ def bin_tiles(
     views = packed_views(packed)
     means2d, conics, ellipse, rects = views["means2d"], views["conics"], views["alpha_ellipse"], views["tile_rects"]
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
-    strip_start = array("strip_start", order.shape[0] + 1, np.int64)
-    strip_start[0] = 0
-    np.cumsum(rects[:, 1] - rects[:, 0], out=strip_start[1:])
-    strips = array("strips", (int(strip_start[-1]), 2), np.int64)
+    strip_start = array("strip_start", m + 1, np.int64)
+    _strip_starts(rects, strip_start)
+    strips = array("strips", (int(strip_start[-1]), 2), np.int32)
     counts = _count_per_chunk(means2d, conics, ellipse, rects, strip_start, grid_x, n_tiles, n_chunks, strips)
     # Slot of (chunk c, tile t): all entries of earlier tiles, then those of earlier chunks in t.
     tile_start = np.zeros(n_tiles + 1, np.int64)
     np.cumsum(counts.sum(axis=0), out=tile_start[1:])
     cursor = tile_start[:-1][None, :] + np.cumsum(counts, axis=0) - counts
-    entries = array("entries", int(tile_start[-1]), np.int32)
-    rows = array("rows", (int(tile_start[-1]), 2), np.uint8)
+    n_entries = int(tile_start[-1])
+    entries = array("entries", n_entries, np.int32)
+    rows = array("rows", (n_entries, 2), np.uint8)
     _fill_per_chunk(rects, strip_start, strips, grid_x, cursor, entries, rows)
     sorted_ = DepthSorted(packed, opacities, depths)
     return TileBins((grid_x, grid_y), order, tile_start, entries, rows, sorted_)
