@@ -253,48 +253,64 @@ def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray, can
 
 
 @numba.njit(parallel=True, cache=True)
-def _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, counts, row_start, cols, weights):
-    """Counting sort of the tiles' records by Gaussian, in parallel over chunks of tiles (one
-    chunk per row of counts (n_chunks, n), scratch): fills row_start (n+1,), cols (m,) and
-    weights (m,) so that Gaussian g's records sit at row_start[g]:row_start[g+1]. Values are
-    copied (not indices), so that the per-Gaussian pass reads contiguous memory."""
-    n_chunks, n = counts.shape
+def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights):
+    """Counting sort of the tiles' records by depth rank, in parallel over chunks of tiles (one
+    chunk per row of counts (n_chunks, M), scratch): fills row_start (M+1,), cols (m,) and
+    weights (m,) so that rank r's records sit at row_start[r]:row_start[r+1]. Values are
+    copied (not indices), so that the per-rank pass reads contiguous memory. Ranks (not
+    Gaussian ids) keep the counts array to the visible Gaussians, and each tile's records come
+    in increasing rank order, so the counts are visited in order within a tile."""
+    n_chunks, m = counts.shape
     n_tiles = rec_start.shape[0]
     for c in numba.prange(n_chunks):
         counts[c, :] = 0
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
             for i in range(rec_start[t], rec_start[t] + rec_count[t]):
-                counts[c, rec_gauss[i]] += 1
-    # counts[c, g] becomes the cursor where chunk c writes its first record of g (after the
-    # records of earlier Gaussians, and of earlier chunks for g).
+                counts[c, rec_rank[i]] += 1
+    # counts[c, r] becomes the cursor where chunk c writes its first record of r (after the
+    # records of earlier ranks, and of earlier chunks for r).
     row_start[0] = 0
-    for g in range(n):
-        pos = row_start[g]
+    for r in range(m):
+        pos = row_start[r]
         for c in range(n_chunks):
-            pos, counts[c, g] = pos + counts[c, g], pos
-        row_start[g + 1] = pos
+            pos, counts[c, r] = pos + counts[c, r], pos
+        row_start[r + 1] = pos
     for c in numba.prange(n_chunks):
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
             for i in range(rec_start[t], rec_start[t] + rec_count[t]):
-                g = rec_gauss[i]
-                cols[counts[c, g]] = rec_col[i]
-                weights[counts[c, g]] = rec_weight[i]
-                counts[c, g] += 1
+                r = rec_rank[i]
+                cols[counts[c, r]] = rec_col[i]
+                weights[counts[c, r]] = rec_weight[i]
+                counts[c, r] += 1
 
 
 @numba.njit(parallel=True, cache=True)
-def _compact_rows(row_start, row_length, cols, weights, indptr, indices, data):
-    """Copy row g's first row_length[g] entries from row_start[g] to indptr[g]."""
-    for g in numba.prange(row_length.shape[0]):
-        src, dst = row_start[g], indptr[g]
-        for i in range(row_length[g]):
+def _ids_from_ranks(order, rank_length, rank_total, row_length, total, indptr):
+    """From per-rank row lengths and totals to per-Gaussian ones (row_length (n,) scratch,
+    total (n,): 0 for Gaussians without a rank), and the CSR indptr (n + 1,) over Gaussian ids."""
+    n = row_length.shape[0]
+    for g in numba.prange(n):
+        row_length[g], total[g] = 0, 0.0
+    for r in numba.prange(order.shape[0]):
+        row_length[order[r]], total[order[r]] = rank_length[r], rank_total[r]
+    indptr[0] = 0
+    for g in range(n):
+        indptr[g + 1] = indptr[g] + row_length[g]
+
+
+@numba.njit(parallel=True, cache=True)
+def _rows_by_id(order, row_start, row_length, cols, weights, indptr, indices, data):
+    """Copy rank r's first row_length[r] entries from row_start[r] to CSR row order[r]."""
+    for r in numba.prange(order.shape[0]):
+        src, dst = row_start[r], indptr[order[r]]
+        for i in range(row_length[r]):
             indices[dst + i] = cols[src + i]
             data[dst + i] = weights[src + i]
 
 
 @numba.njit(parallel=True, cache=True)
 def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
-    """Per Gaussian g, in place on its segment row_start[g]:row_start[g+1]: sum the records of
+    """Per row g (a depth rank), in place on its segment row_start[g]:row_start[g+1]: sum the records of
     equal column into the segment's first row_length[g] entries (columns then sorted), and
     total[g] = the sum over the level-0 columns (float64). A Gaussian's records repeat a few
     columns (its labels) over many tiles, so a linear search among the columns found so far
@@ -329,25 +345,26 @@ def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
         total[g] = tot
 
 
-def merge_records(rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, n_cols, level0_end):
-    """The tiles' (Gaussian, column, weight) records as a CSR (n, n_cols) with duplicates summed,
-    and the per-Gaussian total over the level-0 columns (float64). Temporaries are scratch
-    buffers; the returned arrays are fresh."""
+def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end):
+    """The tiles' (depth rank, column, weight) records as a CSR (n, n_cols) over Gaussian ids
+    (rank r is Gaussian order[r]) with duplicates summed, and the per-Gaussian total over the
+    level-0 columns (float64). Temporaries are scratch buffers; the returned arrays are fresh."""
     n_chunks = max(1, numba.get_num_threads())
-    m = int(rec_count.sum())
-    row_start = scratch.array("merge.row_start", n + 1, np.int64)
+    m_ranks, m = order.shape[0], int(rec_count.sum())
+    row_start = scratch.array("merge.row_start", m_ranks + 1, np.int64)
     cols = scratch.array("merge.cols", m, np.int32)
     weights = scratch.array("merge.weights", m, np.float32)
-    counts = scratch.array("merge.counts", (n_chunks, n), np.int64)
-    _records_by_gaussian(rec_start, rec_count, rec_gauss, rec_col, rec_weight, counts, row_start, cols, weights)
-    row_length = scratch.array("merge.row_length", n, np.int64)
+    counts = scratch.array("merge.counts", (n_chunks, m_ranks), np.int64)
+    _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights)
+    rank_length = scratch.array("merge.rank_length", m_ranks, np.int64)
+    rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
+    _sum_duplicates(row_start, cols, weights, level0_end, rank_length, rank_total)
     total = np.empty(n, np.float64)
-    _sum_duplicates(row_start, cols, weights, level0_end, row_length, total)
-    indptr = np.zeros(n + 1, np.int64)
-    np.cumsum(row_length, out=indptr[1:])
+    indptr = np.empty(n + 1, np.int64)
+    _ids_from_ranks(order, rank_length, rank_total, scratch.array("merge.row_length", n, np.int64), total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
-    _compact_rows(row_start, row_length, cols, weights, indptr, indices, data)
+    _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
     return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
@@ -383,17 +400,17 @@ def contributions(
     rec_start = np.zeros_like(capacity)
     np.cumsum(capacity[:-1], out=rec_start[1:])
     size = int(capacity.sum())
-    rec_gauss = scratch.array("records.gauss", size, np.int32)
+    rec_rank = scratch.array("records.rank", size, np.int32)
     rec_col = scratch.array("records.col", size, np.int32)
     rec_weight = scratch.array("records.weight", size, np.float32)
     rec_count = np.zeros_like(capacity)
     _contrib_kernel(
-        bins.tile_start, bins.entries, bins.rows, bins.order, grid_x, cam.width, cam.height, labels,
+        bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
         level_offsets, srt.packed, srt.opacities, _kernel_params(settings),
-        settings.exact_exp, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
+        settings.exact_exp, rec_start, rec_rank, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(
-        rec_start, rec_count, rec_gauss, rec_col, rec_weight, n, int(level_offsets[-1]), int(level_offsets[1])
+        rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1])
     )
     visible = total > 0
     centres = centre_labels(proj, labels, visible, bins.order)

@@ -253,12 +253,13 @@ def _span_masked_sum(masks, s, w, p0, p1):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
-    tile_start, ids, rows, order, grid_x, width, height, labels, level_offsets, packed, opacities,
-    params, exact, rec_start, rec_gauss, rec_col, rec_weight, rec_count,
+    tile_start, ids, rows, grid_x, width, height, labels, level_offsets, packed, opacities,
+    params, exact, rec_start, rec_rank, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
-    """For every (Gaussian, tile) pair, write one record (g, column, sum of w) per label slot of
-    the tile that received weight; column = level_offsets[level] + label. Tile t writes at
-    rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records) and sets rec_count[t]."""
+    """For every (Gaussian, tile) pair, write one record (depth rank, column, sum of w) per label
+    slot of the tile that received weight; column = level_offsets[level] + label. Tile t writes
+    at rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records, in increasing rank
+    order) and sets rec_count[t]."""
     n_tiles = tile_start.shape[0] - 1
     n_levels = labels.shape[0]
     for t in numba.prange(n_tiles):
@@ -302,7 +303,7 @@ def _contrib_kernel(
                     q0, q1 = max(p0, slot_span[s, 0]), min(p1, slot_span[s, 1])
                     acc = _span_masked_sum(masks, s, w, q0, q1) if q1 > q0 else ZERO
                 if acc > ZERO:
-                    rec_gauss[out] = order[g]
+                    rec_rank[out] = g
                     rec_col[out] = slot_col[s]
                     rec_weight[out] = acc
                     out += 1
