@@ -228,27 +228,28 @@ def _level_min_max(labels):
 
 
 @numba.njit(parallel=True, cache=True)
-def _centre_labels(candidates, means2d, labels, visible, out):
-    """out[:, g] = label under the projected centre of each visible Gaussian g among
-    `candidates` (out holds -1 elsewhere)."""
+def _centre_labels(order, sorted_means2d, labels, visible, out):
+    """out[:, order[i]] = label under the projected centre sorted_means2d[i] of each visible
+    Gaussian order[i]; -1 everywhere else (out is filled here)."""
     n_levels, h, w = labels.shape
-    for i in numba.prange(candidates.shape[0]):
-        g = candidates[i]
+    for g in numba.prange(out.shape[1]):
+        for lv in range(n_levels):
+            out[lv, g] = -1
+    for i in numba.prange(order.shape[0]):
+        g = order[i]
         if not visible[g]:
             continue
-        x, y = int(math.floor(means2d[g, 0])), int(math.floor(means2d[g, 1]))
+        x, y = int(math.floor(sorted_means2d[i, 0])), int(math.floor(sorted_means2d[i, 1]))
         if 0 <= x < w and 0 <= y < h:
             for lv in range(n_levels):
                 out[lv, g] = labels[lv, y, x]
 
 
-def centre_labels(proj: Projection, labels: np.ndarray, visible: np.ndarray, candidates=None) -> np.ndarray:
-    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere.
-    candidates: the indices that may be visible (default all); means2d is read only for them."""
-    out = np.full((labels.shape[0], visible.shape[0]), -1, np.int32)
-    if candidates is None:
-        candidates = np.flatnonzero(visible)
-    _centre_labels(np.ascontiguousarray(candidates, dtype=np.int64), proj.means2d, labels, visible, out)
+def centre_labels(bins: TileBins, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
+    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere. Only
+    the binned Gaussians (bins.order) can be visible; their centres are read in depth order."""
+    out = np.empty((labels.shape[0], visible.shape[0]), np.int32)
+    _centre_labels(bins.order, bins.sorted.means2d, labels, visible, out)
     return out
 
 
@@ -413,7 +414,7 @@ def contributions(
         rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1])
     )
     visible = total > 0
-    centres = centre_labels(proj, labels, visible, bins.order)
+    centres = centre_labels(bins, labels, visible)
     return Contributions(weights, level_offsets, total, visible, centres, cam.name)
 
 
