@@ -9,6 +9,7 @@ from hypothesis import given, settings, strategies as st
 from extrinsplat import raster
 from extrinsplat.cameras import Camera
 from extrinsplat.gaussians import Gaussians
+from extrinsplat.raster import api
 from extrinsplat.raster import reference as ref
 
 EXACT = raster.INRIA.with_(exact_exp=True)
@@ -266,6 +267,27 @@ def test_centre_labels():
     c = raster.contributions(g, cam, labels)
     assert c.visible[0]
     np.testing.assert_array_equal(c.centre_labels[:, 0], [4, 9])
+
+
+def test_contributions_huge_label_ids_match_small_ones():
+    """Beyond DENSE_COLUMNS columns the merge numbers the occurring columns itself: the weights
+    must be those of the same labels numbered small."""
+    g = random_gaussians(300, seed=11)
+    cam = camera()
+    small = random_labels(2, cam.height, cam.width, 5, seed=3)
+    huge = np.where(small > 0, small + 2_000_000_000, 0).astype(np.int32)
+    huge[1] = np.where(small[1] > 0, small[1] * 1000, 0)  # level 1 stays below the limit
+    a, b = raster.contributions(g, cam, small), raster.contributions(g, cam, huge)
+    assert b.weights.shape[1] > api.DENSE_COLUMNS
+    for level in range(2):
+        ka, kb = a.level(level).tocoo(), b.level(level).tocoo()
+        expect = ka.col if level == 0 else ka.col * 1000
+        expect = np.where(ka.col > 0, expect + (2_000_000_000 if level == 0 else 0), 0)
+        np.testing.assert_array_equal(ka.row, kb.row)
+        np.testing.assert_array_equal(expect, kb.col)
+        np.testing.assert_array_equal(ka.data, kb.data)
+    np.testing.assert_array_equal(a.total, b.total)
+    np.testing.assert_array_equal(a.centre_labels[0] > 0, b.centre_labels[0] > 0)
 
 
 def test_contributions_rejects_bad_labels():

@@ -309,41 +309,55 @@ def _rows_by_id(order, row_start, row_length, cols, weights, indptr, indices, da
             data[dst + i] = weights[src + i]
 
 
+DENSE_COLUMNS = 1 << 18  # up to this many columns, duplicates are summed through a per-column table
+
+
 @numba.njit(parallel=True, cache=True)
-def _sum_duplicates(row_start, cols, weights, level0_end, row_length, total):
-    """Per row g (a depth rank), in place on its segment row_start[g]:row_start[g+1]: sum the records of
-    equal column into the segment's first row_length[g] entries (columns then sorted), and
-    total[g] = the sum over the level-0 columns (float64). A Gaussian's records repeat a few
-    columns (its labels) over many tiles, so a linear search among the columns found so far
-    beats sorting its records, except for the large Gaussians with many records."""
-    for g in numba.prange(row_start.shape[0] - 1):
-        a, b = row_start[g], row_start[g + 1]
-        if b - a > 64:  # a large Gaussian seen by many tiles: sort its records by column
-            order = np.argsort(cols[a:b], kind="mergesort")
-            cols[a:b], weights[a:b] = cols[a:b][order], weights[a:b][order]
-        out = a
-        tot = 0.0
-        for i in range(a, b):
-            col, wgt = cols[i], weights[i]
-            if col < level0_end:
-                tot += wgt
-            j = max(a, out - 1) if b - a > 64 else a  # sorted: only the last column can match
-            while j < out and cols[j] != col:
-                j += 1
-            if j < out:
-                weights[j] += wgt
-            else:
-                cols[out], weights[out] = col, wgt
-                out += 1
-        for i in range(a + 1, out):  # insertion sort of the few unique columns
-            col, wgt = cols[i], weights[i]
-            j = i - 1
-            while j >= a and cols[j] > col:
-                cols[j + 1], weights[j + 1] = cols[j], weights[j]
-                j -= 1
-            cols[j + 1], weights[j + 1] = col, wgt
-        row_length[g] = out - a
-        total[g] = tot
+def _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_chunks, row_length, total):
+    """Per row r (a depth rank), in place on its segment row_start[r]:row_start[r+1]: sum the
+    records of equal column into the segment's first row_length[r] entries, columns sorted,
+    and total[r] = the sum over the level-0 columns (float64). Runs over n_chunks chunks of
+    rows in parallel; each chunk keeps, for every column, where that column sits in the row
+    being summed (-1: not yet), so each record is one lookup. Equal columns are summed in
+    record order."""
+    n_rows = row_start.shape[0] - 1
+    for c in numba.prange(n_chunks):
+        position = np.full(n_cols, -1, np.int32)
+        for r in range(c * n_rows // n_chunks, (c + 1) * n_rows // n_chunks):
+            a, b = row_start[r], row_start[r + 1]
+            u, tot = 0, 0.0
+            for i in range(a, b):
+                col, wgt = cols[i], weights[i]
+                if col < level0_end:
+                    tot += wgt
+                p = position[col]
+                if p < 0:  # a new column: move it down to the next unique slot (a + u <= i)
+                    position[col] = u
+                    cols[a + u], weights[a + u] = col, wgt
+                    u += 1
+                else:
+                    weights[a + p] += wgt
+            for k in range(a, a + u):
+                position[cols[k]] = -1
+            _sort_by_column(cols, weights, a, a + u)
+            row_length[r], total[r] = u, tot
+
+
+@numba.njit(cache=True, inline="always")
+def _sort_by_column(cols, weights, a, b):
+    """Sort cols[a:b] (distinct) and weights[a:b] with them: insertion sort for the usual few
+    columns, argsort beyond 32."""
+    if b - a > 32:
+        order = np.argsort(cols[a:b])
+        cols[a:b], weights[a:b] = cols[a:b][order], weights[a:b][order]
+        return
+    for i in range(a + 1, b):
+        col, wgt = cols[i], weights[i]
+        j = i - 1
+        while j >= a and cols[j] > col:
+            cols[j + 1], weights[j + 1] = cols[j], weights[j]
+            j -= 1
+        cols[j + 1], weights[j + 1] = col, wgt
 
 
 def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end):
@@ -359,13 +373,22 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights)
     rank_length = scratch.array("merge.rank_length", m_ranks, np.int64)
     rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
-    _sum_duplicates(row_start, cols, weights, level0_end, rank_length, rank_total)
+    n_sum_chunks = max(1, min(m_ranks, 8 * n_chunks))
+    used_cols = None
+    if n_cols > DENSE_COLUMNS:  # very large label ids: number the columns that occur instead
+        used_cols, dense = np.unique(cols, return_inverse=True)
+        cols[:] = dense
+        level0_end = int(np.searchsorted(used_cols, level0_end))
+    n_dense = n_cols if used_cols is None else max(1, used_cols.shape[0])
+    _sum_duplicates(row_start, cols, weights, level0_end, n_dense, n_sum_chunks, rank_length, rank_total)
     total = np.empty(n, np.float64)
     indptr = np.empty(n + 1, np.int64)
     _ids_from_ranks(order, rank_length, rank_total, scratch.array("merge.row_length", n, np.int64), total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
     _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
+    if used_cols is not None:
+        indices[:] = used_cols[indices]
     return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
