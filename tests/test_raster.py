@@ -313,3 +313,15 @@ def test_render_labels_matches_reference():
     np.testing.assert_allclose(out.weights, weights, atol=1e-5)
     decided = weights > 1e-4  # ties only where nothing was composited
     np.testing.assert_array_equal(out.labels[decided], labels[decided])
+
+
+def test_projection_log_matches_numpy():
+    """The vectorised log of the projection (alpha >= alpha_min ellipse radii) against libm."""
+    from extrinsplat.raster.projection import _log_opacities
+
+    rng = np.random.default_rng(0)
+    special = [1.0, 0.5, 2.0, 1e-30, 0.0, 1e-45, 1.0 / 255, np.nextafter(np.float32(1), np.float32(0)), 1e-8, 3.0e38]
+    o = np.concatenate([rng.random(20_000), special]).astype(np.float32)
+    out = np.empty(len(o))
+    _log_opacities(o, out)
+    np.testing.assert_allclose(out, np.log(np.maximum(o.astype(np.float64), 1e-30)), rtol=0, atol=1e-13)

@@ -126,7 +126,7 @@ def _cov3d(w, x, y, z, s0, s1, s2):
 BLOCK = 256  # Gaussians per block of the projection kernel
 # Rows of the per-block arrays of _screen_shapes: inputs (SoA copies of the block's rows) and outputs.
 IN_ROWS = 10  # mean xyz, quaternion wxyz, scale xyz
-OUT_ROWS = 16
+OUT_ROWS = 25
 
 
 @numba.njit(cache=True, inline="always")
@@ -210,6 +210,91 @@ def _screen_shapes(n, inp, viewmat, intr, consts, lims, gsplat_rules, out):
         out[15, i] = 1.002 + 16.0 * 2.0**-24 * (abs(ca) + abs(cc)) * (sxx + syy)
 
 
+LN2 = 0.6931471805599453
+SQRT2 = 1.4142135623730951
+# 2 atanh(t) = ln((1 + t) / (1 - t)) = 2 (t + t^3/3 + t^5/5 + ...); for |t| <= 0.172 the terms
+# up to t^17 leave an error below 1e-14.
+ATANH_COEFFS = tuple(1.0 / (2 * k + 1) for k in range(9))
+
+
+@numba.njit(cache=True, inline="always")
+def _log_opacities(opacities, out):
+    """out[i] = ln(max(opacities[i], 1e-30)) for a block, in float64 to about 1e-14, vectorised
+    (libm's log is one scalar call per value): ln(2^e m) = e ln 2 + 2 atanh((m - 1) / (m + 1))
+    with the mantissa m in [sqrt(1/2), sqrt(2))."""
+    n = opacities.shape[0]
+    values = np.empty(n)
+    for i in range(n):
+        values[i] = max(np.float64(opacities[i]), 1e-30)
+    bits = values.view(np.int64)
+    exponent, mantissa_bits = np.empty(n), np.empty(n, np.int64)
+    for i in range(n):
+        exponent[i] = np.float64((bits[i] >> 52) - 1023)
+        mantissa_bits[i] = (bits[i] & 0x000FFFFFFFFFFFFF) | 0x3FF0000000000000  # m in [1, 2)
+    mantissa = mantissa_bits.view(np.float64)
+    c0, c1, c2, c3, c4, c5, c6, c7, c8 = ATANH_COEFFS
+    for i in range(n):
+        m, e = mantissa[i], exponent[i]
+        big = m > SQRT2
+        m, e = (0.5 * m if big else m), (e + 1.0 if big else e)
+        t = (m - 1.0) / (m + 1.0)
+        t2 = t * t
+        p = c0 + t2 * (c1 + t2 * (c2 + t2 * (c3 + t2 * (c4 + t2 * (c5 + t2 * (c6 + t2 * (c7 + t2 * c8)))))))
+        out[i] = e * LN2 + 2.0 * t * p
+
+
+@numba.njit(cache=True, inline="always")
+def _footprints(n, log_ratio, width, height, consts, gsplat_rules, out):
+    """The branch-free rest of the projection for the n Gaussians of a block, from the rows
+    _screen_shapes filled and log_ratio[i] = 2 ln(o / alpha_min). Per Gaussian i, out[:, i]:
+
+      16 kept: 1.0 when the Gaussian is in the depth range, has a 2D covariance and a
+         non-empty tile rectangle (and, with gsplat rules, is not off the image), else 0.0
+      17-20 its tile rectangle [tx0, tx1) x [ty0, ty1): the footprint's tiles that its
+         alpha >= alpha_min ellipse's box touches (the dropped tiles would only have seen
+         alpha < alpha_min, so nothing changes)
+      21-24 Projection.alpha_ellipse: where o exp(power) >= alpha_min, inside the ellipse
+         d^T conic d <= r2 with the float32 conic that the kernels evaluate and r2 enlarged by
+         their rounding, so that every bound stays conservative: (r2, half-height, dx of the
+         top point, 1 / c); r2 = -1 when alpha never reaches alpha_min; (r2, inf, 0, 0) when
+         rounding made the conic degenerate (then the rectangle is not tightened)
+
+    Values are integral floats; they are only meaningful where kept."""
+    near, far = consts[0], consts[1]
+    grid_x, grid_y = float((width + 15) // 16), float((height + 15) // 16)
+    for i in range(n):
+        tz, u, v, det, rx, ry = out[0, i], out[1, i], out[2, i], out[6, i], out[7, i], out[8, i]
+        if gsplat_rules:  # explicit off-image culling, the rectangle in pixel-centre coordinates
+            on_image = (u + rx > 0.0) & (u - rx < width) & (v + ry > 0.0) & (v - ry < height)
+            x0, x1 = min(grid_x, max(0.0, math.floor((u - rx) / 16))), min(grid_x, max(0.0, math.ceil((u + rx) / 16)))
+            y0, y1 = min(grid_y, max(0.0, math.floor((v - ry) / 16))), min(grid_y, max(0.0, math.ceil((v + ry) / 16)))
+        else:  # pixel-index coordinates (u - 0.5); floor = truncation once clamped at 0
+            on_image = True
+            x0, x1 = min(grid_x, max(0.0, math.floor((u - 0.5 - rx) / 16))), min(grid_x, max(0.0, math.floor((u - 0.5 + rx + 15) / 16)))
+            y0, y1 = min(grid_y, max(0.0, math.floor((v - 0.5 - ry) / 16))), min(grid_y, max(0.0, math.floor((v - 0.5 + ry + 15) / 16)))
+        kept = (tz > near) & (tz < far) & (det > 0.0) & on_image & ((x1 - x0) * (y1 - y0) != 0.0)
+        # The alpha >= alpha_min ellipse (rows 9-15: conic, c / det, a / det, -b / a, margin).
+        reaches = log_ratio[i] > 0.0
+        r2 = log_ratio[i] * out[15, i] + 1e-3
+        regular = (out[12, i] > 0.0) & (out[9, i] > 0.0) & (out[11, i] > 0.0)
+        x_ext = math.sqrt(max(0.0, r2 * out[12, i]))
+        y_ext = math.sqrt(max(0.0, r2 * out[13, i]))
+        out[21, i] = r2 if reaches else -1.0
+        out[22, i] = y_ext if regular else np.inf
+        out[23, i] = out[14, i] * y_ext if regular else 0.0
+        out[24, i] = 1.0 / out[11, i] if regular else 0.0
+        xe, ye = x_ext + 1e-3, y_ext + 1e-3
+        c0, c1 = math.floor((u - 0.5 - xe) * 0.0625), math.floor((u - 0.5 + xe) * 0.0625) + 1.0
+        q0, q1 = math.floor((v - 0.5 - ye) * 0.0625), math.floor((v - 0.5 + ye) * 0.0625) + 1.0
+        lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
+        tight = reaches & regular
+        out[16, i] = 1.0 if kept else 0.0
+        out[17, i] = lo_x if tight else x0
+        out[18, i] = max(lo_x, min(x1, c1)) if tight else (x1 if reaches else x0)
+        out[19, i] = lo_y if tight else y0
+        out[20, i] = max(lo_y, min(y1, q1)) if tight else (y1 if reaches else y0)
+
+
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(
     means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
@@ -219,10 +304,8 @@ def _project_kernel(
     extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
     rectangle and off-image culling to gsplat's. Blocks of BLOCK Gaussians in parallel: the
     arithmetic for the whole block first (vectorised), then the culling and the rest."""
-    near, far, alpha_min = consts[0], consts[1], consts[5]
+    alpha_min = consts[5]
     fx, fy, cx, cy = intr
-    grid_x = (width + 15) // 16
-    grid_y = (height + 15) // 16
     tan_x = 0.5 * width / fx
     tan_y = 0.5 * height / fy
     if gsplat_rules:
@@ -232,71 +315,29 @@ def _project_kernel(
     n = means.shape[0]
     for block in numba.prange((n + BLOCK - 1) // BLOCK):
         g0, g1 = block * BLOCK, min(n, (block + 1) * BLOCK)
-        inp, shape = np.empty((IN_ROWS, BLOCK)), np.empty((OUT_ROWS, BLOCK))
+        inp, shape, log_ratio = np.empty((IN_ROWS, BLOCK)), np.empty((OUT_ROWS, BLOCK)), np.empty(BLOCK)
         _block_inputs(means, quats, scales, g0, g1, inp)
+        _log_opacities(opacities[g0:g1], log_ratio)
+        log_min = math.log(alpha_min)
+        for i in range(g1 - g0):
+            log_ratio[i] = 2.0 * (log_ratio[i] - log_min)
         _screen_shapes(g1 - g0, inp, viewmat, intr, consts, lims, gsplat_rules, shape)
+        _footprints(g1 - g0, log_ratio, width, height, consts, gsplat_rules, shape)
         for i in range(g1 - g0):
             g = g0 + i
-            tz, u, v, rx, ry = shape[0, i], shape[1, i], shape[2, i], shape[7, i], shape[8, i]
-            depths[g] = tz
+            depths[g] = shape[0, i]
             radii[g, 0] = 0
             radii[g, 1] = 0
-            if not (tz > near and tz < far and shape[6, i] > 0.0):
+            if shape[16, i] == 0.0:
                 continue
-            if gsplat_rules:  # explicit off-image culling
-                if u + rx <= 0 or u - rx >= width or v + ry <= 0 or v - ry >= height:
-                    continue
-                x0 = min(grid_x, max(0, int(math.floor((u - rx) / 16))))
-                x1 = min(grid_x, max(0, int(math.ceil((u + rx) / 16))))
-                y0 = min(grid_y, max(0, int(math.floor((v - ry) / 16))))
-                y1 = min(grid_y, max(0, int(math.ceil((v + ry) / 16))))
-            else:  # in pixel-index coordinates (u - 0.5)
-                x0 = min(grid_x, max(0, int((u - 0.5 - rx) / 16)))
-                x1 = min(grid_x, max(0, int((u - 0.5 + rx + 15) / 16)))
-                y0 = min(grid_y, max(0, int((v - 0.5 - ry) / 16)))
-                y1 = min(grid_y, max(0, int((v - 0.5 + ry + 15) / 16)))
-            if (x1 - x0) * (y1 - y0) == 0:
-                continue
-            means2d[g, 0], means2d[g, 1] = u, v
+            means2d[g, 0], means2d[g, 1] = shape[1, i], shape[2, i]
             cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = shape[3, i], shape[4, i], shape[5, i]
             conics[g, 0], conics[g, 1], conics[g, 2] = shape[9, i], shape[10, i], shape[11, i]
-            radii[g, 0] = int(rx)
-            radii[g, 1] = int(ry)
-            tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
-            _alpha_support(g, u, v, shape, i, x0, x1, y0, y1, opacities, alpha_min, ellipse, tile_rects)
+            radii[g, 0], radii[g, 1] = int(shape[7, i]), int(shape[8, i])
+            for k in range(4):
+                tile_rects[g, k] = int(shape[17 + k, i])
+                ellipse[g, k] = shape[21 + k, i]
             _view_colour(g, means, campos, sh, degree, colors)
-
-
-@numba.njit(cache=True, inline="always")
-def _alpha_support(g, u, v, shape, i, x0, x1, y0, y1, opacities, alpha_min, ellipse, tile_rects):
-    """Where o exp(power) >= alpha_min: inside the ellipse d^T conic d <= r2, r2 = 2 ln(o /
-    alpha_min), taken with the float32 conic that the kernels evaluate and enlarged by their
-    float32 rounding, so that every bound stays conservative. Fills ellipse[g] = (r2,
-    half-height, dx of the top point, 1 / c) and tightens tile_rects[g] to the tiles the
-    ellipse's box touches: the dropped tiles would only have seen alpha < alpha_min, so nothing
-    changes. shape[:, i]: this Gaussian's column of _screen_shapes."""
-    r2 = 2.0 * math.log(max(opacities[g], 1e-30) / alpha_min)
-    if r2 <= 0.0:
-        ellipse[g, 0] = -1.0  # alpha never reaches the threshold
-        tile_rects[g, 1], tile_rects[g, 3] = x0, y0
-        return
-    r2 = r2 * shape[15, i] + 1e-3
-    ca, cc = shape[9, i], shape[11, i]
-    ellipse[g, 0] = r2
-    if shape[12, i] > 0.0 and ca > 0.0 and cc > 0.0:  # det > 0, a > 0, c > 0
-        x_ext, y_ext = math.sqrt(r2 * shape[12, i]), math.sqrt(r2 * shape[13, i])
-        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = y_ext, shape[14, i] * y_ext, 1.0 / cc
-        x_ext, y_ext = x_ext + 1e-3, y_ext + 1e-3
-    else:  # rounding made the float32 conic degenerate: every tile of the rectangle
-        ellipse[g, 1], ellipse[g, 2], ellipse[g, 3] = np.inf, 0.0, 0.0
-        return
-    c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
-    c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
-    q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
-    q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
-    lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
-    tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
-    tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
 
 
 @numba.njit(cache=True, inline="always")
