@@ -4,6 +4,10 @@ For every Gaussian this computes, in one parallel pass: view depth, pixel centre
 (with the low-pass dilation), its inverse (the conic), the footprint radius, the rectangle of
 16x16 tiles it is binned to, its colour in this view, and the pixel rows where its alpha can
 reach the skip threshold (used to skip dead pixels exactly, see `alpha_ellipse`).
+
+The pass runs over blocks of BLOCK Gaussians: the arithmetic of a whole block first, written
+without branches so that LLVM vectorises it (_screen_shapes, _footprints, _log_opacities), then
+the culling decisions and the writes, one Gaussian at a time.
 """
 
 from __future__ import annotations
@@ -26,6 +30,25 @@ SH_C3 = (
     -0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
     -0.4570457994644658, 1.445305721320277, -0.5900435899266435,
 )  # fmt: skip
+
+
+# The binning gathers each visible Gaussian's kernel inputs in depth order. Kept side by side in
+# one row per Gaussian, they are one or two cache lines to fetch instead of one per array
+# (measured on the 1M room: 12 ms instead of 56 ms for the gather, 1 thread). The Projection's
+# arrays are views of these columns; tile_rects are int32 columns of the same rows.
+PACKED_COLUMNS = {"means2d": (0, 2), "conics": (2, 5), "alpha_ellipse": (5, 9), "colors": (9, 12), "tile_rects": (12, 16)}
+PACKED_WIDTH = 16  # 64 bytes
+# Single columns, and the first columns of the ellipse and of the rectangle.
+MEAN_U, MEAN_V, CONIC_A, CONIC_B, CONIC_C, RED, GREEN, BLUE = 0, 1, 2, 3, 4, 9, 10, 11
+ELLIPSE, RECT = 5, 12
+
+
+def packed_views(packed: np.ndarray) -> dict[str, np.ndarray]:
+    """The named column views of a (N, PACKED_WIDTH) float32 array (tile_rects as int32)."""
+    ints = packed.view(np.int32)
+    return {
+        name: (ints if name == "tile_rects" else packed)[:, lo:hi] for name, (lo, hi) in PACKED_COLUMNS.items()
+    }
 
 
 @dataclass
@@ -77,7 +100,7 @@ class Projection:
 
 
 @numba.njit(cache=True, inline="always")
-def _sh_to_rgb(sh, g, degree, dx, dy, dz, out, c):
+def _sh_to_rgb(sh, g, degree, dx, dy, dz, c):
     """Colour channel c of Gaussian g for unit view direction (dx, dy, dz): SH + 0.5, >= 0."""
     v = SH_C0 * sh[g, 0, c]
     if degree > 0:
@@ -101,7 +124,7 @@ def _sh_to_rgb(sh, g, degree, dx, dy, dz, out, c):
                 + SH_C3[5] * dz * (xx - yy) * sh[g, 14, c]
                 + SH_C3[6] * dx * (xx - 3.0 * yy) * sh[g, 15, c]
             )
-    out[g, c] = max(v + 0.5, 0.0)
+    return max(v + 0.5, 0.0)
 
 
 @numba.njit(cache=True, inline="always")
@@ -298,9 +321,10 @@ def _footprints(n, log_ratio, width, height, consts, gsplat_rules, out):
 @numba.njit(parallel=True, cache=True)
 def _project_kernel(
     means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
-    gsplat_rules, depths, means2d, cov2d, conics, radii, tile_rects, ellipse, colors,
+    gsplat_rules, depths, cov2d, radii, packed, packed_ints,
 ):  # fmt: skip
-    """Fill the Projection arrays. intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
+    """Fill the Projection arrays: depths, cov2d, radii and the packed rows (packed_ints: their
+    int32 view, for the tile rectangles). intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
     extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
     rectangle and off-image culling to gsplat's. Blocks of BLOCK Gaussians in parallel: the
     arithmetic for the whole block first (vectorised), then the culling and the rest."""
@@ -330,19 +354,19 @@ def _project_kernel(
             radii[g, 1] = 0
             if shape[16, i] == 0.0:
                 continue
-            means2d[g, 0], means2d[g, 1] = shape[1, i], shape[2, i]
             cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = shape[3, i], shape[4, i], shape[5, i]
-            conics[g, 0], conics[g, 1], conics[g, 2] = shape[9, i], shape[10, i], shape[11, i]
             radii[g, 0], radii[g, 1] = int(shape[7, i]), int(shape[8, i])
+            packed[g, MEAN_U], packed[g, MEAN_V] = shape[1, i], shape[2, i]
+            packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C] = shape[9, i], shape[10, i], shape[11, i]
             for k in range(4):
-                tile_rects[g, k] = int(shape[17 + k, i])
-                ellipse[g, k] = shape[21 + k, i]
-            _view_colour(g, means, campos, sh, degree, colors)
+                packed[g, ELLIPSE + k] = shape[21 + k, i]
+                packed_ints[g, RECT + k] = int(shape[17 + k, i])
+            _view_colour(g, means, campos, sh, degree, packed)
 
 
 @numba.njit(cache=True, inline="always")
-def _view_colour(g, means, campos, sh, degree, colors):
-    """colors[g] = RGB of Gaussian g seen from campos."""
+def _view_colour(g, means, campos, sh, degree, packed):
+    """packed[g, RED:BLUE + 1] = RGB of Gaussian g seen from campos."""
     dx = dy = dz = 0.0  # degree 0 does not depend on the direction
     if degree > 0:
         dx, dy, dz = means[g, 0] - campos[0], means[g, 1] - campos[1], means[g, 2] - campos[2]
@@ -350,25 +374,7 @@ def _view_colour(g, means, campos, sh, degree, colors):
         if dn > 0:
             dx, dy, dz = dx / dn, dy / dn, dz / dn
     for c in range(3):
-        _sh_to_rgb(sh, g, degree, dx, dy, dz, colors, c)
-
-
-# The binning gathers each visible Gaussian's kernel inputs in depth order. Kept side by side in
-# one row per Gaussian, they are one or two cache lines to fetch instead of one per array
-# (measured on the 1M room: 12 ms instead of 56 ms for the gather, 1 thread). The Projection's
-# arrays are views of these columns; tile_rects are int32 columns of the same rows.
-PACKED_COLUMNS = {"means2d": (0, 2), "conics": (2, 5), "alpha_ellipse": (5, 9), "colors": (9, 12), "tile_rects": (12, 16)}
-PACKED_WIDTH = 16  # 64 bytes
-# The single columns the compositing kernels read.
-MEAN_U, MEAN_V, CONIC_A, CONIC_B, CONIC_C, RED, GREEN, BLUE = 0, 1, 2, 3, 4, 9, 10, 11
-
-
-def packed_views(packed: np.ndarray) -> dict[str, np.ndarray]:
-    """The named column views of a (N, PACKED_WIDTH) float32 array (tile_rects as int32)."""
-    ints = packed.view(np.int32)
-    return {
-        name: (ints if name == "tile_rects" else packed)[:, lo:hi] for name, (lo, hi) in PACKED_COLUMNS.items()
-    }
+        packed[g, RED + c] = _sh_to_rgb(sh, g, degree, dx, dy, dz, c)
 
 
 def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
@@ -404,6 +410,6 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspa
     _project_kernel(
         g.means, g.quats, g.scales, g.opacities, g.sh, g.sh_degree, cam.viewmat, cam.center, intr,
         cam.width, cam.height, consts, settings.rules == "gsplat",
-        depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors,
+        depths, cov2d, radii, packed, packed.view(np.int32),
     )  # fmt: skip
     return Projection(depths, means2d, cov2d, conics, radii, tile_rects, alpha_ellipse, colors, g.opacities, packed)
