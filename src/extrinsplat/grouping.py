@@ -11,8 +11,8 @@ For an object o = (level l, label k) and the views V_o where its mask is non-emp
     G_o     = F_o minus C_o
 
 One `contributions` pass per view serves all objects and levels. The views are streamed: per
-Gaussian a block of slots accumulates W1 and the centre-inside count for each (level, label)
-key it touches; each view keeps only its visible Gaussians' totals and whether their centre fell
+Gaussian a block of slots accumulates W1 and the centre-inside count for each object (level,
+label) it touches; each view keeps only its visible Gaussians' totals and whether their centre fell
 inside the image (S_o and the entropy's denominator need them for views where g did not touch o
 yet). After the last view one pass over those lists sums S_o for the candidate pairs only (W1 > 0
 or a centre inside the mask). No dense objects x Gaussians or views x Gaussians array is ever
@@ -36,7 +36,7 @@ from .gaussians import Gaussians
 from .raster import INRIA, RasterSettings, contributions
 
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
-SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: (level, label) keys it touches (see _Accumulator)
+SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
 LABEL_BITS = 32  # key = level << LABEL_BITS | label
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
@@ -214,33 +214,31 @@ def mask_areas(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 # Per Gaussian g, a block of slots in one flat pool, block_start[g] : block_start[g] + capacity[g],
-# the first n_used[g] holding the (level, label) keys g touched so far with their W1 and
-# centre-inside counts. A Gaussian that runs out (a large splat over many labels, seen from
-# many views) is moved to a block twice as large at the end of the pool; when the pool is full
-# it is compacted in place and enlarged to 1.5 x its blocks. Blocks stay contiguous, so a key
-# search reads a cache line or two. A view is added in three passes: add what fits (parallel),
-# give the Gaussians that ran out their new blocks (prefix sums, then a parallel copy), add the
-# rest (parallel, those Gaussians only).
+# the first n_used[g] holding the objects g touched so far with their W1 and centre-inside
+# counts. Objects are int32 ids numbered in order of first appearance (_Accumulator.object_ids;
+# the final pass maps them to the sorted object keys), W1 is float64 and the count 16 bits: 14
+# bytes a slot. A Gaussian that runs out (a large splat over many labels, seen from many views)
+# is moved to a block twice as large at the end of the pool; when the pool is full it is
+# compacted in place and enlarged to 1.5 x its blocks. Blocks stay contiguous, so a search
+# reads a cache line or two. A view is added in three passes: add what fits (parallel), give
+# the Gaussians that ran out their new blocks (prefix sums, then a parallel copy), add the rest
+# (parallel, those Gaussians only).
 
 
 @numba.njit(inline="always")
-def _view_entry(indptr, indices, data, col_level, col_label, centres, g, j):
+def _view_entry(indptr, indices, data, col_object, level_offsets, centres, g, j):
     """Entry j of Gaussian g's records in this view (its weights, then one centre label per
-    level): (key, w1, inside), key -1 when it adds nothing (label 0)."""
+    level): (object id, w1, inside), id -1 when it adds nothing (label 0)."""
     n_weights = indptr[g + 1] - indptr[g]
     if j < n_weights:
-        col = indices[indptr[g] + j]
-        label = col_label[col]
-        key = (np.int64(col_level[col]) << 32) | label if label != 0 else np.int64(-1)
-        return key, np.float64(data[indptr[g] + j]), 0
+        return col_object[indices[indptr[g] + j]], np.float64(data[indptr[g] + j]), 0
     level = j - n_weights
     label = centres[level, g]
-    key = (np.int64(level) << 32) | label if label >= 1 else np.int64(-1)
-    return key, 0.0, 1
+    return (col_object[level_offsets[level] + label] if label >= 1 else np.int32(-1)), 0.0, 1
 
 
 @numba.njit(parallel=True, cache=True)
-def _add_view(rows, old_used, indptr, indices, data, col_level, col_label, centres,
+def _add_view(rows, old_used, indptr, indices, data, col_object, level_offsets, centres,
               keys, w1, inside, block_start, capacity, n_used, overflow):  # fmt: skip
     """Add the view's entries of `rows` into their blocks. First pass (old_used empty): count
     in overflow[g] the entries that find no room. Second pass, after the move: only the entries
@@ -252,7 +250,7 @@ def _add_view(rows, old_used, indptr, indices, data, col_level, col_label, centr
         a = block_start[g]
         missed = 0
         for j in range(indptr[g + 1] - indptr[g] + n_levels):
-            key, weight, count = _view_entry(indptr, indices, data, col_level, col_label, centres, g, j)
+            key, weight, count = _view_entry(indptr, indices, data, col_object, level_offsets, centres, g, j)
             if key < 0:
                 continue
             k = 0
@@ -269,6 +267,13 @@ def _add_view(rows, old_used, indptr, indices, data, col_level, col_label, centr
                 inside[a + k] += count
         if not second:
             overflow[g] = missed
+
+
+@numba.njit(parallel=True, cache=True)
+def _relabel_in_place(values, new_value):
+    """values[i] = new_value[values[i]]."""
+    for i in numba.prange(values.shape[0]):
+        values[i] = new_value[values[i]]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -297,10 +302,13 @@ def _compact_in_place(order, keys, w1, inside, block_start, capacity, n_used):
 
 
 class _Accumulator:
-    """W1 and centre-inside counts per (Gaussian, key), streamed over views (see above)."""
+    """W1 and centre-inside counts per (Gaussian, object), streamed over views (see above)."""
 
-    def __init__(self, n: int):
+    def __init__(self, n: int, n_views: int):
         self.n = n
+        # counts of views with the centre inside: 16 bits are enough for up to 65,535 views
+        self.inside_dtype = np.uint16 if n_views < 2**16 else np.int32
+        self.object_ids: dict[int, int] = {}  # object key (level << 32 | label) -> id in the pool
         self.keys = self.w1 = self.inside = None  # the pool, allocated at the first view (L known)
         self.block_start = np.zeros(n, np.int64)
         self.capacity = np.zeros(n, np.int32)
@@ -309,7 +317,7 @@ class _Accumulator:
         self.end = 0
 
     def _new_pool(self, size: int):
-        return np.empty(size, np.int64), np.empty(size, np.float64), np.empty(size, np.int32)
+        return np.empty(size, np.int32), np.empty(size, np.float64), np.empty(size, self.inside_dtype)
 
     def _start(self, n_levels: int) -> None:
         self.capacity[:] = SLOTS_PER_LEVEL * n_levels
@@ -326,14 +334,22 @@ class _Accumulator:
         for a in (self.keys, self.w1, self.inside):
             a.resize(size, refcheck=False)  # the pool arrays are never viewed elsewhere
 
-    def add(self, c) -> None:
+    def column_objects(self, c, keys: np.ndarray) -> np.ndarray:
+        """(n_columns,) int32: the pool's object id of each column of this view's contributions
+        (-1 for label 0 and for labels absent from the view), numbering new objects as they
+        first appear. keys: this view's object keys (mask_areas)."""
+        col_object = np.full(int(c.level_offsets[-1]), -1, np.int32)
+        ids = np.array([self.object_ids.setdefault(int(k), len(self.object_ids)) for k in keys], np.int32)
+        if keys.size:
+            col_object[c.level_offsets[keys >> LABEL_BITS] + (keys & ((1 << LABEL_BITS) - 1))] = ids
+        return col_object
+
+    def add(self, c, keys: np.ndarray) -> None:
+        """Add one view's contributions c; keys: the object keys of its masks (mask_areas)."""
         if self.keys is None:
             self._start(c.n_levels)
-        offsets = c.level_offsets
-        col_level = np.repeat(np.arange(len(offsets) - 1, dtype=np.int32), np.diff(offsets))
-        col_label = (np.arange(offsets[-1]) - offsets[col_level]).astype(np.int32)
         w = c.weights
-        view = (w.indptr, w.indices, w.data, col_level, col_label, c.centre_labels)
+        view = (w.indptr, w.indices, w.data, self.column_objects(c, keys), c.level_offsets, c.centre_labels)
         seen = np.flatnonzero(c.visible)  # the others have no weight and no centre label here
         self.overflow[:] = 0
         _add_view(seen, np.zeros(0, np.int32), *view, *self._state())
@@ -358,6 +374,19 @@ class _Accumulator:
         self._make_room(0)
         for a in (self.keys, self.w1, self.inside):
             a.resize(self.end, refcheck=False)
+
+    def sorted_objects(self, object_keys: np.ndarray) -> np.ndarray:
+        """The pool's object ids replaced, in place, by their index in the sorted object_keys;
+        returns that (int32) array, which was the pool's keys."""
+        if self.keys is None:
+            return np.zeros(0, np.int32)
+        index_of_id = np.zeros(max(1, len(self.object_ids)), np.int32)
+        ids = np.fromiter(self.object_ids.values(), np.int64, len(self.object_ids))
+        keys = np.fromiter(self.object_ids.keys(), np.int64, len(self.object_ids))
+        index_of_id[ids] = np.searchsorted(object_keys, keys)
+        objects, self.keys = self.keys, None
+        _relabel_in_place(objects, index_of_id)
+        return objects
 
     def owners(self, positions: np.ndarray) -> np.ndarray:
         """The Gaussian whose block holds each pool position (after tighten)."""
@@ -471,7 +500,7 @@ def group_objects(
     used = resolve_views(views, len(cams))
     get_masks = mask_getter(masks, cams)
     n = len(g)
-    acc, view_totals = _Accumulator(n), _ViewTotals()
+    acc, view_totals = _Accumulator(n, len(used)), _ViewTotals()
     area_keys, area_values, area_views = [], [], []
     n_levels, t_contrib, t_group = None, 0.0, 0.0
     for i, v in enumerate(used):
@@ -484,7 +513,7 @@ def group_objects(
         area_keys.append(keys)
         area_values.append(areas)
         area_views.append(np.full(keys.size, v, np.int64))
-        acc.add(c)
+        acc.add(c, keys)
         view_totals.add(c)
         t_contrib += t1 - t0
         t_group += time.perf_counter() - t1
@@ -515,8 +544,7 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     # block shrunk to its used slots in place (no second copy of them at the peak).
     accumulator_bytes = acc.nbytes()
     acc.tighten()
-    objects = np.searchsorted(object_keys, acc.keys).astype(np.int32) if acc.keys is not None else np.zeros(0, np.int32)
-    acc.keys = None
+    objects = acc.sorted_objects(object_keys)
     w1 = acc.w1 if acc.w1 is not None else np.zeros(0)
     inside = acc.inside if acc.inside is not None else np.zeros(0, np.int32)
     s_sum, n_valid = np.zeros(w1.size, np.float64), np.zeros(w1.size, np.int32)
@@ -525,7 +553,8 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     for i, v in enumerate(used):
         _sum_over_views(view_totals.ids[i], view_totals.totals[i], view_totals.centre_in[i], present[v],
                         acc.block_start, acc.n_used, objects, s_sum, n_valid)  # fmt: skip
-    w0 = s_sum - w1
+    w0 = np.subtract(s_sum, w1, out=s_sum)  # in place: no second array of the candidates' size
+    del s_sum
     fg = np.flatnonzero(w1 > w0)  # F_o; entropy and neutral tests only where they matter
     rows = acc.owners(fg)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -538,7 +567,8 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     position.sort_indices()
     kept = sp.csr_matrix((np.ones(position.nnz, bool), position.indices, position.indptr), shape=(n_obj, n))
     order = position.data - 1
-    margin = ((w1[fg] - w0[fg]) / np.where(s_sum[fg] > 0, s_sum[fg], 1))[keep]
+    total_fg = w1[fg] + w0[fg]
+    margin = ((w1[fg] - w0[fg]) / np.where(total_fg > 0, total_fg, 1))[keep]
     fg_objects = objects[fg].astype(np.int64)
     diagnostics = dict(
         foreground=np.bincount(fg_objects, minlength=n_obj),
