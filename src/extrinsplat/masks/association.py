@@ -62,7 +62,7 @@ __all__ = [
 
 
 TAU_IOU = 0.2  # rendered IoU for a mask to join an object (see docs/masks_association.md)
-TAU_CONTAIN = 0.75  # share of a mask covered by an object's render for split / merge rules
+TAU_CONTAIN = 0.8  # share of a mask covered by an object's render for split / merge rules
 TAU_MERGE = 0.5  # Gaussian-set IoU for the final merge pass
 MIN_AREA = 8  # pixels: smaller masks do not start objects
 
