@@ -21,6 +21,9 @@ made.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -425,6 +428,27 @@ class _ViewTotals:
     def nbytes(self) -> int:
         return sum(a.nbytes for lst in (self.ids, self.totals, self.centre_in) for a in lst)
 
+    def release(self) -> None:
+        """Drop the per-view arrays (after the last use of them) and hand their memory back."""
+        for lst in (self.ids, self.totals, self.centre_in):
+            lst.clear()
+        _trim_heap()
+
+
+def _trim_heap() -> None:
+    """Give freed heap memory back to the system (glibc's malloc_trim; nothing elsewhere).
+
+    Arrays of a few MB, such as the per-view totals, come from the heap once glibc has raised its
+    mmap threshold, and freeing them leaves the pages resident: over 180 views of the 1M room
+    that kept about 300 MB in the process's peak."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc (musl has no malloc_trim)
+        pass
+
 
 @numba.njit(parallel=True, cache=True)
 def _sum_over_views(ids, totals, centre_in, present, block_start, n_used, objects, s_sum, n_valid):
@@ -547,12 +571,14 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     objects = acc.sorted_objects(object_keys)
     w1 = acc.w1 if acc.w1 is not None else np.zeros(0)
     inside = acc.inside if acc.inside is not None else np.zeros(0, np.int32)
-    s_sum, n_valid = np.zeros(w1.size, np.float64), np.zeros(w1.size, np.int32)
+    s_sum, n_valid = np.zeros(w1.size, np.float64), np.zeros(w1.size, inside.dtype)
     present = np.zeros((n_views, n_obj), bool)
     present[view_of, area_obj] = True
     for i, v in enumerate(used):
         _sum_over_views(view_totals.ids[i], view_totals.totals[i], view_totals.centre_in[i], present[v],
                         acc.block_start, acc.n_used, objects, s_sum, n_valid)  # fmt: skip
+    seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
+    view_totals.release()  # not needed any more: its memory goes before the members are built
     w0 = np.subtract(s_sum, w1, out=s_sum)  # in place: no second array of the candidates' size
     del s_sum
     fg = np.flatnonzero(w1 > w0)  # F_o; entropy and neutral tests only where they matter
@@ -578,8 +604,8 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
         member_entropy=entropy[keep][order].astype(np.float32),
         tau_h=float(tau_h), tau_alpha=float(tau_alpha), neutral=neutral,
         views_used=np.asarray(used, np.int64),
-        seen=view_totals.seen(n),
-        view_totals_bytes=view_totals.nbytes(),
+        seen=seen,
+        view_totals_bytes=view_totals_bytes,
         accumulator_bytes=accumulator_bytes,
     )  # fmt: skip
     return ObjectGroups(
