@@ -193,6 +193,21 @@ def test_callable_masks_and_progress(scene):
     assert seen[-1] == (len(scene.cameras), len(scene.cameras))
 
 
+def test_view_diagnostics_survive_the_release_of_the_view_totals(scene):
+    """seen and view_totals_bytes are taken before the per-view totals are dropped."""
+    import extrinsplat as xs
+
+    masks = np.stack(list(render_all_label_images(scene)))
+    groups = group_objects(scene.gaussians, scene.cameras, masks)
+    seen, n_bytes = np.zeros(len(scene.gaussians), bool), 0
+    for cam, labels in zip(scene.cameras, masks):
+        visible = xs.contributions(scene.gaussians, cam, labels).visible
+        seen |= visible
+        n_bytes += int(visible.sum()) * (4 + 4 + 1)  # id int32, total float32, centre-in bool
+    assert np.array_equal(groups.diagnostics["seen"], seen)
+    assert groups.diagnostics["view_totals_bytes"] == n_bytes > 0
+
+
 def test_clear_errors(scene):
     g, cams = scene.gaussians, scene.cameras
     good = np.zeros((len(cams), 2, cams[0].height, cams[0].width), np.int32)
