@@ -188,31 +188,36 @@ def _render_kernel(
 
 
 @numba.njit(cache=True)
-def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label):
+def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
     """Map the labels present in tile t to slots, per level.
 
     labels (L,H,W); fills slot_of_pixel (L,256) with the slot of each pixel's label (-1 outside
-    the image) and slot_label (L,256) with each slot's label; returns n_slots (L,)."""
+    the image), slot_label (L,256) with each slot's label and n_slots (L,) with their number."""
     n_levels, height, width = labels.shape
     x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
-    n_slots = np.zeros(n_levels, np.int64)
+    n_x = min(16, width - x0)  # columns of the tile inside the image
+    slot_of_pixel[:, :] = -1
     for lv in range(n_levels):
-        for p in range(256):
-            y, x = y0 + p // 16, x0 + p % 16
-            if y >= height or x >= width:
-                slot_of_pixel[lv, p] = -1
-                continue
-            k = labels[lv, y, x]
-            # The same small linear search as in _label_render_kernel, written out in both: as a
-            # shared helper (inlined or not) this loop ran 13x slower (measured, 2.4 -> 31 ms).
-            s = 0
-            while s < n_slots[lv] and slot_label[lv, s] != k:
-                s += 1
-            if s == n_slots[lv]:
-                slot_label[lv, s] = k
-                n_slots[lv] += 1
-            slot_of_pixel[lv, p] = s
-    return n_slots
+        n = 0
+        prev_label, prev_slot = np.int32(-1), 0  # labels are >= 0 (check_labels)
+        for r in range(min(16, height - y0)):
+            row = labels[lv, y0 + r, x0 : x0 + n_x]
+            out = slot_of_pixel[lv, 16 * r : 16 * r + n_x]
+            for i in range(n_x):
+                k = row[i]
+                if k != prev_label:  # most pixels continue their left neighbour's label: no search
+                    # The same small linear search as in _label_render_kernel, written out in
+                    # both: as a shared helper (inlined or not) this loop ran 13x slower
+                    # (measured, 2.4 -> 31 ms).
+                    s = 0
+                    while s < n and slot_label[lv, s] != k:
+                        s += 1
+                    if s == n:
+                        slot_label[lv, s] = k
+                        n += 1
+                    prev_label, prev_slot = k, s
+                out[i] = prev_slot
+        n_slots[lv] = n
 
 
 @numba.njit(parallel=True, cache=True)
@@ -220,10 +225,14 @@ def _count_tile_slots(labels, grid_x, n_tiles):
     """(n_tiles,) total number of (level, label) slots present in each tile."""
     n_levels = labels.shape[0]
     out = np.zeros(n_tiles, np.int64)
-    for t in numba.prange(n_tiles):
+    n_chunks = min(n_tiles, 64)
+    for c in numba.prange(n_chunks):  # chunks of tiles: the scratch arrays are made once per chunk
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
-        out[t] = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label).sum()
+        n_slots = np.empty(n_levels, np.int64)
+        for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
+            _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
+            out[t] = n_slots.sum()
     return out
 
 
@@ -266,7 +275,8 @@ def _contrib_kernel(
         px, py, T, live, w, e = _tile_state()
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
-        n_slots = _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label)
+        n_slots = np.empty(n_levels, np.int64)
+        _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
         # One-hot pixel masks of the slots of levels with more than one label in this tile.
         total_slots = n_slots.sum()
         masks = np.zeros((total_slots, 256), F32)
