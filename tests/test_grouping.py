@@ -61,6 +61,23 @@ def test_matches_reference_on_a_view_subset_and_clean_masks(scene):
     assert set(groups.view_areas.indices.tolist()) <= {0, 2, 4}
 
 
+@pytest.mark.parametrize("mode", grouping.NEUTRAL_MODES)
+def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
+    """_entropy and _is_neutral (per candidate, inside the compiled passes) against the NumPy
+    helpers the reference uses, with ties: no valid view, p = 0 and 1, opacity = tau_alpha."""
+    rng = np.random.default_rng(7)
+    m = 2000
+    n_valid = rng.integers(0, 6, m).astype(np.uint16)
+    inside = np.minimum(rng.integers(0, 6, m), n_valid).astype(np.uint16)
+    opacity = rng.choice(np.array([0.05, 0.1, 0.1000001, 0.5], np.float32), m)
+    code = grouping.NEUTRAL_CODES[mode]
+    h = np.array([grouping._entropy(inside[i], n_valid[i]) for i in range(m)])
+    neutral = np.array([grouping._is_neutral(inside[i], n_valid[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
+    expect_h = binary_entropy(np.where(n_valid > 0, inside / np.maximum(n_valid, 1), 0.0))
+    np.testing.assert_allclose(h, expect_h, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))
+
+
 def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch):
     """With one slot per level to start with, most Gaussians are moved to larger blocks, some
     several times, and the pool is compacted and grown: the groups must not change."""

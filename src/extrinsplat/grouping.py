@@ -390,12 +390,6 @@ class _Accumulator:
         _relabel_in_place(objects, index_of_id)
         return objects
 
-    def owners(self, positions: np.ndarray) -> np.ndarray:
-        """The Gaussian whose block holds each pool position (after tighten)."""
-        rows = np.flatnonzero(self.n_used)
-        rows = rows[np.argsort(self.block_start[rows], kind="stable")]
-        return rows[np.searchsorted(self.block_start[rows], positions, side="right") - 1]
-
     def _state(self) -> tuple:
         return self.keys, self.w1, self.inside, self.block_start, self.capacity, self.n_used, self.overflow
 
@@ -481,6 +475,64 @@ def neutral_mask(entropy: np.ndarray, opacity: np.ndarray, tau_h: float, tau_alp
     if mode == "opacity":
         return opacity <= tau_alpha
     return (entropy > tau_h) & (opacity <= tau_alpha)
+
+
+NEUTRAL_CODES = {mode: code for code, mode in enumerate(NEUTRAL_MODES)}
+
+
+@numba.njit(cache=True, inline="always")
+def _entropy(inside, n_valid):
+    """binary_entropy of one candidate's centre labels: p = inside / n_valid (0 without a valid view)."""
+    p = inside / n_valid if n_valid > 0 else 0.0
+    return -(p * np.log2(p) + (1.0 - p) * np.log2(1.0 - p)) if 0.0 < p < 1.0 else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _is_neutral(inside, n_valid, opacity, tau_h, tau_alpha, mode):
+    """neutral_mask of one candidate (mode: NEUTRAL_CODES); the entropy only where it decides."""
+    faint = opacity <= tau_alpha
+    if mode == 0 or (mode == 3 and not faint):
+        return False
+    if mode == 2:
+        return faint
+    return _entropy(inside, n_valid) > tau_h
+
+
+@numba.njit(parallel=True, cache=True)
+def _count_decisions(block_start, n_used, objects, w1, s_sum, inside, n_valid, opacities, tau_h,
+                     tau_alpha, mode, counts):  # fmt: skip
+    """counts (4, n_chunks, O), zeroed: per chunk of Gaussians (contiguous, ascending) and object,
+    the members G_o, the foreground F_o, the neutral points removed and the candidates W1 > 0."""
+    n_chunks, n = counts.shape[1], block_start.shape[0]
+    for c in numba.prange(n_chunks):
+        for g in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            for e in range(block_start[g], block_start[g] + n_used[g]):
+                o = objects[e]
+                counts[3, c, o] += w1[e] > 0
+                if w1[e] > s_sum[e] - w1[e]:  # W1 > W0
+                    counts[1, c, o] += 1
+                    neutral = _is_neutral(inside[e], n_valid[e], opacities[g], tau_h, tau_alpha, mode)
+                    counts[2 if neutral else 0, c, o] += 1
+
+
+@numba.njit(parallel=True, cache=True)
+def _fill_members(block_start, n_used, objects, w1, s_sum, inside, n_valid, opacities, tau_h,
+                  tau_alpha, mode, cursor, indices, margins, entropies):  # fmt: skip
+    """Write each member (g, o) at cursor[chunk, o] (then advance it): its Gaussian into indices,
+    its margin and entropy. Chunks are those of _count_decisions, so each object's members come
+    out in increasing Gaussian order."""
+    n_chunks, n = cursor.shape[0], block_start.shape[0]
+    for c in numba.prange(n_chunks):
+        for g in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            for e in range(block_start[g], block_start[g] + n_used[g]):
+                w0 = s_sum[e] - w1[e]
+                if w1[e] > w0 and not _is_neutral(inside[e], n_valid[e], opacities[g], tau_h, tau_alpha, mode):
+                    o = objects[e]
+                    k = cursor[c, o]
+                    indices[k], entropies[k] = g, _entropy(inside[e], n_valid[e])
+                    total = w1[e] + w0  # S_o, > 0 for a member (guarded all the same)
+                    margins[k] = (w1[e] - w0) / (total if total > 0 else 1.0)
+                    cursor[c, o] = k + 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -577,29 +629,28 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
                         acc.block_start, acc.n_used, objects, s_sum, n_valid)  # fmt: skip
     seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
     view_totals.release()  # not needed any more: its memory goes before the members are built
-    w0 = np.subtract(s_sum, w1, out=s_sum)  # in place: no second array of the candidates' size
-    del s_sum
-    fg = np.flatnonzero(w1 > w0)  # F_o; entropy and neutral tests only where they matter
-    rows = acc.owners(fg)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        entropy = binary_entropy(np.where(n_valid[fg] > 0, inside[fg] / np.maximum(n_valid[fg], 1), 0.0))
-    neutral_c = neutral_mask(entropy, g.opacities[rows], tau_h, tau_alpha, neutral)
-    keep = ~neutral_c
-    # Members as (O, N) CSR: the kept candidates transposed; data = their position, so that the
-    # per-member diagnostics can follow the members' order.
-    position = sp.csr_matrix((np.arange(int(keep.sum())) + 1, (objects[fg][keep], rows[keep])), shape=(n_obj, n))
-    position.sort_indices()
-    kept = sp.csr_matrix((np.ones(position.nnz, bool), position.indices, position.indptr), shape=(n_obj, n))
-    order = position.data - 1
-    total_fg = w1[fg] + w0[fg]
-    margin = ((w1[fg] - w0[fg]) / np.where(total_fg > 0, total_fg, 1))[keep]
-    fg_objects = objects[fg].astype(np.int64)
+    # F_o, C_o and G_o per candidate, in two passes over the Gaussians (count, then write), so
+    # that the members come out as CSR rows sorted by Gaussian without a sort.
+    # opacities and tau_alpha compared in float32, as neutral_mask compares the float32 opacities
+    decide = (acc.block_start, acc.n_used, objects, w1, s_sum, inside, n_valid, g.opacities.astype(np.float32),
+              float(tau_h), np.float32(tau_alpha), NEUTRAL_CODES[neutral])  # fmt: skip
+    n_chunks = max(1, min(4 * numba.get_num_threads(), n // 1024 + 1))
+    counts = np.zeros((4, n_chunks, n_obj), np.int64)
+    _count_decisions(*decide, counts)
+    members, foreground, neutral_removed, candidates = counts.sum(axis=1)
+    indptr = np.zeros(n_obj + 1, np.int64)
+    np.cumsum(members, out=indptr[1:])
+    cursor = indptr[:-1] + np.cumsum(counts[0], axis=0) - counts[0]  # (n_chunks, O): first slot of each chunk
+    indices = np.empty(indptr[-1], np.int32)
+    margin, entropy = np.empty(indptr[-1], np.float64), np.empty(indptr[-1], np.float64)
+    _fill_members(*decide, cursor, indices, margin, entropy)
+    kept = sp.csr_matrix((np.ones(indices.size, bool), indices, indptr), shape=(n_obj, n))
     diagnostics = dict(
-        foreground=np.bincount(fg_objects, minlength=n_obj),
-        neutral_removed=np.bincount(fg_objects[neutral_c], minlength=n_obj),
-        candidates=np.bincount(objects[w1 > 0].astype(np.int64), minlength=n_obj),
-        member_margin=margin[order].astype(np.float32),
-        member_entropy=entropy[keep][order].astype(np.float32),
+        foreground=foreground,
+        neutral_removed=neutral_removed,
+        candidates=candidates,
+        member_margin=margin.astype(np.float32),
+        member_entropy=entropy.astype(np.float32),
         tau_h=float(tau_h), tau_alpha=float(tau_alpha), neutral=neutral,
         views_used=np.asarray(used, np.int64),
         seen=seen,
