@@ -40,6 +40,7 @@ from .raster import INRIA, RasterSettings, contributions
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
 SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
 LABEL_BITS = 32  # key = level << LABEL_BITS | label
+SUM_BLOCK = 4096  # Gaussians per block of the final S_o sum (their slots stay in cache across views)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
 
@@ -421,6 +422,10 @@ class _ViewTotals:
     def nbytes(self) -> int:
         return sum(a.nbytes for lst in (self.ids, self.totals, self.centre_in) for a in lst)
 
+    def typed_lists(self) -> tuple:
+        """The three per-view lists as Numba typed lists (the arrays are not copied)."""
+        return tuple(numba.typed.List(lst) for lst in (self.ids, self.totals, self.centre_in))
+
     def release(self) -> None:
         """Drop the per-view arrays (after the last use of them) and hand their memory back."""
         for lst in (self.ids, self.totals, self.centre_in):
@@ -443,15 +448,25 @@ def _trim_heap() -> None:
 
 
 @numba.njit(parallel=True, cache=True)
-def _sum_over_views(ids, totals, centre_in, present, block_start, n_used, objects, s_sum, n_valid):
-    """For each candidate pair (g, o) (Gaussian g's slots e, objects[e]): s_sum[e] += total of g
-    in this view and n_valid[e] += centre inside the image, if o's mask is present in the view."""
-    for i in numba.prange(ids.shape[0]):
-        g = ids[i]
-        for e in range(block_start[g], block_start[g] + n_used[g]):
-            if present[objects[e]]:
-                s_sum[e] += totals[i]
-                n_valid[e] += centre_in[i]
+def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start, n_used, objects, s_sum,
+                    n_valid, block_size):  # fmt: skip
+    """For each candidate pair (g, o) (Gaussian g's slots e, objects[e]) and each view v whose
+    mask of o is present (present (V, O)): s_sum[e] += total of g in v and n_valid[e] += its
+    centre inside the image. view_ids[v] (ascending), view_totals[v], view_centre_in[v]: the
+    view's visible Gaussians. Blocks of block_size Gaussians run in parallel, each visiting the
+    views in order, so a block's slots stay in cache across the views and every s_sum[e] is
+    summed in view order."""
+    n = block_start.shape[0]
+    for b in numba.prange((n + block_size - 1) // block_size):
+        g0, g1 = b * block_size, min(n, (b + 1) * block_size)
+        for v in range(len(view_ids)):
+            ids, totals, centre_in = view_ids[v], view_totals[v], view_centre_in[v]
+            for i in range(np.searchsorted(ids, g0), np.searchsorted(ids, g1)):
+                g = ids[i]
+                for e in range(block_start[g], block_start[g] + n_used[g]):
+                    if present[v, objects[e]]:
+                        s_sum[e] += totals[i]
+                        n_valid[e] += centre_in[i]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -624,9 +639,9 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     s_sum, n_valid = np.zeros(w1.size, np.float64), np.zeros(w1.size, inside.dtype)
     present = np.zeros((n_views, n_obj), bool)
     present[view_of, area_obj] = True
-    for i, v in enumerate(used):
-        _sum_over_views(view_totals.ids[i], view_totals.totals[i], view_totals.centre_in[i], present[v],
-                        acc.block_start, acc.n_used, objects, s_sum, n_valid)  # fmt: skip
+    if len(used):
+        _sum_over_views(*view_totals.typed_lists(), present[np.asarray(used, np.int64)], acc.block_start, acc.n_used,
+                        objects, s_sum, n_valid, SUM_BLOCK)  # fmt: skip
     seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
     view_totals.release()  # not needed any more: its memory goes before the members are built
     # F_o, C_o and G_o per candidate, in two passes over the Gaussians (count, then write), so
