@@ -225,6 +225,28 @@ def test_view_diagnostics_survive_the_release_of_the_view_totals(scene):
     assert groups.diagnostics["view_totals_bytes"] == n_bytes > 0
 
 
+def test_huge_label_ids_give_the_same_groups(scene):
+    """Ids near 2^31 at every level (columns beyond int32 in all): the same groups, fast, with
+    the ids as given (they are numbered small per view inside)."""
+    masks = np.stack(list(render_all_label_images(scene)))
+    small = group_objects(scene.gaussians, scene.cameras, masks)
+    huge = group_objects(scene.gaussians, scene.cameras, np.where(masks > 0, masks + 2_000_000_000, 0))
+    assert (huge.members != small.members).nnz == 0
+    np.testing.assert_array_equal(huge.levels, small.levels)
+    np.testing.assert_array_equal(huge.labels, small.labels + 2_000_000_000)
+    assert (huge.view_areas != small.view_areas).nnz == 0
+    for key in ("neutral_removed", "candidates", "member_margin", "member_entropy"):
+        np.testing.assert_array_equal(huge.diagnostics[key], small.diagnostics[key])
+
+
+def test_mask_areas_of_large_ids():
+    labels = np.zeros((2, 6, 7), np.int32)
+    labels[0, :2], labels[1, 3:], labels[1, 0, 0] = 7, 2_000_000_000, 3
+    keys, areas = grouping.mask_areas(labels)
+    np.testing.assert_array_equal(keys, [7, (1 << 32) | 3, (1 << 32) | 2_000_000_000])
+    np.testing.assert_array_equal(areas, [14, 1, 21])
+
+
 def test_clear_errors(scene):
     g, cams = scene.gaussians, scene.cameras
     good = np.zeros((len(cams), 2, cams[0].height, cams[0].width), np.int32)

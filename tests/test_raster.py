@@ -270,8 +270,8 @@ def test_centre_labels():
 
 
 def test_contributions_huge_label_ids_match_small_ones():
-    """Beyond DENSE_COLUMNS columns the merge numbers the occurring columns itself: the weights
-    must be those of the same labels numbered small."""
+    """Beyond DENSE_COLUMNS columns the label ids that occur are numbered small first: the
+    weights must be those of the same labels numbered small."""
     g = random_gaussians(300, seed=11)
     cam = camera()
     small = random_labels(2, cam.height, cam.width, 5, seed=3)
@@ -288,6 +288,26 @@ def test_contributions_huge_label_ids_match_small_ones():
         np.testing.assert_array_equal(ka.data, kb.data)
     np.testing.assert_array_equal(a.total, b.total)
     np.testing.assert_array_equal(a.centre_labels[0] > 0, b.centre_labels[0] > 0)
+
+
+def test_contributions_columns_beyond_int32():
+    """Two levels of ids near 2^31: the columns pass 2^31 - 1 and are stored as int64, exactly."""
+    g = random_gaussians(300, seed=12)
+    cam = camera()
+    small = random_labels(2, cam.height, cam.width, 5, seed=4)
+    base = 2_100_000_000
+    huge = np.where(small > 0, small + base, 0).astype(np.int32)
+    a, b = raster.contributions(g, cam, small), raster.contributions(g, cam, huge)
+    assert b.weights.shape == (300, sum(base + int(level.max()) + 1 for level in small))
+    assert b.weights.indices.dtype == np.int64
+    assert b.weights.has_sorted_indices
+    for level in range(2):
+        ka, kb = a.level(level).tocoo(), b.level(level).tocoo()
+        np.testing.assert_array_equal(ka.row, kb.row)
+        np.testing.assert_array_equal(np.where(ka.col > 0, ka.col + base, 0), kb.col)
+        np.testing.assert_array_equal(ka.data, kb.data)
+    np.testing.assert_array_equal(a.total, b.total)
+    np.testing.assert_array_equal(np.where(a.centre_labels > 0, a.centre_labels + base, a.centre_labels), b.centre_labels)
 
 
 def test_contributions_rejects_bad_labels():

@@ -36,6 +36,7 @@ from .cameras import Camera
 from .fileio import write_atomically
 from .gaussians import Gaussians
 from .raster import INRIA, RasterSettings, contributions
+from .raster.api import DENSE_COLUMNS, check_labels, compact_label_ids
 
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
 SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
@@ -205,11 +206,22 @@ def mask_areas(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(keys, areas) of the labels k >= 1 present in (L, H, W) label images; key = l << 32 | k."""
     keys, areas = [], []
     for level, image in enumerate(labels):
-        counts = np.bincount(image.ravel())
-        present = np.flatnonzero(counts[1:]) + 1
+        if image.size and image.max() > DENSE_COLUMNS:  # large ids: count the ones that occur
+            present, count = np.unique(image[image > 0], return_counts=True)
+        else:
+            counts = np.bincount(image.ravel())
+            present = np.flatnonzero(counts[1:]) + 1
+            count = counts[present]
         keys.append((np.int64(level) << LABEL_BITS) | present.astype(np.int64))
-        areas.append(counts[present])
+        areas.append(count)
     return np.concatenate(keys), np.concatenate(areas).astype(np.int64)
+
+
+def _original_keys(keys: np.ndarray, originals: list[np.ndarray]) -> np.ndarray:
+    """Keys of compact_label_ids' labels (level << 32 | compact id) -> keys of the original ids."""
+    level, label = keys >> LABEL_BITS, keys & ((1 << LABEL_BITS) - 1)
+    original = np.array([originals[lv][k] for lv, k in zip(level, label)], np.int64).reshape(keys.shape)
+    return (level << LABEL_BITS) | original
 
 
 # ---------------------------------------------------------------------------------------------
@@ -337,22 +349,23 @@ class _Accumulator:
         for a in (self.keys, self.w1, self.inside):
             a.resize(size, refcheck=False)  # the pool arrays are never viewed elsewhere
 
-    def column_objects(self, c, keys: np.ndarray) -> np.ndarray:
+    def column_objects(self, c, keys: np.ndarray, object_keys: np.ndarray) -> np.ndarray:
         """(n_columns,) int32: the pool's object id of each column of this view's contributions
         (-1 for label 0 and for labels absent from the view), numbering new objects as they
-        first appear. keys: this view's object keys (mask_areas)."""
+        first appear. keys: the (level, label) keys of the view's masks as c numbers its
+        columns (mask_areas); object_keys: the objects they are (the same unless compacted)."""
         col_object = np.full(int(c.level_offsets[-1]), -1, np.int32)
-        ids = np.array([self.object_ids.setdefault(int(k), len(self.object_ids)) for k in keys], np.int32)
+        ids = np.array([self.object_ids.setdefault(int(k), len(self.object_ids)) for k in object_keys], np.int32)
         if keys.size:
             col_object[c.level_offsets[keys >> LABEL_BITS] + (keys & ((1 << LABEL_BITS) - 1))] = ids
         return col_object
 
-    def add(self, c, keys: np.ndarray) -> None:
-        """Add one view's contributions c; keys: the object keys of its masks (mask_areas)."""
+    def add(self, c, keys: np.ndarray, object_keys: np.ndarray) -> None:
+        """Add one view's contributions c (keys, object_keys: as in column_objects)."""
         if self.keys is None:
             self._start(c.n_levels)
         w = c.weights
-        view = (w.indptr, w.indices, w.data, self.column_objects(c, keys), c.level_offsets, c.centre_labels)
+        view = (w.indptr, w.indices, w.data, self.column_objects(c, keys, object_keys), c.level_offsets, c.centre_labels)
         seen = np.flatnonzero(c.visible)  # the others have no weight and no centre label here
         self.overflow[:] = 0
         _add_view(seen, np.zeros(0, np.int32), *view, *self._state())
@@ -593,16 +606,20 @@ def group_objects(
     area_keys, area_values, area_views = [], [], []
     n_levels, t_contrib, t_group = None, 0.0, 0.0
     for i, v in enumerate(used):
-        labels = view_labels(get_masks, int(v), cams[v], n_levels)
+        labels, largest = check_labels(view_labels(get_masks, int(v), cams[v], n_levels), cams[v])
         n_levels = labels.shape[0]
+        originals = None
+        if (largest + 1).sum() > DENSE_COLUMNS:  # very large ids: work on the ids that occur, numbered small
+            labels, originals = compact_label_ids(labels)
         t0 = time.perf_counter()
         c = contributions(g, cams[v], labels, settings, backend=backend)
         t1 = time.perf_counter()
         keys, areas = mask_areas(labels)
-        area_keys.append(keys)
+        object_keys = keys if originals is None else _original_keys(keys, originals)
+        area_keys.append(object_keys)
         area_values.append(areas)
         area_views.append(np.full(keys.size, v, np.int64))
-        acc.add(c, keys)
+        acc.add(c, keys, object_keys)
         view_totals.add(c)
         t_contrib += t1 - t0
         t_group += time.perf_counter() - t1

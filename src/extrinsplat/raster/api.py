@@ -209,6 +209,32 @@ def check_labels(labels, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     return labels, largest
 
 
+def compact_label_ids(labels: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The labels (L, H, W) int32 renumbered 1..K_l per level in increasing order (0 stays 0), and
+    per level the (K_l + 1,) int64 original id of each new one (originals[l][0] = 0)."""
+    compact = np.empty_like(labels)
+    originals = []
+    for level, image in enumerate(labels):
+        ids, inverse = np.unique(image, return_inverse=True)
+        if ids[0] != 0:  # no label 0 in this level: keep id 0 for it all the same
+            ids, inverse = np.concatenate([[0], ids]), inverse + 1
+        compact[level] = inverse.reshape(image.shape)
+        originals.append(ids.astype(np.int64))
+    return compact, originals
+
+
+def _with_original_ids(c: Contributions, originals: list[np.ndarray], level_offsets: np.ndarray) -> Contributions:
+    """Contributions computed on compact_label_ids' labels, with the original ids: columns
+    level_offsets[l] + id (int64 column indices where they pass 2^31 - 1) and centre labels."""
+    column_of = np.concatenate([level_offsets[lv] + ids for lv, ids in enumerate(originals)])  # increasing
+    dtype = np.int32 if level_offsets[-1] <= np.iinfo(np.int32).max else np.int64
+    w = c.weights
+    weights = sp.csr_matrix((w.data, column_of[w.indices].astype(dtype), w.indptr.astype(np.int64)),
+                            shape=(w.shape[0], int(level_offsets[-1])))  # fmt: skip
+    centres = np.stack([np.where(cl >= 0, ids[np.maximum(cl, 0)], -1) for cl, ids in zip(c.centre_labels, originals)])
+    return Contributions(weights, level_offsets, c.total, c.visible, centres.astype(np.int32), c.view, c.backend)
+
+
 @numba.njit(parallel=True, cache=True)
 def _level_min_max(labels):
     """(min (L,), max (L,)) of each level of labels (L, H, W), one parallel pass over rows."""
@@ -309,7 +335,9 @@ def _rows_by_id(order, row_start, row_length, cols, weights, indptr, indices, da
             data[dst + i] = weights[src + i]
 
 
-DENSE_COLUMNS = 1 << 18  # up to this many columns, duplicates are summed through a per-column table
+# Up to this many columns (all levels), the merge sums duplicates through a per-column table;
+# beyond it, contributions numbers the label ids that occur 1..K first (compact_label_ids).
+DENSE_COLUMNS = 1 << 18
 
 
 @numba.njit(parallel=True, cache=True)
@@ -374,21 +402,13 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     rank_length = scratch.array("merge.rank_length", m_ranks, np.int64)
     rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
     n_sum_chunks = max(1, min(m_ranks, 8 * n_chunks))
-    used_cols = None
-    if n_cols > DENSE_COLUMNS:  # very large label ids: number the columns that occur instead
-        used_cols, dense = np.unique(cols, return_inverse=True)
-        cols[:] = dense
-        level0_end = int(np.searchsorted(used_cols, level0_end))
-    n_dense = n_cols if used_cols is None else max(1, used_cols.shape[0])
-    _sum_duplicates(row_start, cols, weights, level0_end, n_dense, n_sum_chunks, rank_length, rank_total)
+    _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_sum_chunks, rank_length, rank_total)
     total = np.empty(n, np.float64)
     indptr = np.empty(n + 1, np.int64)
     _ids_from_ranks(order, rank_length, rank_total, scratch.array("merge.row_length", n, np.int64), total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
     _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
-    if used_cols is not None:
-        indices[:] = used_cols[indices]
     return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
 
 
@@ -402,21 +422,31 @@ def contributions(
     """Per-Gaussian forward weights T * alpha summed per (level, label) of `labels` (L, H, W),
     in a single rasterization of the view. See `Contributions`.
     backend: "cpu", "cuda" (numba.cuda, same results to float rounding) or "auto"."""
-    use_cuda = resolve_backend(backend) == "cuda"
     labels, largest = check_labels(labels, cam)
+    level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
+    level_offsets[1:] = np.cumsum(largest + 1)
+    if level_offsets[-1] > DENSE_COLUMNS:  # very large label ids: computed on the ids that occur
+        compact, originals = compact_label_ids(labels)
+        compact_offsets = np.zeros_like(level_offsets)
+        compact_offsets[1:] = np.cumsum([ids.shape[0] for ids in originals])
+        c = _contributions(g, cam, compact, compact_offsets, settings, backend)
+        return _with_original_ids(c, originals, level_offsets)
+    return _contributions(g, cam, labels, level_offsets, settings, backend)
+
+
+def _contributions(g, cam, labels, level_offsets, settings, backend) -> Contributions:
+    """contributions of checked label images (L, H, W) int32 whose level l has the columns
+    level_offsets[l] : level_offsets[l + 1]."""
+    use_cuda = resolve_backend(backend) == "cuda"
     if use_cuda:
         from . import cuda as cuda_backend
 
         _check_inputs(g, cam)
-        level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
-        level_offsets[1:] = np.cumsum(largest + 1)
         weights, total, centres = cuda_backend.contributions(g, cam, labels, level_offsets, settings)
         return Contributions(weights, level_offsets, total, total > 0, centres, cam.name, backend="cuda")
     proj, bins = rasterize_setup(g, cam, settings)
     srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     n, (grid_x, grid_y) = len(g), bins.grid
-    level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
-    level_offsets[1:] = np.cumsum(largest + 1)
 
     # Room for one record per (Gaussian of the tile, label slot of the tile).
     slots = _count_tile_slots(labels, grid_x, grid_x * grid_y)
