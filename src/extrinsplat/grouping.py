@@ -35,8 +35,8 @@ import scipy.sparse as sp
 from .cameras import Camera
 from .fileio import write_atomically
 from .gaussians import Gaussians
-from .raster import INRIA, RasterSettings, contributions
-from .raster.api import DENSE_COLUMNS, check_labels, compact_label_ids
+from .raster import INRIA, RasterSettings
+from .raster.api import DENSE_COLUMNS, contributions_prepared, prepare_labels
 
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
 SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
@@ -606,13 +606,11 @@ def group_objects(
     area_keys, area_values, area_views = [], [], []
     n_levels, t_contrib, t_group = None, 0.0, 0.0
     for i, v in enumerate(used):
-        labels, largest = check_labels(view_labels(get_masks, int(v), cams[v], n_levels), cams[v])
+        # very large ids are numbered small (originals maps them back): the columns stay few
+        labels, level_offsets, originals = prepare_labels(view_labels(get_masks, int(v), cams[v], n_levels), cams[v])
         n_levels = labels.shape[0]
-        originals = None
-        if (largest + 1).sum() > DENSE_COLUMNS:  # very large ids: work on the ids that occur, numbered small
-            labels, originals = compact_label_ids(labels)
         t0 = time.perf_counter()
-        c = contributions(g, cams[v], labels, settings, backend=backend)
+        c = contributions_prepared(g, cams[v], labels, level_offsets, settings, backend)
         t1 = time.perf_counter()
         keys, areas = mask_areas(labels)
         object_keys = keys if originals is None else _original_keys(keys, originals)

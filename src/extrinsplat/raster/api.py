@@ -223,9 +223,30 @@ def compact_label_ids(labels: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]
     return compact, originals
 
 
-def _with_original_ids(c: Contributions, originals: list[np.ndarray], level_offsets: np.ndarray) -> Contributions:
+def _column_offsets(widths) -> np.ndarray:
+    """(L + 1,) int64 first column of each level, given each level's number of columns."""
+    offsets = np.zeros(len(widths) + 1, np.int64)
+    offsets[1:] = np.cumsum(widths)
+    return offsets
+
+
+def prepare_labels(labels, cam: Camera) -> tuple[np.ndarray, np.ndarray, list[np.ndarray] | None]:
+    """Label images checked and ready for the kernels: (labels (L, H, W) int32, the columns of
+    each level as level_offsets (L + 1,), originals). Where the columns of all levels would pass
+    DENSE_COLUMNS, the labels are those of compact_label_ids and originals gives, per level, the
+    original id of each (see with_original_ids); otherwise originals is None."""
+    labels, largest = check_labels(labels, cam)
+    level_offsets = _column_offsets(largest + 1)
+    if level_offsets[-1] <= DENSE_COLUMNS:
+        return labels, level_offsets, None
+    compact, originals = compact_label_ids(labels)
+    return compact, _column_offsets([ids.shape[0] for ids in originals]), originals
+
+
+def with_original_ids(c: Contributions, originals: list[np.ndarray]) -> Contributions:
     """Contributions computed on compact_label_ids' labels, with the original ids: columns
     level_offsets[l] + id (int64 column indices where they pass 2^31 - 1) and centre labels."""
+    level_offsets = _column_offsets([ids[-1] + 1 for ids in originals])
     column_of = np.concatenate([level_offsets[lv] + ids for lv, ids in enumerate(originals)])  # increasing
     dtype = np.int32 if level_offsets[-1] <= np.iinfo(np.int32).max else np.int64
     w = c.weights
@@ -422,21 +443,14 @@ def contributions(
     """Per-Gaussian forward weights T * alpha summed per (level, label) of `labels` (L, H, W),
     in a single rasterization of the view. See `Contributions`.
     backend: "cpu", "cuda" (numba.cuda, same results to float rounding) or "auto"."""
-    labels, largest = check_labels(labels, cam)
-    level_offsets = np.zeros(labels.shape[0] + 1, np.int64)
-    level_offsets[1:] = np.cumsum(largest + 1)
-    if level_offsets[-1] > DENSE_COLUMNS:  # very large label ids: computed on the ids that occur
-        compact, originals = compact_label_ids(labels)
-        compact_offsets = np.zeros_like(level_offsets)
-        compact_offsets[1:] = np.cumsum([ids.shape[0] for ids in originals])
-        c = _contributions(g, cam, compact, compact_offsets, settings, backend)
-        return _with_original_ids(c, originals, level_offsets)
-    return _contributions(g, cam, labels, level_offsets, settings, backend)
+    labels, level_offsets, originals = prepare_labels(labels, cam)  # very large ids: numbered small
+    c = contributions_prepared(g, cam, labels, level_offsets, settings, backend)
+    return c if originals is None else with_original_ids(c, originals)
 
 
-def _contributions(g, cam, labels, level_offsets, settings, backend) -> Contributions:
-    """contributions of checked label images (L, H, W) int32 whose level l has the columns
-    level_offsets[l] : level_offsets[l + 1]."""
+def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backend="cpu") -> Contributions:
+    """contributions of label images as prepare_labels gives them (L, H, W) int32, level l
+    having the columns level_offsets[l] : level_offsets[l + 1]."""
     use_cuda = resolve_backend(backend) == "cuda"
     if use_cuda:
         from . import cuda as cuda_backend
