@@ -1,9 +1,11 @@
 """Per-tile front-to-back compositing kernels (Numba, parallel over tiles).
 
 All kernels share one inner step, `_weights_span`: for a span of a tile's pixels it computes
-the forward weight w = T * alpha of one Gaussian, updates the transmittance T and the "still
-live" flags, following the INRIA rules (alpha = min(alpha_max, o exp(power)), skip alpha <
-alpha_min, stop a pixel when T (1 - alpha) < t_min without compositing that Gaussian).
+the forward weight w = T * alpha of one Gaussian and updates the transmittance T, following the
+INRIA rules (alpha = min(alpha_max, o exp(power)), skip alpha < alpha_min, stop a pixel when
+T (1 - alpha) < t_min without compositing that Gaussian). A pixel that has stopped (or lies
+outside the image) keeps its T negated: T > 0 is its "still live" flag, with no array of its
+own, and |T| its final transmittance.
 The kernels differ only in what they do with w:
 
   _render_kernel         colour, alpha and depth
@@ -64,28 +66,30 @@ def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max, exp_lo, exact):
 
 
 @numba.njit(cache=True, inline="always")
-def _step(alpha, t_here, live_here, alpha_min, t_stop):
-    """One front-to-back step at one pixel: (weight T alpha, new T, still live, stopped)."""
+def _step(alpha, t_here, alpha_min, t_stop):
+    """One front-to-back step at one pixel: (weight T alpha, new T, stopped). t_here < 0: the
+    pixel is done (its transmittance is -t_here); a pixel that stops now keeps -t_here."""
     t_next = t_here * (ONE - alpha)
-    ok = (alpha >= alpha_min) & live_here
+    ok = (alpha >= alpha_min) & (t_here > ZERO)
     stop = ok & (t_next < t_stop)
     use = ok & ~stop
-    return (alpha * t_here if use else ZERO), (t_next if use else t_here), live_here & ~stop, stop
+    return (alpha * t_here if use else ZERO), (t_next if use else (-t_here if stop else t_here)), stop
 
 
 @numba.njit(cache=True, inline="always")
-def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, params, exact):
+def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, w, e, params, exact):
     """Composite one Gaussian into the tile pixels p0 <= p < p1; returns how many stopped.
 
-    px, py (256,): pixel-centre coordinates of the tile; T, live, w (256,): transmittance,
-    still-live flags and the weight output T * alpha; e (256,): scratch. params = (alpha_max,
-    alpha_min, t_stop, exp_lo) as float32; a pixel stops when T (1 - alpha) < t_stop."""
+    px, py (256,): pixel-centre coordinates of the tile; T, w (256,): transmittance (negated
+    once the pixel is done, see _step) and the weight output T * alpha; e (256,): scratch.
+    params = (alpha_max, alpha_min, t_stop, exp_lo) as float32; a pixel stops when
+    T (1 - alpha) < t_stop."""
     alpha_max, alpha_min, t_stop, exp_lo = params
     # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
     # selects) and vectorises the loops.
     n = p1 - p0
     px_s, py_s = px[p0:p1], py[p0:p1]
-    T_s, live_s, w_s = T[p0:p1], live[p0:p1], w[p0:p1]
+    T_s, w_s = T[p0:p1], w[p0:p1]
     # alpha gets a loop of its own: in exact mode it holds a libm call, which would keep the
     # update loop scalar; in fast mode two simple loops also vectorise better than one.
     if exact:
@@ -94,17 +98,20 @@ def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, live, w, e, pa
     else:
         for i in range(n):
             e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max, exp_lo, False)
-    stopped = 0
+    # An int32 count: Numba widens int arithmetic to int64, which would make LLVM run the loop
+    # with 4 lanes instead of 8 (measured: compositing 15 % slower).
+    stopped = np.int32(0)
     for i in range(n):
-        w_s[i], T_s[i], live_s[i], stop = _step(e[i], T_s[i], live_s[i], alpha_min, t_stop)
-        stopped += stop
+        w_s[i], T_s[i], stop = _step(e[i], T_s[i], alpha_min, t_stop)
+        stopped = np.int32(stopped + np.int32(stop))
     return stopped
 
 
 @numba.njit(cache=True, inline="always")
-def _init_tile(t, grid_x, width, height, px, py, T, live):
+def _init_tile(t, grid_x, width, height, px, py, T):
     """Reset the per-pixel state of tile t and its pixel-centre coordinates px, py (256,);
-    returns (x0, y0, number of pixels inside the image)."""
+    returns (x0, y0, number of pixels inside the image). Pixels outside the image start done
+    (T = -1)."""
     x0 = (t % grid_x) * 16
     y0 = (t // grid_x) * 16
     n_live = 0
@@ -112,22 +119,20 @@ def _init_tile(t, grid_x, width, height, px, py, T, live):
         inside = (y0 + p // 16 < height) & (x0 + p % 16 < width)
         px[p] = F32(x0 + p % 16) + HALF
         py[p] = F32(y0 + p // 16) + HALF
-        T[p] = ONE
-        live[p] = inside
+        T[p] = ONE if inside else -ONE
         n_live += inside
     return x0, y0, n_live
 
 
 @numba.njit(cache=True, inline="always")
 def _tile_state():
-    """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T, live flags, weights
-    w, and the scratch e."""
-    return (np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.empty(256, np.bool_),
-            np.zeros(256, F32), np.empty(256, F32))  # fmt: skip
+    """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T, weights w, and the
+    scratch e."""
+    return np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.zeros(256, F32), np.empty(256, F32)
 
 
 @numba.njit(cache=True, inline="always")
-def _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact):
+def _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact):
     """Composite tile-list entry j (its Gaussian over its rows, see _weights_span); returns
     (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped).
     packed (M, 16): the depth-sorted kernel inputs (columns as projection.PACKED_COLUMNS)."""
@@ -135,7 +140,7 @@ def _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, par
     p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
     mx, my = packed[g, MEAN_U], packed[g, MEAN_V]
     ca, cb, cc, o = packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C], opacities[g]
-    return g, p0, p1, _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, live, w, e, params, exact)
+    return g, p0, p1, _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, w, e, params, exact)
 
 
 @numba.njit(cache=True, inline="always")
@@ -159,15 +164,15 @@ def _render_kernel(
     the Gaussian-pixel pairs evaluated in each tile."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
-        px, py, T, live, w, e = _tile_state()
+        px, py, T, w, e = _tile_state()
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
         acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
         evaluated = 0
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T)
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
             n_live -= stopped
             evaluated += p1 - p0
             cr, cg, cbl, z = packed[g, RED], packed[g, GREEN], packed[g, BLUE], depths[g]
@@ -175,10 +180,11 @@ def _render_kernel(
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
             if y < height and x < width:
-                alpha = ONE - T[p]
-                out_rgb[y, x, 0] = acc_r[p] + T[p] * background[0]
-                out_rgb[y, x, 1] = acc_g[p] + T[p] * background[1]
-                out_rgb[y, x, 2] = acc_b[p] + T[p] * background[2]
+                t_final = abs(T[p])
+                alpha = ONE - t_final
+                out_rgb[y, x, 0] = acc_r[p] + t_final * background[0]
+                out_rgb[y, x, 1] = acc_g[p] + t_final * background[1]
+                out_rgb[y, x, 2] = acc_b[p] + t_final * background[2]
                 out_alpha[y, x] = alpha
                 out_depth[y, x] = acc_z[p] / alpha if alpha > ZERO else ZERO
         out_evaluated[t] = evaluated
@@ -272,7 +278,7 @@ def _contrib_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = labels.shape[0]
     for t in numba.prange(n_tiles):
-        px, py, T, live, w, e = _tile_state()
+        px, py, T, w, e = _tile_state()
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = np.empty(n_levels, np.int64)
@@ -296,12 +302,12 @@ def _contrib_kernel(
                     slot_span[s0 + s, 0] = min(slot_span[s0 + s, 0], (p // 16) * 16)
                     slot_span[s0 + s, 1] = max(slot_span[s0 + s, 1], (p // 16 + 1) * 16)
             s0 += n_slots[lv]
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T)
         out = rec_start[t]
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
             n_live -= stopped
             total = _span_sum(w, p0, p1)
             if total == ZERO:
@@ -333,7 +339,7 @@ def _label_render_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = gaussian_labels.shape[0]
     for t in numba.prange(n_tiles):
-        px, py, T, live, w, e = _tile_state()
+        px, py, T, w, e = _tile_state()
         start, stop = tile_start[t], tile_start[t + 1]
         # Slots of the distinct labels of this tile's Gaussians, per level.
         entry_slot = np.empty((n_levels, stop - start), np.int64)
@@ -350,11 +356,11 @@ def _label_render_kernel(
                     n_slots[lv] += 1
                 entry_slot[lv, j - start] = s
         acc = np.zeros((n_levels, max(n_slots.max(), 1), 256), F32)
-        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T, live)
+        x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T)
         for j in range(start, stop):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, live, w, e, params, exact)
+            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
             n_live -= stopped
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]
@@ -364,7 +370,7 @@ def _label_render_kernel(
             y, x = y0 + p // 16, x0 + p % 16
             if y >= height or x >= width:
                 continue
-            out_alpha[y, x] = ONE - T[p]
+            out_alpha[y, x] = ONE - abs(T[p])
             for lv in range(n_levels):
                 best_s, best_w = -1, ZERO
                 for s in range(n_slots[lv]):
