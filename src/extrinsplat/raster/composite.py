@@ -29,7 +29,11 @@ import numba
 import numpy as np
 
 from .projection import BLUE, CONIC_A, CONIC_B, CONIC_C, GREEN, MEAN_U, MEAN_V, RED
+from .prefetch import prefetch
 
+# Entries ahead whose packed row is prefetched (see prefetch.py): room render kernel, 1 thread,
+# 215 -> 167 ms with 4, 177 ms with 2; biker alike for 1 to 4, slower with 8.
+PREFETCH_AHEAD = 4
 F32 = np.float32
 HALF = np.float32(0.5)
 ONE = np.float32(1.0)
@@ -137,6 +141,8 @@ def _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, e
     (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped).
     packed (M, 16): the depth-sorted kernel inputs (columns as projection.PACKED_COLUMNS)."""
     g = ids[j]  # depth rank: row of the depth-sorted arrays
+    if j + PREFETCH_AHEAD < ids.shape[0]:
+        prefetch(packed, ids[j + PREFETCH_AHEAD])
     p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
     mx, my = packed[g, MEAN_U], packed[g, MEAN_V]
     ca, cb, cc, o = packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C], opacities[g]
