@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from extrinsplat import raster
 from extrinsplat.cameras import Camera
 from extrinsplat.gaussians import Gaussians
-from extrinsplat.raster import api, reference as ref
+from extrinsplat.raster import api, composite, reference as ref
 from extrinsplat.raster.binning import TileBins, bin_tiles, depth_order
 from extrinsplat.raster.projection import Projection
 
@@ -85,21 +85,24 @@ CAMERAS = [
 # -- float64 / float32 alpha evaluation ------------------------------------------------------
 
 
-def _fast_exp32(power):
-    """composite.exp_neg, vectorised in NumPy float32 (same operations, same order)."""
-    lo = F32(math.log(raster.INRIA.alpha_min) - 0.05)
-    y = np.maximum(power, lo) * F32(1.0 / 16.0)
-    one = F32(1)
-    e2, e3, e4, e5, e6 = (F32(1.0 / math.factorial(k)) for k in (2, 3, 4, 5, 6))
-    p = one + y * (one + y * (e2 + y * (e3 + y * (e4 + y * (e5 + y * e6)))))
-    for _ in range(4):
-        p = p * p
-    return p
+def _fast_exp2_32(t):
+    """composite.exp2_neg, vectorised in NumPy float32 (same operations, same order)."""
+    lo = composite.LOG2E * F32(math.log(raster.INRIA.alpha_min) - 0.05)
+    t = np.maximum(t, lo)
+    n = np.floor(t)
+    f = t - n
+    f2 = f * f
+    P1, P2, P3, P4, P5 = composite.P1, composite.P2, composite.P3, composite.P4, composite.P5
+    p = (F32(1) + P1 * f) + f2 * ((P2 + P3 * f) + f2 * (P4 + P5 * f))
+    return p * np.ldexp(F32(1), n.astype(np.int32)).astype(F32)
 
 
 def reaching(proj: Projection, gs: np.ndarray, xs: np.ndarray, ys: np.ndarray, alpha_min: float):
     """(len(gs), len(ys), len(xs)) bool: alpha >= alpha_min at pixel (x, y) for Gaussian g in
-    any of the evaluations (power <= 0 required, as in the kernels: alpha = 0 elsewhere)."""
+    any of the evaluations (power <= 0 required, as in the kernels: alpha = 0 elsewhere): in
+    float64, and in float32 as the kernels do it, exact mode (libm exp of the INRIA power) and
+    fast mode (base 2, composite._alpha_base2), each with plain float32 products and with
+    exact ones (a stand-in for the FMAs the kernels may use)."""
     m = proj.means2d[gs].astype(np.float64)
     con = proj.conics[gs].astype(np.float64)
     o = proj.opacities[gs].astype(np.float64)
@@ -116,14 +119,20 @@ def reaching(proj: Projection, gs: np.ndarray, xs: np.ndarray, ys: np.ndarray, a
     a32, b32, c32 = (proj.conics[gs, k].reshape(sh) for k in range(3))
     o32 = proj.opacities[gs].reshape(sh)
     amin32 = F32(alpha_min)
-    p32 = F32(-0.5) * (a32 * dx32 * dx32 + c32 * dy32 * dy32) - b32 * dx32 * dy32  # plain float32
     dxf, dyf = dx32.astype(np.float64), dy32.astype(np.float64)  # exact products: FMA stand-in
-    pfma = (-0.5 * (a * dxf * dxf + c * dyf * dyf) - b * dxf * dyf).astype(F32)
-    for p in (p32, pfma):
-        with np.errstate(over="ignore", under="ignore"):
-            e_libm = np.exp(np.minimum(p, F32(0)))
-        for e in (e_libm, _fast_exp32(p)):
-            hit |= (p <= 0) & (o32 * e >= amin32)
+    with np.errstate(over="ignore", under="ignore"):
+        # exact mode: the INRIA power, libm exp
+        p32 = F32(-0.5) * (a32 * dx32 * dx32 + c32 * dy32 * dy32) - b32 * dx32 * dy32  # plain float32
+        pfma = (-0.5 * (a * dxf * dxf + c * dyf * dyf) - b * dxf * dyf).astype(F32)
+        for p in (p32, pfma):
+            hit |= (p <= 0) & (o32 * np.exp(np.minimum(p, F32(0))) >= amin32)
+        # fast mode: t = log2(e) power = dx (qa dx + qb dy) + qc dy^2, then 2^t
+        qa, qb, qc = (F32(-0.5) * composite.LOG2E) * a32, (-composite.LOG2E) * b32, (F32(-0.5) * composite.LOG2E) * c32
+        t32 = dx32 * (qa * dx32 + qb * dy32) + (qc * dy32) * dy32
+        qa64, qb64, qc64 = (q.astype(np.float64) for q in (qa, qb, qc))
+        tfma = (dxf * (qa64 * dxf + qb64 * dyf) + qc64 * dyf * dyf).astype(F32)
+        for t in (t32, tfma):
+            hit |= (t <= 0) & (o32 * _fast_exp2_32(np.minimum(t, F32(0))) >= amin32)
     return hit
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -10,7 +11,9 @@ from extrinsplat import raster
 from extrinsplat.cameras import Camera
 from extrinsplat.gaussians import Gaussians
 from extrinsplat.raster import api
+from extrinsplat.raster import composite
 from extrinsplat.raster import reference as ref
+from extrinsplat.raster.intrinsics import float32_from_bits, prefetch
 
 EXACT = raster.INRIA.with_(exact_exp=True)
 
@@ -106,10 +109,49 @@ def test_render_fast_exp_close_to_reference():
     r = raster.render(g, cam)
     rgb, alpha, _ = ref.render_reference(g, cam)
     err = np.abs(r.rgb - rgb).max(axis=2)
-    # The polynomial exp is within 3e-6 relative; a threshold decision may flip in rare pixels.
+    # The polynomial exp is within 6e-7 relative; a threshold decision may flip in rare pixels.
     assert np.quantile(err, 0.999) < 5e-5
     assert err.max() < 2e-2
     assert np.abs(r.alpha - alpha).max() < 2e-2
+
+
+@numba.njit(cache=True)
+def _exp2_neg_all(t, lo):
+    out = np.empty_like(t)
+    for i in range(t.shape[0]):
+        out[i] = composite.exp2_neg(t[i], lo)
+    return out
+
+
+def test_fast_exp_accuracy_and_endpoints():
+    lo = api._kernel_params(raster.INRIA)[3]  # the clamp the kernels use, in natural-log units
+    x = np.linspace(lo, 0.0, 400_001, dtype=np.float32)  # every exponent the kernels evaluate
+    x = np.concatenate([x, -np.logspace(-12, 0, 1000).astype(np.float32), [np.float32(-0.0)]])
+    t_lo = composite.LOG2E * lo
+    got = _exp2_neg_all(composite.LOG2E * x, t_lo).astype(np.float64)
+    rel = np.abs(got / np.exp(x.astype(np.float64)) - 1)
+    assert rel.max() < 6e-7, rel.max()
+    assert _exp2_neg_all(np.array([0.0, -0.0], np.float32), t_lo).tolist() == [1.0, 1.0]  # exp(0) exactly
+    # below the clamp: the value at the clamp, never a denormal or garbage from the exponent bits
+    below = _exp2_neg_all(np.array([t_lo - 1, -200.0, -np.inf], np.float32), t_lo)
+    np.testing.assert_array_equal(below, _exp2_neg_all(np.array([t_lo] * 3, np.float32), t_lo))
+
+
+@numba.njit(cache=True)
+def _prefetch_and_bits(a2, a1, bits):
+    prefetch(a2, 3)
+    prefetch(a2, (1, 2))
+    prefetch(a1, 10**9)  # far outside: a hint only, it never faults
+    out = np.empty(bits.shape[0], np.float32)
+    for i in range(bits.shape[0]):
+        out[i] = float32_from_bits(bits[i])
+    return out
+
+
+def test_intrinsics():
+    bits = np.array([0, 0x3F800000, 0x40490FDB, 0x80000000, 0x7F800000], np.int64)
+    got = _prefetch_and_bits(np.ones((5, 4), np.float32), np.ones(7), bits)
+    np.testing.assert_array_equal(got.view(np.int32), bits.astype(np.int32))
 
 
 def test_render_background_and_constant_colour_identity():

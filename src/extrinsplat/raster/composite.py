@@ -1,14 +1,13 @@
 """Per-tile front-to-back compositing kernels (Numba, parallel over tiles).
 
-All kernels share one inner step, `_weights_span`: for a span of a tile's pixels it computes
-the forward weight w = T * alpha of one Gaussian and updates the transmittance T, following the
-INRIA rules (alpha = min(alpha_max, o exp(power)), skip alpha < alpha_min, stop a pixel when
-T (1 - alpha) < t_min without compositing that Gaussian). A pixel that has stopped (or lies
-outside the image) keeps its T negated: T > 0 is its "still live" flag, with no array of its
-own, and |T| its final transmittance.
-The kernels differ only in what they do with w:
+All kernels share the same two inner loops over a span of a tile's pixels for one Gaussian:
+`_alpha_span` evaluates its alpha = min(alpha_max, o exp(power)) and `_step` applies the INRIA
+rules (skip alpha < alpha_min, stop a pixel when T (1 - alpha) < t_min without compositing that
+Gaussian), giving the forward weight w = T * alpha and the new transmittance T. A pixel that has
+stopped (or lies outside the image) keeps its T negated: T > 0 is its "still live" flag, with
+no array of its own, and |T| its final transmittance. The kernels differ in what they do with w:
 
-  _render_kernel         colour, alpha and depth
+  _render_kernel         colour, alpha and depth (accumulated in the update loop itself)
   _contrib_kernel        per (Gaussian, level, label) sums of w over the pixels with that label
   _label_render_kernel   per pixel, the label whose Gaussians accumulated the most w
 
@@ -28,45 +27,80 @@ import math
 import numba
 import numpy as np
 
+from .intrinsics import float32_from_bits, prefetch
 from .projection import BLUE, CONIC_A, CONIC_B, CONIC_C, GREEN, MEAN_U, MEAN_V, RED
-from .prefetch import prefetch
 
-# Entries ahead whose packed row is prefetched (see prefetch.py): room render kernel, 1 thread,
-# 215 -> 167 ms with 4, 177 ms with 2; biker alike for 1 to 4, slower with 8.
+# Entries ahead whose packed row is prefetched (see intrinsics.py): room render kernel,
+# 1 thread, 215 -> 167 ms with 4, 177 ms with 2; biker alike for 1 to 4, slower with 8.
 PREFETCH_AHEAD = 4
 F32 = np.float32
 HALF = np.float32(0.5)
 ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
-SIXTEENTH = np.float32(1.0 / 16.0)
+LOG2E = np.float32(1.0 / math.log(2.0))
 # Kernels may fuse a * b + c into one FMA instruction (13 % faster, measured); no other
 # fast-math liberty is taken, so comparisons and NaN/inf behave as written.
 FMA = {"contract"}
-# Taylor coefficients of exp(y), |y| <= 0.36: relative error < 2e-7 before the 4 squarings.
-E2, E3, E4, E5, E6 = (np.float32(1.0 / math.factorial(k)) for k in (2, 3, 4, 5, 6))
+# 2^f ~ 1 + P1 f + ... + P5 f^5 on [0, 1): a relative-error minimax fit with the constant term
+# held at 1 (so that 2^0 = 1 exactly); evaluated in float32, relative error < 1.7e-7.
+P1, P2, P3, P4, P5 = (
+    np.float32(c) for c in (0.6931512951850891, 0.24016444385051727, 0.05579991266131401, 0.009017030708491802, 0.0018671300495043397)
+)  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
-def exp_neg(x, lo):
-    """exp(x) for lo <= x <= 0 (x below lo is clamped to lo), float32, vectorisable.
+def exp2_neg(t, lo):
+    """2^t for lo <= t <= 0 (t below lo is clamped to lo; lo > -126), float32, vectorisable
+    (libm's exp is one scalar call per lane).
 
-    exp(x) = exp(x/16)^16 with a degree-6 Taylor polynomial for exp(x/16); relative error
-    below 3e-6 on [-5.7, 0]. libm exp would not vectorise (one scalar call per lane)."""
-    y = max(x, lo) * SIXTEENTH
-    p = ONE + y * (ONE + y * (E2 + y * (E3 + y * (E4 + y * (E5 + y * E6)))))
-    p = p * p
-    p = p * p
-    p = p * p
-    return p * p
+    2^t = 2^n 2^f with n = floor(t) and f = t - n in [0, 1): 2^f by the polynomial above, in
+    Estrin's scheme (a shorter chain of dependent instructions than Horner's, and these loops
+    are bound by that chain), 2^n written straight into the exponent bits."""
+    t = max(t, lo)
+    n = np.floor(t)
+    f = t - n
+    f2 = f * f
+    p = (ONE + P1 * f) + f2 * ((P2 + P3 * f) + f2 * (P4 + P5 * f))
+    return p * float32_from_bits((np.int32(n) + 127) << 23)
 
 
 @numba.njit(cache=True, inline="always")
-def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max, exp_lo, exact):
-    """alpha = min(alpha_max, o exp(power)) at offset (dx, dy) from the mean; 0 where power > 0
-    (INRIA skips those, and alpha = 0 is always skipped)."""
+def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max):
+    """alpha = min(alpha_max, o exp(power)) at offset (dx, dy) from the mean, by libm's exp;
+    0 where power > 0 (INRIA skips those, and alpha = 0 is always skipped). The exact mode."""
     power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-    e = F32(math.exp(power)) if exact else exp_neg(power, exp_lo)
-    return min(alpha_max, opacity * e) if power <= ZERO else ZERO
+    return min(alpha_max, opacity * F32(math.exp(power))) if power <= ZERO else ZERO
+
+
+@numba.njit(cache=True, inline="always")
+def _alpha_base2(dx, dy, qa, qb, qc, opacity, alpha_max, t_lo):
+    """The same in base 2 (the fast mode): o 2^t with t = log2(e) power = dx (qa dx + qb dy) +
+    qc dy^2, the conic scaled by the caller (qa = -log2(e) a / 2, qb = -log2(e) b,
+    qc = -log2(e) c / 2): two FMAs on the dependency chain instead of five operations."""
+    t = dx * (qa * dx + qb * dy) + (qc * dy) * dy
+    return min(alpha_max, opacity * exp2_neg(t, t_lo)) if t <= ZERO else ZERO
+
+
+@numba.njit(cache=True, inline="always")
+def _alpha_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, e, params, exact):
+    """e[0 : p1 - p0] = alpha of one Gaussian (mean mx, my, conic ca, cb, cc) at the tile pixels
+    p0 <= p < p1. px, py (256,): pixel-centre coordinates of the tile; e (256,): output.
+    params = (alpha_max, alpha_min, t_stop, exp_lo) as float32: exponents below exp_lo give
+    alpha < alpha_min and are clamped there."""
+    alpha_max, exp_lo = params[0], params[3]
+    # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
+    # selects) and vectorises the loops. alpha gets a loop of its own: in exact mode it holds a
+    # libm call, which would keep the update loop scalar; in fast mode two simple loops also
+    # vectorise better than one.
+    n = p1 - p0
+    px_s, py_s = px[p0:p1], py[p0:p1]
+    if exact:
+        for i in range(n):
+            e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max)
+    else:
+        qa, qb, qc, t_lo = -HALF * LOG2E * ca, -LOG2E * cb, -HALF * LOG2E * cc, LOG2E * exp_lo
+        for i in range(n):
+            e[i] = _alpha_base2(px_s[i] - mx, py_s[i] - my, qa, qb, qc, opacity, alpha_max, t_lo)
 
 
 @numba.njit(cache=True, inline="always")
@@ -80,34 +114,39 @@ def _step(alpha, t_here, alpha_min, t_stop):
     return (alpha * t_here if use else ZERO), (t_next if use else (-t_here if stop else t_here)), stop
 
 
-@numba.njit(cache=True, inline="always")
-def _weights_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, T, w, e, params, exact):
-    """Composite one Gaussian into the tile pixels p0 <= p < p1; returns how many stopped.
+# The stop counts below are int32: Numba widens int arithmetic to int64, which would make LLVM
+# run the loops with 4 lanes instead of 8 (measured: compositing 15 % slower).
 
-    px, py (256,): pixel-centre coordinates of the tile; T, w (256,): transmittance (negated
-    once the pixel is done, see _step) and the weight output T * alpha; e (256,): scratch.
-    params = (alpha_max, alpha_min, t_stop, exp_lo) as float32; a pixel stops when
-    T (1 - alpha) < t_stop."""
-    alpha_max, alpha_min, t_stop, exp_lo = params
-    # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
-    # selects) and vectorises the loops.
-    n = p1 - p0
-    px_s, py_s = px[p0:p1], py[p0:p1]
+
+@numba.njit(cache=True, inline="always")
+def _weights_span(p0, p1, T, w, e, params):
+    """Composite the alphas e[0 : p1 - p0] of one Gaussian into the tile pixels p0 <= p < p1:
+    w[p] = its weight T * alpha, T updated; returns how many pixels stopped.
+    T, w (256,): transmittance (negated once the pixel is done, see _step) and weights."""
+    alpha_min, t_stop = params[1], params[2]
     T_s, w_s = T[p0:p1], w[p0:p1]
-    # alpha gets a loop of its own: in exact mode it holds a libm call, which would keep the
-    # update loop scalar; in fast mode two simple loops also vectorise better than one.
-    if exact:
-        for i in range(n):
-            e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max, exp_lo, True)
-    else:
-        for i in range(n):
-            e[i] = _alpha(px_s[i] - mx, py_s[i] - my, ca, cb, cc, opacity, alpha_max, exp_lo, False)
-    # An int32 count: Numba widens int arithmetic to int64, which would make LLVM run the loop
-    # with 4 lanes instead of 8 (measured: compositing 15 % slower).
     stopped = np.int32(0)
-    for i in range(n):
+    for i in range(p1 - p0):
         w_s[i], T_s[i], stop = _step(e[i], T_s[i], alpha_min, t_stop)
         stopped = np.int32(stopped + np.int32(stop))
+    return stopped
+
+
+@numba.njit(cache=True, inline="always")
+def _weights_accumulate_span(p0, p1, T, e, params, acc_r, acc_g, acc_b, acc_z, r, g, b, z):
+    """_weights_span that adds w * (r, g, b, z) to acc_* (256,) instead of storing w: one loop
+    instead of two (render kernel 13 % faster, measured)."""
+    alpha_min, t_stop = params[1], params[2]
+    T_s = T[p0:p1]
+    r_s, g_s, b_s, z_s = acc_r[p0:p1], acc_g[p0:p1], acc_b[p0:p1], acc_z[p0:p1]
+    stopped = np.int32(0)
+    for i in range(p1 - p0):
+        w, T_s[i], stop = _step(e[i], T_s[i], alpha_min, t_stop)
+        stopped = np.int32(stopped + np.int32(stop))
+        r_s[i] += w * r
+        g_s[i] += w * g
+        b_s[i] += w * b
+        z_s[i] += w * z
     return stopped
 
 
@@ -131,33 +170,23 @@ def _init_tile(t, grid_x, width, height, px, py, T):
 @numba.njit(cache=True, inline="always")
 def _tile_state():
     """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T, weights w, and the
-    scratch e."""
+    alphas e."""
     return np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.zeros(256, F32), np.empty(256, F32)
 
 
 @numba.njit(cache=True, inline="always")
-def _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact):
-    """Composite tile-list entry j (its Gaussian over its rows, see _weights_span); returns
-    (depth rank g, first pixel p0, end pixel p1, number of pixels that stopped).
-    packed (M, 16): the depth-sorted kernel inputs (columns as projection.PACKED_COLUMNS)."""
+def _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact):
+    """The alphas of tile-list entry j over its rows, into e (see _alpha_span); returns
+    (depth rank g, first pixel p0, end pixel p1). packed (M, 16): the depth-sorted kernel
+    inputs (columns as projection.PACKED_COLUMNS)."""
     g = ids[j]  # depth rank: row of the depth-sorted arrays
     if j + PREFETCH_AHEAD < ids.shape[0]:
         prefetch(packed, ids[j + PREFETCH_AHEAD])
     p0, p1 = 16 * np.int64(rows[j, 0]), 16 * np.int64(rows[j, 1])
     mx, my = packed[g, MEAN_U], packed[g, MEAN_V]
     ca, cb, cc, o = packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C], opacities[g]
-    return g, p0, p1, _weights_span(p0, p1, mx, my, ca, cb, cc, o, px, py, T, w, e, params, exact)
-
-
-@numba.njit(cache=True, inline="always")
-def _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, r, g, b, z):
-    """acc_*[p] += w[p] * (r, g, b, z) for p0 <= p < p1 (1D accumulators vectorise best)."""
-    w_s, r_s, g_s, b_s, z_s = w[p0:p1], acc_r[p0:p1], acc_g[p0:p1], acc_b[p0:p1], acc_z[p0:p1]
-    for i in range(p1 - p0):
-        r_s[i] += w_s[i] * r
-        g_s[i] += w_s[i] * g
-        b_s[i] += w_s[i] * b
-        z_s[i] += w_s[i] * z
+    _alpha_span(p0, p1, mx, my, ca, cb, cc, o, px, py, e, params, exact)
+    return g, p0, p1
 
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
@@ -170,7 +199,7 @@ def _render_kernel(
     the Gaussian-pixel pairs evaluated in each tile."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
-        px, py, T, w, e = _tile_state()
+        px, py, T, _, e = _tile_state()  # w: accumulated in the update loop instead
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
         acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
         evaluated = 0
@@ -178,11 +207,10 @@ def _render_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
-            n_live -= stopped
-            evaluated += p1 - p0
+            g, p0, p1 = _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
             cr, cg, cbl, z = packed[g, RED], packed[g, GREEN], packed[g, BLUE], depths[g]
-            _accumulate_span(acc_r, acc_g, acc_b, acc_z, w, p0, p1, cr, cg, cbl, z)
+            n_live -= _weights_accumulate_span(p0, p1, T, e, params, acc_r, acc_g, acc_b, acc_z, cr, cg, cbl, z)
+            evaluated += p1 - p0
         for p in range(256):
             y, x = y0 + p // 16, x0 + p % 16
             if y < height and x < width:
@@ -313,8 +341,8 @@ def _contrib_kernel(
         for j in range(tile_start[t], tile_start[t + 1]):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
-            n_live -= stopped
+            g, p0, p1 = _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
+            n_live -= _weights_span(p0, p1, T, w, e, params)
             total = _span_sum(w, p0, p1)
             if total == ZERO:
                 continue
@@ -366,8 +394,8 @@ def _label_render_kernel(
         for j in range(start, stop):
             if n_live == 0:
                 break
-            g, p0, p1, stopped = _composite_entry(j, ids, rows, packed, opacities, px, py, T, w, e, params, exact)
-            n_live -= stopped
+            g, p0, p1 = _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
+            n_live -= _weights_span(p0, p1, T, w, e, params)
             for lv in range(n_levels):
                 s = entry_slot[lv, j - start]
                 for p in range(p0, p1):

@@ -29,7 +29,7 @@ class RasterSettings:
     t_stop_inclusive  stop when T (1 - alpha) <= t_min instead (gsplat)
     tile_size         square tile edge in pixels
     exact_exp         use libm exp in compositing (slow, scalar) instead of the vectorised
-                      polynomial (relative error < 3e-6); for bit-level comparisons
+                      polynomial (relative error < 6e-7); for bit-level comparisons
     """
 
     near: float = 0.2

@@ -1,13 +1,18 @@
-"""A software prefetch for Numba kernels: `prefetch(array, index)` asks the CPU to start loading
-the cache line of array[index] (index: an integer, or a tuple of integers for an N-d array; for
-rows, the row's first element) and returns at once. It changes no result and never faults, even
-for an index outside the array, so callers need not bound-check it (they usually do, to avoid
-wasting a load).
+"""Two LLVM operations for the Numba kernels that Numba does not offer.
 
+`prefetch(array, index)` asks the CPU to start loading the cache line of array[index] (index:
+an integer, or a tuple of integers for an N-d array; for rows, the row's first element) and
+returns at once. It changes no result and never faults, even for an index outside the array,
+so callers need not bound-check it (they usually do, to avoid wasting a load).
 The compositing kernels read one packed row per tile-list entry, at depth ranks that increase
 within a tile but skip: the hardware prefetchers cannot guess those addresses, and each entry
 waited for its row (measured: about 15 % of the render kernel's time on biker stalled on that
-load). Asking for the row of the entry a few places ahead hides it."""
+load). Asking for the row of the entry a few places ahead hides it.
+
+`float32_from_bits(bits)` is the float32 whose bit pattern is the low 32 bits of the integer
+`bits` (a reinterpretation, like ndarray.view, for one value): the vectorised exp builds its
+power of two in the exponent field this way.
+"""
 
 from __future__ import annotations
 
@@ -44,10 +49,30 @@ def prefetch(typingctx, array, index):
         zero = context.get_constant(types.intp, 0)
         indices = given + [zero] * (array_type.ndim - len(given))  # a row: its first element
         pointer = cgutils.get_item_pointer(context, builder, array_type, ary, indices, wraparound=False)
-        i32 = ir.IntType(32)
-        fn_type = ir.FunctionType(ir.VoidType(), [pointer.type, i32, i32, i32])
+        i32, byte_pointer = ir.IntType(32), ir.IntType(8).as_pointer()
+        # one declaration per module, whatever the array's type: an i8 pointer
+        fn_type = ir.FunctionType(ir.VoidType(), [byte_pointer, i32, i32, i32])
         fn = cgutils.get_or_insert_function(builder.module, fn_type, "llvm.prefetch.p0")
+        pointer = builder.bitcast(pointer, byte_pointer)
         builder.call(fn, [pointer, i32(_READ), i32(_KEEP_IN_ALL_LEVELS), i32(_DATA_CACHE)])
         return context.get_dummy_value()
 
     return types.void(array, index), codegen
+
+
+@intrinsic
+def float32_from_bits(typingctx, bits):
+    """The float32 with the bit pattern of the low 32 bits of the integer `bits`."""
+    if not isinstance(bits, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        value = args[0]
+        i32 = ir.IntType(32)
+        if value.type.width > 32:
+            value = builder.trunc(value, i32)
+        elif value.type.width < 32:
+            value = builder.zext(value, i32)
+        return builder.bitcast(value, ir.FloatType())
+
+    return types.float32(bits), codegen
