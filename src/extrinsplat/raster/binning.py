@@ -21,7 +21,10 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from .intrinsics import prefetch
 from .projection import PACKED_WIDTH, Projection, packed_views
+
+GATHER_AHEAD = 16  # rows ahead that _gather_sorted prefetches
 
 
 @dataclass
@@ -221,7 +224,13 @@ def _gather_sorted(order, rows, opacities, depths, out_rows, out_opacities, out_
     """out_rows[i], out_opacities[i], out_depths[i] = rows[order[i]], opacities[order[i]],
     depths[order[i]], in parallel. rows are the packed kernel inputs (projection.PACKED_COLUMNS)
     viewed as int32, so that the copy moves bits: one or two cache lines per Gaussian."""
-    for i in numba.prange(order.shape[0]):
+    m = order.shape[0]
+    for i in numba.prange(m):
+        if i + GATHER_AHEAD < m:  # scattered reads: ask for a later row now (intrinsics.py)
+            ahead = order[i + GATHER_AHEAD]
+            prefetch(rows, ahead)
+            prefetch(opacities, ahead)
+            prefetch(depths, ahead)
         g = order[i]
         for k in range(rows.shape[1]):
             out_rows[i, k] = rows[g, k]
