@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
@@ -26,8 +27,9 @@ from extrinsplat import raster
 from extrinsplat.cameras import Camera
 from extrinsplat.gaussians import Gaussians
 from extrinsplat.raster import api, composite, reference as ref
+from extrinsplat.raster import binning
 from extrinsplat.raster.binning import TileBins, bin_tiles, depth_order
-from extrinsplat.raster.projection import Projection
+from extrinsplat.raster.projection import Projection, packed_views
 
 F32 = np.float32
 
@@ -557,3 +559,59 @@ def test_far_needle_box_from_float32_conic(monkeypatch):
         assert p.visible[0]
         lost = lost_by_binning(g, cam, monkeypatch)
         assert lost.max() == 0, f"{np.sum(lost > 0)} pixels lose up to alpha {lost.max():.3f}; tile_rect {p.tile_rects[0]}"
+
+
+@numba.njit(cache=True)
+def _scalar_strips(means2d, conics, ellipse, tile_rects, strip_start):
+    out = np.empty((strip_start[-1], 2), np.int64)
+    for g in range(tile_rects.shape[0]):
+        for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
+            k = strip_start[g] + tx - tile_rects[g, 0]
+            out[k, 0], out[k, 1] = binning._strip_rows(g, tx * 16, means2d, conics, ellipse)
+    return out
+
+
+def _strips_both_ways(g, cam):
+    bins = bin_tiles(raster.project(g, cam), cam.width, cam.height)
+    views = packed_views(bins.sorted.packed)
+    args = views["means2d"], views["conics"], views["alpha_ellipse"], views["tile_rects"]
+    strip_start = np.empty(len(bins.order) + 1, np.int64)
+    binning._strip_starts(args[3], strip_start)
+    fast = np.empty((2, strip_start[-1]), np.int32)
+    binning._all_strip_rows(*args, strip_start, fast)
+    return fast.T, _scalar_strips(*args, strip_start)
+
+
+@pytest.mark.parametrize("cam_kw", CAMERAS, ids=lambda kw: "x".join(str(kw[k]) for k in ("width", "height")))
+def test_vectorised_strip_rows_match_scalar(cam_kw):
+    """_all_strip_rows (branch-free, per block) gives _strip_rows' rows for every strip: tiny,
+    huge, needle-like, transparent and near-plane Gaussians, and far needles."""
+    n_strips = 0
+    for seed in range(3):
+        fast, slow = _strips_both_ways(varied_gaussians(400, seed=seed), camera(**cam_kw))
+        np.testing.assert_array_equal(fast, slow)
+        n_strips += len(fast)
+    assert n_strips > 0
+    for case in FLOAT32_EVAL_CASES + BOX_CASES:
+        fast, slow = _strips_both_ways(*far_needle(*case))
+        np.testing.assert_array_equal(fast, slow)
+
+
+def test_strip_rows_of_degenerate_and_unreachable_ellipses():
+    """Degenerate (every row), never reaching alpha_min (no row) and a mix in one block."""
+    means2d = np.array([[8.0, 8.0], [20.0, 5.0], [3.0, 40.0]], np.float32)
+    conics = np.array([[0.1, 0.0, 0.1], [0.2, 0.05, 0.3], [0.5, 0.0, 0.5]], np.float32)
+    ellipse = np.array([[1.0, np.inf, 0.0, 0.0], [-1.0, 2.0, 0.0, 3.3], [9.0, 4.2, 0.0, 2.0]], np.float32)
+    rects = np.array([[0, 2, 0, 2], [1, 2, 0, 1], [0, 1, 2, 3]], np.int32)
+    strip_start = np.empty(4, np.int64)
+    binning._strip_starts(rects, strip_start)
+    fast = np.empty((2, strip_start[-1]), np.int32)
+    binning._all_strip_rows(means2d, conics, ellipse, rects, strip_start, fast)
+    counts = binning._count_per_chunk(rects, strip_start, fast, 2, 6, 2)
+    fast = fast.T
+    big = binning.DEGENERATE_ROWS
+    assert fast[:2].tolist() == [[-big, big], [-big, big]]  # degenerate: every row, both columns
+    assert fast[2].tolist() == [0, -1]  # r2 < 0: alpha never reaches alpha_min
+    np.testing.assert_array_equal(fast, _scalar_strips(means2d, conics, ellipse, rects, strip_start))
+    # tiles (grid 2 x 3): the degenerate one in all 4 of its tiles, the third in tile (0, 2)
+    np.testing.assert_array_equal(counts.sum(axis=0), [1, 1, 1, 1, 1, 0])

@@ -25,6 +25,8 @@ from .intrinsics import prefetch
 from .projection import PACKED_WIDTH, Projection, packed_views
 
 GATHER_AHEAD = 16  # rows ahead that _gather_sorted prefetches
+STRIP_BLOCK = 256  # Gaussians per block of _block_strip_rows
+DEGENERATE_ROWS = 1 << 30  # strip rows meaning "every row" (degenerate ellipse), and the clamp
 
 
 @dataclass
@@ -148,7 +150,7 @@ def _strip_rows(g, x0, means2d, conics, ellipse):
     if r2 < 0.0:
         return 0, -1
     if y_ext == np.inf:
-        return -(1 << 30), 1 << 30  # degenerate: every row of the rectangle
+        return -DEGENERATE_ROWS, DEGENERATE_ROWS  # degenerate: every row of the rectangle
     mx, my = np.float64(means2d[g, 0]), np.float64(means2d[g, 1])
     a, b, c = np.float64(conics[g, 0]), np.float64(conics[g, 1]), np.float64(conics[g, 2])
     xa, xb = x0 + 0.5 - mx, x0 + 15.5 - mx  # column pixel centres, relative to the mean
@@ -165,23 +167,86 @@ def _strip_rows(g, x0, means2d, conics, ellipse):
         if disc < 0.0:
             return 0, -1
         bottom = (-b * xs - math.sqrt(disc)) * inv_c
-    # rows whose pixel centre row + 0.5 lies in [my + bottom, my + top], with a small margin
-    return int(math.ceil(my + bottom - 0.5 - 1e-3)), int(math.floor(my + top - 0.5 + 1e-3))
+    # rows whose pixel centre row + 0.5 lies in [my + bottom, my + top], with a small margin;
+    # clamped to +-DEGENERATE_ROWS (far beyond any image) so that they fit the int32 strips
+    lo, hi = math.ceil(my + bottom - 0.5 - 1e-3), math.floor(my + top - 0.5 + 1e-3)
+    return min(max(lo, -DEGENERATE_ROWS), DEGENERATE_ROWS), min(max(hi, -DEGENERATE_ROWS), DEGENERATE_ROWS)
+
+
+@numba.njit(cache=True, inline="always")
+def _block_strip_rows(g0, g1, means2d, conics, ellipse, tile_rects, strip_start, strips):
+    """strips[:, strip_start[g] + k] = _strip_rows(g, 16 (tile_rects[g, 0] + k), ...) for the
+    Gaussians g0 <= g < g1 and every tile column k of their rectangles: strips (2, n_strips)
+    int32 holds (lo, hi) as two rows (with (n_strips, 2) the int32 stores kept LLVM from
+    vectorising the loop).
+
+    The same float64 arithmetic as _strip_rows, without its branches: a scalar loop lays out
+    the block's strips as columns (one row per input), then one loop over the strips computes
+    both the "point inside the strip" and the chord value of each end and selects, so that
+    LLVM vectorises it (the square roots above all; measured: the branchy per-strip version
+    was most of the binning's count pass)."""
+    BIG = np.float64(DEGENERATE_ROWS)
+    k0, n_strips = strip_start[g0], strip_start[g1] - strip_start[g0]
+    cols = np.empty((10, n_strips))  # xa, xb, mean y, a, b, c, r2, y_ext, x_top, 1 / c
+    for g in range(g0, g1):
+        for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
+            k = strip_start[g] + tx - tile_rects[g, 0] - k0
+            mx = np.float64(means2d[g, 0])
+            cols[0, k], cols[1, k] = 16 * tx + 0.5 - mx, 16 * tx + 15.5 - mx
+            cols[2, k] = np.float64(means2d[g, 1])
+            cols[3, k], cols[4, k], cols[5, k] = conics[g, 0], conics[g, 1], conics[g, 2]
+            for i in range(4):
+                cols[6 + i, k] = ellipse[g, i]
+    out_lo, out_hi = strips[0, k0 : k0 + n_strips], strips[1, k0 : k0 + n_strips]
+    xa_, xb_, my_, a_, b_, c_, r2_ = cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6]
+    y_ext_, x_top_, inv_c_ = cols[7], cols[8], cols[9]
+    for k in range(n_strips):
+        xa, xb, my, a, b, c, r2 = xa_[k], xb_[k], my_[k], a_[k], b_[k], c_[k], r2_[k]
+        y_ext, x_top, inv_c = y_ext_[k], x_top_[k], inv_c_[k]
+        # top end: the ellipse's top point if the strip holds it, else the chord at the strip
+        # edge nearest to it (none if the strip misses the ellipse)
+        top_inside = (x_top >= xa) & (x_top <= xb)
+        xs = min(max(x_top, xa), xb)
+        disc = b * b * xs * xs - c * (a * xs * xs - r2)
+        top = y_ext if top_inside else (-b * xs + math.sqrt(max(disc, 0.0))) * inv_c
+        miss = ~top_inside & (disc < 0.0)
+        # bottom end: the same at the bottom point, the top one mirrored
+        bottom_inside = (-x_top >= xa) & (-x_top <= xb)
+        xs = min(max(-x_top, xa), xb)
+        disc = b * b * xs * xs - c * (a * xs * xs - r2)
+        bottom = -y_ext if bottom_inside else (-b * xs - math.sqrt(max(disc, 0.0))) * inv_c
+        miss |= ~bottom_inside & (disc < 0.0)
+        lo = min(max(np.ceil(my + bottom - 0.5 - 1e-3), -BIG), BIG)
+        hi = min(max(np.floor(my + top - 0.5 + 1e-3), -BIG), BIG)
+        empty = (r2 < 0.0) | miss
+        degenerate = (y_ext == np.inf) & (r2 >= 0.0)
+        lo = -BIG if degenerate else (0.0 if empty else lo)
+        hi = BIG if degenerate else (-1.0 if empty else hi)
+        out_lo[k], out_hi[k] = np.int32(lo), np.int32(hi)
 
 
 @numba.njit(parallel=True, cache=True)
-def _count_per_chunk(means2d, conics, ellipse, tile_rects, strip_start, grid_x, n_tiles, n_chunks, strips):
-    """counts[c, t] = number of entries chunk c of the depth-sorted Gaussians puts in tile t.
-    Also keeps each (Gaussian, tile column) strip's rows in strips[strip_start[g] + k] for the
-    fill. All arrays are in depth order."""
+def _all_strip_rows(means2d, conics, ellipse, tile_rects, strip_start, strips):
+    """_block_strip_rows for all Gaussians, in parallel over blocks of STRIP_BLOCK."""
+    n = tile_rects.shape[0]
+    for block in numba.prange((n + STRIP_BLOCK - 1) // STRIP_BLOCK):
+        g0, g1 = block * STRIP_BLOCK, min(n, (block + 1) * STRIP_BLOCK)
+        _block_strip_rows(g0, g1, means2d, conics, ellipse, tile_rects, strip_start, strips)
+
+
+@numba.njit(parallel=True, cache=True)
+def _count_per_chunk(tile_rects, strip_start, strips, grid_x, n_tiles, n_chunks):
+    """counts[c, t] = number of entries chunk c of the depth-sorted Gaussians puts in tile t,
+    from each (Gaussian, tile column) strip's rows strips[:, strip_start[g] + k]
+    (_all_strip_rows). All arrays are in depth order. (Computing the strips block by block
+    inside this pass was no faster: 17-21 vs 16 ms per room view.)"""
     counts = np.zeros((n_chunks, n_tiles), np.int64)
-    m = means2d.shape[0]
+    m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
         for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
-                lo, hi = _strip_rows(g, tx * 16, means2d, conics, ellipse)
                 k = strip_start[g] + tx - tile_rects[g, 0]
-                strips[k, 0], strips[k, 1] = lo, hi
+                lo, hi = strips[0, k], strips[1, k]
                 if hi < lo:
                     continue
                 for ty in range(max(tile_rects[g, 2], lo // 16), min(tile_rects[g, 3], hi // 16 + 1)):
@@ -199,7 +264,7 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
         for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
                 k = strip_start[g] + tx - tile_rects[g, 0]
-                lo, hi = strips[k, 0], strips[k, 1]
+                lo, hi = strips[0, k], strips[1, k]
                 if hi < lo:
                     continue
                 for ty in range(max(tile_rects[g, 2], lo // 16), min(tile_rects[g, 3], hi // 16 + 1)):
@@ -260,8 +325,9 @@ def bin_tiles(
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
     strip_start = array("strip_start", m + 1, np.int64)
     _strip_starts(rects, strip_start)
-    strips = array("strips", (int(strip_start[-1]), 2), np.int32)
-    counts = _count_per_chunk(means2d, conics, ellipse, rects, strip_start, grid_x, n_tiles, n_chunks, strips)
+    strips = array("strips", (2, int(strip_start[-1])), np.int32)
+    _all_strip_rows(means2d, conics, ellipse, rects, strip_start, strips)
+    counts = _count_per_chunk(rects, strip_start, strips, grid_x, n_tiles, n_chunks)
     # Slot of (chunk c, tile t): all entries of earlier tiles, then those of earlier chunks in t.
     tile_start = np.zeros(n_tiles + 1, np.int64)
     np.cumsum(counts.sum(axis=0), out=tile_start[1:])
