@@ -19,6 +19,7 @@ from .composite import (
     _label_render_kernel,
     _render_kernel,
 )
+from .intrinsics import prefetch
 from .projection import Projection, project
 from .settings import INRIA, RasterSettings
 from .workspace import scratch
@@ -282,7 +283,16 @@ def _centre_labels(order, sorted_means2d, labels, visible, out):
     for g in numba.prange(out.shape[1]):
         for lv in range(n_levels):
             out[lv, g] = -1
-    for i in numba.prange(order.shape[0]):
+    m = order.shape[0]
+    for i in numba.prange(m):
+        if i + MERGE_AHEAD < m:  # every access below is scattered: ask for a later one's now
+            ahead = order[i + MERGE_AHEAD]
+            xa = min(max(int(sorted_means2d[i + MERGE_AHEAD, 0]), 0), w - 1)
+            ya = min(max(int(sorted_means2d[i + MERGE_AHEAD, 1]), 0), h - 1)
+            prefetch(visible, ahead)
+            for lv in range(n_levels):
+                prefetch(out, (lv, ahead))
+                prefetch(labels, (lv, ya, xa))
         g = order[i]
         if not visible[g]:
             continue
@@ -300,6 +310,10 @@ def centre_labels(bins: TileBins, labels: np.ndarray, visible: np.ndarray) -> np
     return out
 
 
+# Records (or ranks) ahead whose scattered targets the merge passes prefetch (intrinsics.py).
+MERGE_AHEAD = 8
+
+
 @numba.njit(parallel=True, cache=True)
 def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights):
     """Counting sort of the tiles' records by depth rank, in parallel over chunks of tiles (one
@@ -313,7 +327,10 @@ def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts
     for c in numba.prange(n_chunks):
         counts[c, :] = 0
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
-            for i in range(rec_start[t], rec_start[t] + rec_count[t]):
+            end = rec_start[t] + rec_count[t]
+            for i in range(rec_start[t], end):
+                if i + MERGE_AHEAD < end:  # the counts are read at scattered ranks
+                    prefetch(counts, (c, rec_rank[i + MERGE_AHEAD]))
                 counts[c, rec_rank[i]] += 1
     # counts[c, r] becomes the cursor where chunk c writes its first record of r (after the
     # records of earlier ranks, and of earlier chunks for r).
@@ -325,7 +342,15 @@ def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts
         row_start[r + 1] = pos
     for c in numba.prange(n_chunks):
         for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
-            for i in range(rec_start[t], rec_start[t] + rec_count[t]):
+            end = rec_start[t] + rec_count[t]
+            for i in range(rec_start[t], end):
+                # the cursor of a rank further ahead, then where a nearer one will write
+                if i + 2 * MERGE_AHEAD < end:
+                    prefetch(counts, (c, rec_rank[i + 2 * MERGE_AHEAD]))
+                if i + MERGE_AHEAD < end:
+                    ahead = counts[c, rec_rank[i + MERGE_AHEAD]]
+                    prefetch(cols, ahead)
+                    prefetch(weights, ahead)
                 r = rec_rank[i]
                 cols[counts[c, r]] = rec_col[i]
                 weights[counts[c, r]] = rec_weight[i]
@@ -339,7 +364,11 @@ def _ids_from_ranks(order, rank_length, rank_total, row_length, total, indptr):
     n = row_length.shape[0]
     for g in numba.prange(n):
         row_length[g], total[g] = 0, 0.0
-    for r in numba.prange(order.shape[0]):
+    m = order.shape[0]
+    for r in numba.prange(m):
+        if r + MERGE_AHEAD < m:  # scattered writes by Gaussian id
+            prefetch(row_length, order[r + MERGE_AHEAD])
+            prefetch(total, order[r + MERGE_AHEAD])
         row_length[order[r]], total[order[r]] = rank_length[r], rank_total[r]
     indptr[0] = 0
     for g in range(n):
@@ -349,7 +378,15 @@ def _ids_from_ranks(order, rank_length, rank_total, row_length, total, indptr):
 @numba.njit(parallel=True, cache=True)
 def _rows_by_id(order, row_start, row_length, cols, weights, indptr, indices, data):
     """Copy rank r's first row_length[r] entries from row_start[r] to CSR row order[r]."""
-    for r in numba.prange(order.shape[0]):
+    m = order.shape[0]
+    for r in numba.prange(m):
+        # scattered by Gaussian id: the row start of a rank further ahead, then the row itself
+        if r + 2 * MERGE_AHEAD < m:
+            prefetch(indptr, order[r + 2 * MERGE_AHEAD])
+        if r + MERGE_AHEAD < m:
+            ahead = indptr[order[r + MERGE_AHEAD]]
+            prefetch(indices, ahead)
+            prefetch(data, ahead)
         src, dst = row_start[r], indptr[order[r]]
         for i in range(row_length[r]):
             indices[dst + i] = cols[src + i]
