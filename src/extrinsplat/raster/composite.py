@@ -211,16 +211,18 @@ def _render_kernel(
             cr, cg, cbl, z = packed[g, RED], packed[g, GREEN], packed[g, BLUE], depths[g]
             n_live -= _weights_accumulate_span(p0, p1, T, e, params, acc_r, acc_g, acc_b, acc_z, cr, cg, cbl, z)
             evaluated += p1 - p0
-        for p in range(256):
-            y, x = y0 + p // 16, x0 + p % 16
-            if y < height and x < width:
+        # the tile's pixels inside the image, row by row (no per-pixel bounds test)
+        for r in range(min(16, height - y0)):
+            rgb, alpha_row, depth_row = out_rgb[y0 + r], out_alpha[y0 + r], out_depth[y0 + r]
+            for i in range(min(16, width - x0)):
+                p, x = 16 * r + i, x0 + i
                 t_final = abs(T[p])
                 alpha = ONE - t_final
-                out_rgb[y, x, 0] = acc_r[p] + t_final * background[0]
-                out_rgb[y, x, 1] = acc_g[p] + t_final * background[1]
-                out_rgb[y, x, 2] = acc_b[p] + t_final * background[2]
-                out_alpha[y, x] = alpha
-                out_depth[y, x] = acc_z[p] / alpha if alpha > ZERO else ZERO
+                rgb[x, 0] = acc_r[p] + t_final * background[0]
+                rgb[x, 1] = acc_g[p] + t_final * background[1]
+                rgb[x, 2] = acc_b[p] + t_final * background[2]
+                alpha_row[x] = alpha
+                depth_row[x] = acc_z[p] / alpha if alpha > ZERO else ZERO
         out_evaluated[t] = evaluated
 
 
