@@ -435,7 +435,9 @@ def tile_starts(slots, n_chunks, n_tiles, tile_start):
 
 @cuda.jit(device=True, inline=True)
 def _exp_neg(x, lo):
-    """composite.exp_neg: exp(x) for lo <= x <= 0, float32, exp(x/16)^16 by a Taylor polynomial."""
+    """exp(x) for lo <= x <= 0, float32: exp(x/16)^16 by a degree-6 Taylor polynomial, relative
+    error < 3e-6 (the CPU kernels use a base-2 form, composite.exp2_neg, within 6e-7; the two
+    backends agree to those roundings)."""
     y = max(x, lo) * SIXTEENTH
     p = ONE + y * (ONE + y * (E2 + y * (E3 + y * (E4 + y * (E5 + y * E6)))))
     p = p * p
@@ -446,7 +448,8 @@ def _exp_neg(x, lo):
 
 @cuda.jit(device=True, inline=True)
 def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max, exp_lo, exact):
-    """composite._alpha: min(alpha_max, o exp(power)), 0 where power > 0."""
+    """min(alpha_max, o exp(power)), 0 where power > 0 (composite._alpha, with the exp above in
+    fast mode)."""
     power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
     if exact:
         e = F32(math.exp(power))
