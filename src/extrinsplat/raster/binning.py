@@ -139,7 +139,8 @@ def _radix_depth_order(visible, depths):
 @numba.njit(cache=True, inline="always")
 def _strip_rows(g, x0, means2d, conics, ellipse):
     """Pixel rows [lo, hi] (inclusive) where Gaussian g can contribute among the pixel columns
-    x0 .. x0 + 15 (hi < lo: none).
+    x0 .. x0 + 15 (hi < lo: none). The readable, one-strip-at-a-time form of _block_strip_rows,
+    which the binning uses (the tests compare the two on every strip).
 
     g's alpha reaches alpha_min only inside its ellipse a dx^2 + 2 b dx dy + c dy^2 <= r2. The
     ellipse's part inside the column strip is convex, so those rows are one interval, from its
