@@ -169,9 +169,9 @@ def _init_tile(t, grid_x, width, height, px, py, T):
 
 @numba.njit(cache=True, inline="always")
 def _tile_state():
-    """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T, weights w, and the
-    alphas e."""
-    return np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.zeros(256, F32), np.empty(256, F32)
+    """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T and the alphas e.
+    (The kernels that keep the weights w make their own array: the render kernel does not.)"""
+    return np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.empty(256, F32)
 
 
 @numba.njit(cache=True, inline="always")
@@ -199,7 +199,7 @@ def _render_kernel(
     the Gaussian-pixel pairs evaluated in each tile."""
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
-        px, py, T, _, e = _tile_state()  # w: accumulated in the update loop instead
+        px, py, T, e = _tile_state()
         acc_r, acc_g = np.zeros(256, F32), np.zeros(256, F32)
         acc_b, acc_z = np.zeros(256, F32), np.zeros(256, F32)
         evaluated = 0
@@ -314,7 +314,8 @@ def _contrib_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = labels.shape[0]
     for t in numba.prange(n_tiles):
-        px, py, T, w, e = _tile_state()
+        px, py, T, e = _tile_state()
+        w = np.empty(256, F32)  # weights, written (and read) only over each entry's span
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = np.empty(n_levels, np.int64)
@@ -375,7 +376,8 @@ def _label_render_kernel(
     n_tiles = tile_start.shape[0] - 1
     n_levels = gaussian_labels.shape[0]
     for t in numba.prange(n_tiles):
-        px, py, T, w, e = _tile_state()
+        px, py, T, e = _tile_state()
+        w = np.empty(256, F32)  # weights, written (and read) only over each entry's span
         start, stop = tile_start[t], tile_start[t + 1]
         # Slots of the distinct labels of this tile's Gaussians, per level.
         entry_slot = np.empty((n_levels, stop - start), np.int64)
