@@ -241,45 +241,54 @@ def _original_keys(keys: np.ndarray, originals: list[np.ndarray]) -> np.ndarray:
 
 
 @numba.njit(inline="always")
-def _view_entry(indptr, indices, data, col_object, level_offsets, centres, g, j):
-    """Entry j of Gaussian g's records in this view (its weights, then one centre label per
-    level): (object id, w1, inside), id -1 when it adds nothing (label 0)."""
-    n_weights = indptr[g + 1] - indptr[g]
-    if j < n_weights:
-        return col_object[indices[indptr[g] + j]], np.float64(data[indptr[g] + j]), 0
-    level = j - n_weights
-    label = centres[level, g]
-    return (col_object[level_offsets[level] + label] if label >= 1 else np.int32(-1)), 0.0, 1
+def _slot_of(keys, w1, inside, a, used, capacity, key):
+    """(slot, used): where `key` sits among the `used` slots of the block starting at a, claiming
+    the next free slot for a new key (used + 1); slot -1 when the block has no room left."""
+    k = 0
+    while k < used and keys[a + k] != key:
+        k += 1
+    if k == used:
+        if used == capacity:
+            return -1, used
+        keys[a + k], w1[a + k], inside[a + k] = key, 0.0, 0  # claim (the pool is not cleared)
+        used += 1
+    return k, used
 
 
 @numba.njit(parallel=True, cache=True)
 def _add_view(rows, old_used, indptr, indices, data, col_object, level_offsets, centres,
               keys, w1, inside, block_start, capacity, n_used, overflow):  # fmt: skip
-    """Add the view's entries of `rows` into their blocks. First pass (old_used empty): count
-    in overflow[g] the entries that find no room. Second pass, after the move: only the entries
-    that overflowed before, i.e. whose key is not among g's first old_used[g] keys."""
+    """Add the view's entries of `rows` (each Gaussian's weights, then its centre label at each
+    level) into their blocks. First pass (old_used empty): count in overflow[g] the entries
+    that find no room. Second pass, after the move: only the entries that overflowed before,
+    i.e. whose key is not among g's first old_used[g] keys."""
     second = old_used.shape[0] > 0
     n_levels = centres.shape[0]
     for i in numba.prange(rows.shape[0]):
         g = rows[i]
-        a = block_start[g]
+        a, used, room = block_start[g], n_used[g], capacity[g]
+        first_new = old_used[i] if second else 0  # slots below it were added in the first pass
         missed = 0
-        for j in range(indptr[g + 1] - indptr[g] + n_levels):
-            key, weight, count = _view_entry(indptr, indices, data, col_object, level_offsets, centres, g, j)
+        for p in range(indptr[g], indptr[g + 1]):
+            key = col_object[indices[p]]
+            if key < 0:  # label 0, no object
+                continue
+            k, used = _slot_of(keys, w1, inside, a, used, room, key)
+            if k < 0:
+                missed += 1
+            elif k >= first_new:
+                w1[a + k] += np.float64(data[p])
+        for level in range(n_levels):
+            label = centres[level, g]
+            key = col_object[level_offsets[level] + label] if label >= 1 else np.int32(-1)
             if key < 0:
                 continue
-            k = 0
-            while k < n_used[g] and keys[a + k] != key:
-                k += 1
-            if k == n_used[g]:
-                if k == capacity[g]:
-                    missed += 1
-                    continue
-                keys[a + k], w1[a + k], inside[a + k] = key, 0.0, 0  # claim (the pool is not cleared)
-                n_used[g] += 1
-            if not second or k >= old_used[i]:
-                w1[a + k] += weight
-                inside[a + k] += count
+            k, used = _slot_of(keys, w1, inside, a, used, room, key)
+            if k < 0:
+                missed += 1
+            elif k >= first_new:
+                inside[a + k] += 1
+        n_used[g] = used
         if not second:
             overflow[g] = missed
 
@@ -330,6 +339,10 @@ class _Accumulator:
         self.n_used = np.zeros(n, np.int32)
         self.overflow = np.zeros(n, np.int32)
         self.end = 0
+        # The Gaussians in increasing order of block start, as of the last compaction, and the
+        # (rows, new starts) of every move since: _block_order needs no sort.
+        self.order = np.arange(n, dtype=np.int64)
+        self.moves: list[tuple[np.ndarray, np.ndarray]] = []
 
     def _new_pool(self, size: int):
         return np.empty(size, np.int32), np.empty(size, np.float64), np.empty(size, self.inside_dtype)
@@ -343,11 +356,25 @@ class _Accumulator:
     def _make_room(self, extra: int) -> None:
         """Close the gaps in the pool in place, then enlarge it (by realloc, which for large
         arrays remaps pages rather than copying) to 1.5 x its blocks plus `extra` slots."""
-        order = np.argsort(self.block_start, kind="stable")
-        self.end = _compact_in_place(order, self.keys, self.w1, self.inside, self.block_start, self.capacity, self.n_used)
+        self.order, self.moves = self._block_order(), []  # compaction keeps the order of the blocks
+        self.end = _compact_in_place(self.order, self.keys, self.w1, self.inside, self.block_start, self.capacity, self.n_used)
         size = (self.end + extra) * 3 // 2
         for a in (self.keys, self.w1, self.inside):
             a.resize(size, refcheck=False)  # the pool arrays are never viewed elsewhere
+
+    def _block_order(self) -> np.ndarray:
+        """(n,) int64: the Gaussians in increasing order of block start. Moved blocks go to the
+        end of the pool, in the order of the moves, so this is the order of the last compaction
+        without the Gaussians moved since, then those in the order of their last move (a sort
+        of the 1M starts took 90 ms)."""
+        if not self.moves:
+            return self.order
+        rows = np.concatenate([r for r, _ in self.moves])
+        starts = np.concatenate([s for _, s in self.moves])
+        moved = np.zeros(self.n, bool)
+        moved[rows] = True
+        last_move = self.block_start[rows] == starts  # a Gaussian moved twice counts at its last move
+        return np.concatenate([self.order[~moved[self.order]], rows[last_move].astype(np.int64)])
 
     def column_objects(self, c, keys: np.ndarray, object_keys: np.ndarray) -> np.ndarray:
         """(n_columns,) int32: the pool's object id of each column of this view's contributions
@@ -379,6 +406,7 @@ class _Accumulator:
             new_start = self.end + np.concatenate([[0], np.cumsum(new_capacity[:-1], dtype=np.int64)])
             _move_blocks(rows, new_start, new_capacity, self.keys, self.w1, self.inside, self.block_start,
                          self.capacity, self.n_used)  # fmt: skip
+            self.moves.append((rows, new_start))
             self.end += needed
             _add_view(rows, old_used, *view, *self._state())
 
