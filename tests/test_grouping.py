@@ -78,16 +78,22 @@ def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))
 
 
-def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch):
+@pytest.mark.parametrize("reserve", [1, grouping.POOL_RESERVE])
+def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch, reserve):
     """With one slot per level to start with, most Gaussians are moved to larger blocks, some
-    several times, and the pool is compacted and grown: the groups must not change."""
+    several times, and the pool is compacted and grown, within its reserved arrays or (reserve
+    1) beyond them: the groups must not change."""
     full = group_objects(scene.gaussians, scene.cameras, degraded_masks)
     monkeypatch.setattr(grouping, "SLOTS_PER_LEVEL", 1)
-    grows = []
-    original = grouping._Accumulator._make_room
+    monkeypatch.setattr(grouping, "POOL_RESERVE", reserve)
+    grows, beyond = [], []
+    original, original_use = grouping._Accumulator._make_room, grouping._Accumulator._use
     monkeypatch.setattr(grouping._Accumulator, "_make_room", lambda self, *a: (grows.append(a), original(self, *a)))
+    monkeypatch.setattr(grouping._Accumulator, "_use",
+                        lambda self, size: (beyond.append(size > self.reserved[0].size), original_use(self, size)))  # fmt: skip
     chained = group_objects(scene.gaussians, scene.cameras, degraded_masks)
     assert len(grows) >= 1
+    assert any(beyond) == (reserve == 1)  # the reserved arrays were enlarged only when too short
     assert (chained.members != full.members).nnz == 0
     for key in ("neutral_removed", "candidates", "member_margin", "member_entropy"):
         np.testing.assert_array_equal(chained.diagnostics[key], full.diagnostics[key])

@@ -41,6 +41,9 @@ from .raster.api import DENSE_COLUMNS, contributions_prepared, prepare_labels
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
 SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
 LABEL_BITS = 32  # key = level << LABEL_BITS | label
+# The pool's arrays are views of arrays this many times its first blocks, allocated untouched
+# (the system gives pages as they are first written), so it grows without a copy until then.
+POOL_RESERVE = 8 if sys.platform != "win32" else 2  # Windows commits what is allocated
 SUM_BLOCK = 4096  # Gaussians per block of the final S_o sum (their slots stay in cache across views)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
@@ -334,6 +337,7 @@ class _Accumulator:
         self.inside_dtype = np.uint16 if n_views < 2**16 else np.int32
         self.object_ids: dict[int, int] = {}  # object key (level << 32 | label) -> id in the pool
         self.keys = self.w1 = self.inside = None  # the pool, allocated at the first view (L known)
+        self.reserved: tuple[np.ndarray, ...] = ()  # the arrays the pool's arrays are the start of
         self.block_start = np.zeros(n, np.int64)
         self.capacity = np.zeros(n, np.int32)
         self.n_used = np.zeros(n, np.int32)
@@ -344,23 +348,35 @@ class _Accumulator:
         self.order = np.arange(n, dtype=np.int64)
         self.moves: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def _new_pool(self, size: int):
-        return np.empty(size, np.int32), np.empty(size, np.float64), np.empty(size, self.inside_dtype)
-
     def _start(self, n_levels: int) -> None:
         self.capacity[:] = SLOTS_PER_LEVEL * n_levels
         self.block_start = np.arange(self.n, dtype=np.int64) * self.capacity[0]
         self.end = self.n * int(self.capacity[0])
-        self.keys, self.w1, self.inside = self._new_pool(2 * self.end)
+        size = 2 * self.end
+        try:
+            self.reserved = self._new_arrays(max(size, POOL_RESERVE * self.end))
+        except MemoryError:  # the system would not hand out that much address space
+            self.reserved = self._new_arrays(size)
+        self._use(size)
+
+    def _new_arrays(self, size: int) -> tuple[np.ndarray, ...]:
+        return np.empty(size, np.int32), np.empty(size, np.float64), np.empty(size, self.inside_dtype)
+
+    def _use(self, size: int) -> None:
+        """Make the pool the first `size` slots of the reserved arrays, enlarging those first
+        (realloc: a copy) when they are shorter."""
+        if size > self.reserved[0].size:
+            self.keys = self.w1 = self.inside = None  # no view of the reserved arrays may outlive them
+            for a in self.reserved:
+                a.resize(size, refcheck=False)  # only the pool's arrays, dropped above, viewed them
+        self.keys, self.w1, self.inside = (a[:size] for a in self.reserved)
 
     def _make_room(self, extra: int) -> None:
-        """Close the gaps in the pool in place, then enlarge it (by realloc, which for large
-        arrays remaps pages rather than copying) to 1.5 x its blocks plus `extra` slots."""
+        """Close the gaps in the pool in place, then enlarge it to 1.5 x its blocks plus `extra`
+        slots (within the reserved arrays, no copy)."""
         self.order, self.moves = self._block_order(), []  # compaction keeps the order of the blocks
         self.end = _compact_in_place(self.order, self.keys, self.w1, self.inside, self.block_start, self.capacity, self.n_used)
-        size = (self.end + extra) * 3 // 2
-        for a in (self.keys, self.w1, self.inside):
-            a.resize(size, refcheck=False)  # the pool arrays are never viewed elsewhere
+        self._use((self.end + extra) * 3 // 2)
 
     def _block_order(self) -> np.ndarray:
         """(n,) int64: the Gaussians in increasing order of block start. Moved blocks go to the
@@ -416,8 +432,10 @@ class _Accumulator:
             return
         self.capacity[:] = self.n_used
         self._make_room(0)
-        for a in (self.keys, self.w1, self.inside):
-            a.resize(self.end, refcheck=False)
+        self.keys = self.w1 = self.inside = None
+        for a in self.reserved:
+            a.resize(self.end, refcheck=False)  # shrinks in place: the tail's pages go back
+        (self.keys, self.w1, self.inside), self.reserved = self.reserved, ()
 
     def sorted_objects(self, object_keys: np.ndarray) -> np.ndarray:
         """The pool's object ids replaced, in place, by their index in the sorted object_keys;
