@@ -304,7 +304,7 @@ def test_depth_order_ties_near_plane_and_large_depths():
     pool = np.concatenate(
         [just_above, [near, 0.2000001, 1.0, 1.0, 2.0, 1e3, 1e6, np.nextafter(F32(1e6), F32(0)), 3.4e38]]
     ).astype(F32)
-    n = 20_000
+    n = 100_000  # several chunks of the parallel sort (32768 Gaussians or more each)
     depths = rng.choice(pool, n)  # many exact ties
     # Culled entries may hold anything (behind the camera, NaN, ...): they must be ignored.
     visible = rng.random(n) < 0.8

@@ -85,11 +85,16 @@ class TileBins:
 
 def depth_order(proj: Projection) -> np.ndarray:
     """Indices of the visible Gaussians sorted front to back (ties keep index order), int32."""
-    return _radix_depth_order(proj.radii[:, 0] > 0, proj.depths)
+    n = proj.depths.shape[0]
+    # Two chunks a thread, of 32768 Gaussians at least: a chunk's scatter writes to all 2048
+    # digits, and it fills their cache lines only with 16 or more Gaussians a digit (measured
+    # on the room, 520k visible: 14.2 ms with 62 chunks, 8.8 with 4).
+    n_chunks = max(1, min(2 * numba.get_num_threads(), n // 32768 + 1))
+    return _radix_depth_order(proj.radii[:, 0] > 0, proj.depths, n_chunks)
 
 
 @numba.njit(parallel=True, cache=True)
-def _radix_depth_order(visible, depths):
+def _radix_depth_order(visible, depths, n_chunks):
     """Stable LSD radix sort (3 passes of 11 bits) of the visible Gaussians by depth, in
     parallel over chunks: each chunk counts its digits, the counts are prefix-summed digit by
     digit and chunk by chunk (which keeps the sort stable), and each chunk scatters its own.
@@ -97,7 +102,6 @@ def _radix_depth_order(visible, depths):
     Depths of visible Gaussians are positive (beyond the near plane), and the bit patterns of
     positive float32 numbers sort like the numbers, so the sort runs on those 32-bit keys."""
     n_all = visible.shape[0]
-    n_chunks = max(1, min(64, n_all // 16384 + 1))
     # Compact the visible Gaussians (ids, keys), in index order.
     chunk_visible = np.zeros(n_chunks + 1, np.int64)
     for c in numba.prange(n_chunks):
