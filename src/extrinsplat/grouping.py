@@ -43,7 +43,7 @@ SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touc
 LABEL_BITS = 32  # key = level << LABEL_BITS | label
 # The pool's arrays are views of arrays this many times its first blocks, allocated untouched
 # (the system gives pages as they are first written), so it grows without a copy until then.
-POOL_RESERVE = 8 if sys.platform != "win32" else 2  # Windows commits what is allocated
+POOL_RESERVE = 16 if sys.platform != "win32" else 2  # Windows commits what is allocated
 SUM_BLOCK = 4096  # Gaussians per block of the final S_o sum (their slots stay in cache across views)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
