@@ -248,37 +248,48 @@ def _count_per_chunk(tile_rects, strip_start, strips, grid_x, n_tiles, n_chunks)
     counts = np.zeros((n_chunks, n_tiles), np.int64)
     m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
+        chunk_counts = counts[c]
         for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
-                k = strip_start[g] + tx - tile_rects[g, 0]
-                lo, hi = strips[0, k], strips[1, k]
+            x0, x1, y0, y1 = tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3]
+            k0 = strip_start[g] - x0  # strip of tile column tx: k0 + tx
+            for tx in range(x0, x1):
+                lo, hi = strips[0, k0 + tx], strips[1, k0 + tx]
                 if hi < lo:
                     continue
-                for ty in range(max(tile_rects[g, 2], lo // 16), min(tile_rects[g, 3], hi // 16 + 1)):
-                    counts[c, ty * grid_x + tx] += 1
+                ty0, ty1 = max(y0, lo >> 4), min(y1, (hi >> 4) + 1)  # >> 4: floor(/ 16), also below 0
+                t = ty0 * grid_x + tx
+                for ty in range(ty0, ty1):
+                    chunk_counts[t] += 1
+                    t += grid_x
     return counts
 
 
 @numba.njit(parallel=True, cache=True)
 def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, out_rows):
     """Write each chunk's entries (depth ranks) at its own cursors (cursor[c, t] = first free
-    slot of chunk c in tile t)."""
+    slot of chunk c in tile t). In the same form as _count_per_chunk: the chunk's row of
+    cursors as a view, tiles stepped by grid_x (measured on the room: 17.6 -> 15.1 ms against
+    two-dimensional indexing and a division per tile)."""
     n_chunks = cursor.shape[0]
     m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
+        chunk_cursor = cursor[c]
         for g in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            for tx in range(tile_rects[g, 0], tile_rects[g, 1]):
-                k = strip_start[g] + tx - tile_rects[g, 0]
-                lo, hi = strips[0, k], strips[1, k]
+            x0, x1, y0, y1 = tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3]
+            k0 = strip_start[g] - x0
+            for tx in range(x0, x1):
+                lo, hi = strips[0, k0 + tx], strips[1, k0 + tx]
                 if hi < lo:
                     continue
-                for ty in range(max(tile_rects[g, 2], lo // 16), min(tile_rects[g, 3], hi // 16 + 1)):
-                    t = ty * grid_x + tx
-                    slot = cursor[c, t]
+                ty0, ty1 = max(y0, lo >> 4), min(y1, (hi >> 4) + 1)
+                t = ty0 * grid_x + tx
+                for ty in range(ty0, ty1):
+                    slot = chunk_cursor[t]
                     out_ids[slot] = g
-                    out_rows[slot, 0] = max(0, lo - ty * 16)
-                    out_rows[slot, 1] = min(16, hi - ty * 16 + 1)
-                    cursor[c, t] = slot + 1
+                    out_rows[slot, 0] = max(0, lo - 16 * ty)
+                    out_rows[slot, 1] = min(16, hi - 16 * ty + 1)
+                    chunk_cursor[t] = slot + 1
+                    t += grid_x
 
 
 @numba.njit(cache=True)
