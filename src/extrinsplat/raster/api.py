@@ -358,21 +358,22 @@ def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts
 
 
 @numba.njit(parallel=True, cache=True)
-def _ids_from_ranks(order, rank_length, rank_total, row_length, total, indptr):
-    """From per-rank row lengths and totals to per-Gaussian ones (row_length (n,) scratch,
-    total (n,): 0 for Gaussians without a rank), and the CSR indptr (n + 1,) over Gaussian ids."""
-    n = row_length.shape[0]
+def _ids_from_ranks(order, rank_length, rank_total, total, indptr):
+    """From per-rank row lengths and totals to per-Gaussian ones: total (n,) (0 for Gaussians
+    without a rank) and the CSR indptr (n + 1,) over Gaussian ids, whose row lengths are first
+    written in place of the row ends and then summed up."""
+    n = total.shape[0]
     for g in numba.prange(n):
-        row_length[g], total[g] = 0, 0.0
+        indptr[g + 1], total[g] = 0, 0.0
     m = order.shape[0]
     for r in numba.prange(m):
         if r + MERGE_AHEAD < m:  # scattered writes by Gaussian id
-            prefetch(row_length, order[r + MERGE_AHEAD])
+            prefetch(indptr, order[r + MERGE_AHEAD] + 1)
             prefetch(total, order[r + MERGE_AHEAD])
-        row_length[order[r]], total[order[r]] = rank_length[r], rank_total[r]
+        indptr[order[r] + 1], total[order[r]] = rank_length[r], rank_total[r]
     indptr[0] = 0
     for g in range(n):
-        indptr[g + 1] = indptr[g] + row_length[g]
+        indptr[g + 1] += indptr[g]
 
 
 @numba.njit(parallel=True, cache=True)
@@ -455,7 +456,10 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     row_start = scratch.array("merge.row_start", m_ranks + 1, np.int64)
     cols = scratch.array("merge.cols", m, np.int32)
     weights = scratch.array("merge.weights", m, np.float32)
-    counts = scratch.array("merge.counts", (n_chunks, m_ranks), np.int64)
+    # int32 cursors where they fit: the counts are read and written at scattered ranks, and half
+    # the bytes are a faster pass (room: 15.1 -> 13.4 ms)
+    cursor_dtype = np.int32 if m < np.iinfo(np.int32).max else np.int64
+    counts = scratch.array("merge.counts", (n_chunks, m_ranks), cursor_dtype)
     _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights)
     rank_length = scratch.array("merge.rank_length", m_ranks, np.int64)
     rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
@@ -463,7 +467,7 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_sum_chunks, rank_length, rank_total)
     total = np.empty(n, np.float64)
     indptr = np.empty(n + 1, np.int64)
-    _ids_from_ranks(order, rank_length, rank_total, scratch.array("merge.row_length", n, np.int64), total, indptr)
+    _ids_from_ranks(order, rank_length, rank_total, total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
     _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
