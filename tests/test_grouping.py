@@ -9,6 +9,7 @@ import pytest
 import extrinsplat.grouping as grouping
 from extrinsplat import Camera, Gaussians, group_objects
 from extrinsplat.grouping import binary_entropy, neutral_mask
+from extrinsplat.raster.api import prepare_labels
 from extrinsplat.grouping_reference import group_objects_reference, groups_from_statistics, object_statistics_reference
 from extrinsplat.synthetic import Degradations, make_scene, render_all_label_images
 
@@ -251,6 +252,21 @@ def test_mask_areas_of_large_ids():
     keys, areas = grouping.mask_areas(labels)
     np.testing.assert_array_equal(keys, [7, (1 << 32) | 3, (1 << 32) | 2_000_000_000])
     np.testing.assert_array_equal(areas, [14, 1, 21])
+
+
+def test_mask_areas_compiled_count_matches_bincount():
+    rng = np.random.default_rng(3)
+    labels = rng.integers(0, 9, (3, 37, 23)).astype(np.int32)
+    labels[1] = 0  # a level without objects
+    labels[2, :, :5] = 40
+    cam = Camera.look_at((0, 0, -3), (0, 0, 0), up=(0, -1, 0), width=23, height=37, fov_x_deg=50.0)
+    prepared, level_offsets, originals = prepare_labels(labels, cam)
+    assert originals is None
+    keys, areas = grouping.mask_areas(prepared, level_offsets)
+    expected_keys, expected_areas = grouping.mask_areas(prepared)
+    np.testing.assert_array_equal(keys, expected_keys)
+    np.testing.assert_array_equal(areas, expected_areas)
+    assert areas.sum() == (labels > 0).sum()
 
 
 def test_clear_errors(scene):

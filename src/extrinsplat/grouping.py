@@ -205,11 +205,22 @@ def view_labels(get_masks, v: int, cam: Camera, n_levels: int | None) -> np.ndar
     return labels
 
 
-def mask_areas(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(keys, areas) of the labels k >= 1 present in (L, H, W) label images; key = l << 32 | k."""
+def mask_areas(labels: np.ndarray, level_offsets: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(keys, areas) of the labels k >= 1 present in (L, H, W) label images; key = l << 32 | k,
+    ordered by level, then label. With the level_offsets of prepare_labels (labels as it gives
+    them: int32, level l's ids below level_offsets[l + 1] - level_offsets[l]), one compiled
+    pass counts them all (room, 3 levels: 4.5 ms per view with np.bincount, level by level)."""
+    if level_offsets is not None:
+        counts = _column_counts(labels, level_offsets, max(1, min(labels.shape[1], 4 * numba.get_num_threads())))
+        per_level = [counts[level_offsets[lv] : level_offsets[lv + 1]] for lv in range(labels.shape[0])]
+    else:
+        per_level = [None] * labels.shape[0]
     keys, areas = [], []
     for level, image in enumerate(labels):
-        if image.size and image.max() > DENSE_COLUMNS:  # large ids: count the ones that occur
+        if per_level[level] is not None:
+            present = np.flatnonzero(per_level[level][1:]) + 1
+            count = per_level[level][present]
+        elif image.size and image.max() > DENSE_COLUMNS:  # large ids: count the ones that occur
             present, count = np.unique(image[image > 0], return_counts=True)
         else:
             counts = np.bincount(image.ravel())
@@ -218,6 +229,25 @@ def mask_areas(labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         keys.append((np.int64(level) << LABEL_BITS) | present.astype(np.int64))
         areas.append(count)
     return np.concatenate(keys), np.concatenate(areas).astype(np.int64)
+
+
+@numba.njit(parallel=True, cache=True)
+def _column_counts(labels, level_offsets, n_chunks):
+    """(level_offsets[-1],) int64: pixels of each column level_offsets[l] + label of the label
+    images (L, H, W), counted in parallel over chunks of image rows (one histogram each)."""
+    n_levels, h, w = labels.shape
+    n_columns = level_offsets[-1]
+    partial = np.zeros((n_chunks, n_columns), np.int64)
+    for c in numba.prange(n_chunks):
+        for lv in range(n_levels):
+            offset = level_offsets[lv]
+            for y in range(c * h // n_chunks, (c + 1) * h // n_chunks):
+                for x in range(w):
+                    partial[c, offset + labels[lv, y, x]] += 1
+    counts = np.zeros(n_columns, np.int64)
+    for c in range(n_chunks):
+        counts += partial[c]
+    return counts
 
 
 def _original_keys(keys: np.ndarray, originals: list[np.ndarray]) -> np.ndarray:
@@ -403,16 +433,15 @@ class _Accumulator:
             col_object[c.level_offsets[keys >> LABEL_BITS] + (keys & ((1 << LABEL_BITS) - 1))] = ids
         return col_object
 
-    def add(self, c, keys: np.ndarray, object_keys: np.ndarray) -> None:
-        """Add one view's contributions c (keys, object_keys: as in column_objects)."""
+    def add(self, c, keys: np.ndarray, object_keys: np.ndarray, seen: np.ndarray) -> None:
+        """Add one view's contributions c (keys, object_keys: as in column_objects; seen: the
+        view's visible Gaussians, ascending; the others have no weight and no centre label)."""
         if self.keys is None:
             self._start(c.n_levels)
         w = c.weights
         view = (w.indptr, w.indices, w.data, self.column_objects(c, keys, object_keys), c.level_offsets, c.centre_labels)
-        seen = np.flatnonzero(c.visible)  # the others have no weight and no centre label here
-        self.overflow[:] = 0
         _add_view(seen, np.zeros(0, np.int32), *view, *self._state())
-        rows = np.flatnonzero(self.overflow)
+        rows = seen[self.overflow[seen] > 0]  # the first pass set overflow for every row of seen
         if rows.size:
             old_used = self.n_used[rows].copy()
             new_capacity = np.maximum(2 * self.capacity[rows], self.n_used[rows] + self.overflow[rows]).astype(np.int32)
@@ -465,8 +494,8 @@ class _ViewTotals:
         self.totals: list[np.ndarray] = []
         self.centre_in: list[np.ndarray] = []
 
-    def add(self, c) -> None:
-        ids = np.flatnonzero(c.visible).astype(np.int32)
+    def add(self, c, ids: np.ndarray) -> None:
+        """Keep view c's totals of its visible Gaussians `ids` (int32, ascending)."""
         self.ids.append(ids)
         self.totals.append(c.total[ids].astype(np.float32))  # float32: a third less memory over many views
         self.centre_in.append(c.centre_labels[0, ids] >= 0)
@@ -658,13 +687,14 @@ def group_objects(
         t0 = time.perf_counter()
         c = contributions_prepared(g, cams[v], labels, level_offsets, settings, backend)
         t1 = time.perf_counter()
-        keys, areas = mask_areas(labels)
+        keys, areas = mask_areas(labels, level_offsets)
         object_keys = keys if originals is None else _original_keys(keys, originals)
         area_keys.append(object_keys)
         area_values.append(areas)
         area_views.append(np.full(keys.size, v, np.int64))
-        acc.add(c, keys, object_keys)
-        view_totals.add(c)
+        seen = np.flatnonzero(c.visible).astype(np.int32)
+        acc.add(c, keys, object_keys, seen)
+        view_totals.add(c, seen)
         t_contrib += t1 - t0
         t_group += time.perf_counter() - t1
         if progress is not None:
