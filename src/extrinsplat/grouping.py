@@ -44,7 +44,8 @@ LABEL_BITS = 32  # key = level << LABEL_BITS | label
 # The pool's arrays are views of arrays this many times its first blocks, allocated untouched
 # (the system gives pages as they are first written), so it grows without a copy until then.
 POOL_RESERVE = 16 if sys.platform != "win32" else 2  # Windows commits what is allocated
-SUM_BLOCK = 4096  # Gaussians per block of the final S_o sum (their slots stay in cache across views)
+FMA = {"contract"}  # the S_o sums may fuse t * 1 + s: exact either way
+SUM_BLOCK = 1024  # Gaussians per block of the final S_o sum (their entries and slots stay in cache)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
 
@@ -535,26 +536,72 @@ def _trim_heap() -> None:
         pass
 
 
-@numba.njit(parallel=True, cache=True)
+@numba.njit(cache=True)
+def _block_view_lists(view_ids, view_totals, view_centre_in, g0, g1):
+    """The entries of Gaussians g0 <= g < g1 in all views as lists per Gaussian, in view order:
+    (start (g1 - g0 + 1,): Gaussian g0 + k's entries are start[k]:start[k + 1], view (int32),
+    total (float64), centre_in (uint8))."""
+    n_views = len(view_ids)
+    first, last = np.empty(n_views, np.int64), np.empty(n_views, np.int64)
+    start = np.zeros(g1 - g0 + 1, np.int64)
+    for v in range(n_views):
+        ids = view_ids[v]
+        first[v], last[v] = np.searchsorted(ids, g0), np.searchsorted(ids, g1)
+        for i in range(first[v], last[v]):
+            start[ids[i] - g0 + 1] += 1
+    for k in range(g1 - g0):
+        start[k + 1] += start[k]
+    cursor = start[:-1].copy()
+    view = np.empty(start[-1], np.int32)
+    total = np.empty(start[-1], np.float64)
+    centre_in = np.empty(start[-1], np.uint8)
+    for v in range(n_views):
+        ids, totals, inside = view_ids[v], view_totals[v], view_centre_in[v]
+        for i in range(first[v], last[v]):
+            k = ids[i] - g0
+            view[cursor[k]], total[cursor[k]], centre_in[cursor[k]] = v, totals[i], inside[i]
+            cursor[k] += 1
+    return start, view, total, centre_in
+
+
+@numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start, n_used, objects, s_sum,
                     n_valid, block_size):  # fmt: skip
-    """For each candidate pair (g, o) (Gaussian g's slots e, objects[e]) and each view v whose
-    mask of o is present (present (V, O)): s_sum[e] += total of g in v and n_valid[e] += its
-    centre inside the image. view_ids[v] (ascending), view_totals[v], view_centre_in[v]: the
-    view's visible Gaussians. Blocks of block_size Gaussians run in parallel, each visiting the
-    views in order, so a block's slots stay in cache across the views and every s_sum[e] is
-    summed in view order."""
+    """For each candidate pair (g, o) (Gaussian g's slots e, objects[e]): s_sum[e] = the sum, in
+    view order, of g's totals over the views v where o's mask is present (present (O, V)
+    float32: 1 or 0), and n_valid[e] = how many of those had g's centre inside the image.
+    view_ids[v] (ascending), view_totals[v], view_centre_in[v]: the view's visible Gaussians.
+
+    Blocks of block_size Gaussians run in parallel. A block first lists its Gaussians' entries
+    per Gaussian (_block_view_lists); then each slot's sum runs down its Gaussian's list in a
+    register, four slots at a time (four independent sums on the same loads), the presence a
+    factor 1 or 0 instead of a branch: adding t * 0 = 0 leaves a sum as it was, so the sums are
+    those of the presence test, in view order (measured on 60 room views: 572 -> 237 ms)."""
     n = block_start.shape[0]
     for b in numba.prange((n + block_size - 1) // block_size):
         g0, g1 = b * block_size, min(n, (b + 1) * block_size)
-        for v in range(len(view_ids)):
-            ids, totals, centre_in = view_ids[v], view_totals[v], view_centre_in[v]
-            for i in range(np.searchsorted(ids, g0), np.searchsorted(ids, g1)):
-                g = ids[i]
-                for e in range(block_start[g], block_start[g] + n_used[g]):
-                    if present[v, objects[e]]:
-                        s_sum[e] += totals[i]
-                        n_valid[e] += centre_in[i]
+        start, view, total, centre_in = _block_view_lists(view_ids, view_totals, view_centre_in, g0, g1)
+        for k in range(g1 - g0):
+            j0, j1 = start[k], start[k + 1]
+            e, end = block_start[g0 + k], block_start[g0 + k] + n_used[g0 + k]
+            while e + 4 <= end:
+                on0, on1, on2, on3 = present[objects[e]], present[objects[e + 1]], present[objects[e + 2]], present[objects[e + 3]]
+                s0 = s1 = s2 = s3 = 0.0
+                c0 = c1 = c2 = c3 = 0
+                for j in range(j0, j1):
+                    v, t, c = view[j], total[j], centre_in[j]
+                    s0, s1, s2, s3 = s0 + t * on0[v], s1 + t * on1[v], s2 + t * on2[v], s3 + t * on3[v]
+                    c0, c1, c2, c3 = c0 + c * (on0[v] > 0), c1 + c * (on1[v] > 0), c2 + c * (on2[v] > 0), c3 + c * (on3[v] > 0)
+                s_sum[e], s_sum[e + 1], s_sum[e + 2], s_sum[e + 3] = s0, s1, s2, s3
+                n_valid[e], n_valid[e + 1], n_valid[e + 2], n_valid[e + 3] = c0, c1, c2, c3
+                e += 4
+            for e in range(e, end):
+                on = present[objects[e]]
+                s, count = 0.0, 0
+                for j in range(j0, j1):
+                    s += total[j] * on[view[j]]
+                    count += centre_in[j] * (on[view[j]] > 0)
+                s_sum[e], n_valid[e] = s, count
 
 
 # ---------------------------------------------------------------------------------------------
@@ -731,7 +778,8 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     present = np.zeros((n_views, n_obj), bool)
     present[view_of, area_obj] = True
     if len(used):
-        _sum_over_views(*view_totals.typed_lists(), present[np.asarray(used, np.int64)], acc.block_start, acc.n_used,
+        present_by_object = np.ascontiguousarray(present[np.asarray(used, np.int64)].T, dtype=np.float32)
+        _sum_over_views(*view_totals.typed_lists(), present_by_object, acc.block_start, acc.n_used,
                         objects, s_sum, n_valid, SUM_BLOCK)  # fmt: skip
     seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
     view_totals.release()  # not needed any more: its memory goes before the members are built
