@@ -387,3 +387,26 @@ def test_projection_log_matches_numpy():
     out = np.empty(len(o))
     _log_opacities(o, out)
     np.testing.assert_allclose(out, np.log(np.maximum(o.astype(np.float64), 1e-30)), rtol=0, atol=1e-13)
+
+
+def test_contributions_can_leave_out_label_zero_of_the_finer_levels():
+    """zero_from=1 (what group_objects asks for) drops exactly the label-0 columns of levels
+    1.., with every other weight, the totals and the centre labels unchanged."""
+    from extrinsplat import synthetic
+    from extrinsplat.raster.api import contributions_prepared, prepare_labels
+
+    scene = synthetic.make_scene(n_objects=4, gaussians_per_object=300, n_views=2, width=64, height=48, seed=5, levels=3)
+    cam = scene.cameras[0]
+    labels = synthetic.render_label_images(scene, cam)
+    prepared, level_offsets, _ = prepare_labels(labels, cam)
+    full = contributions_prepared(scene.gaussians, cam, prepared, level_offsets)
+    lean = contributions_prepared(scene.gaussians, cam, prepared, level_offsets, zero_from=1)
+    expected = full.weights.tolil()
+    for level in range(1, full.n_levels):
+        expected[:, int(level_offsets[level])] = 0
+    expected = expected.tocsr()
+    expected.eliminate_zeros()
+    assert full.n_levels >= 2 and lean.weights.nnz < full.weights.nnz
+    assert (lean.weights != expected).nnz == 0
+    np.testing.assert_array_equal(lean.total, full.total)
+    np.testing.assert_array_equal(lean.centre_labels, full.centre_labels)

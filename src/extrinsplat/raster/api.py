@@ -489,9 +489,13 @@ def contributions(
     return c if originals is None else with_original_ids(c, originals)
 
 
-def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backend="cpu") -> Contributions:
+def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backend="cpu", zero_from=None) -> Contributions:
     """contributions of label images as prepare_labels gives them (L, H, W) int32, level l
-    having the columns level_offsets[l] : level_offsets[l + 1]."""
+    having the columns level_offsets[l] : level_offsets[l + 1].
+
+    zero_from: the CPU kernel may leave out the label-0 columns of the levels from this one on
+    (None: of none). group_objects passes 1: it reads label 0 only at level 0, where it makes
+    the totals, and on the room a third of the weights are label 0 at levels 1 and 2."""
     use_cuda = resolve_backend(backend) == "cuda"
     if use_cuda:
         from . import cuda as cuda_backend
@@ -513,9 +517,11 @@ def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backen
     rec_col = scratch.array("records.col", size, np.int32)
     rec_weight = scratch.array("records.weight", size, np.float32)
     rec_count = np.zeros_like(capacity)
+    # level 0 always keeps its label 0: the totals are its row sums
+    zero_from = labels.shape[0] if zero_from is None else max(1, int(zero_from))
     _contrib_kernel(
         bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
-        level_offsets, srt.packed, srt.opacities, _kernel_params(settings),
+        level_offsets, zero_from, srt.packed, srt.opacities, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_rank, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(

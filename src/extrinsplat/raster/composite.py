@@ -304,13 +304,14 @@ def _span_masked_sum(masks, s, w, p0, p1):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
-    tile_start, ids, rows, grid_x, width, height, labels, level_offsets, packed, opacities,
+    tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed, opacities,
     params, exact, rec_start, rec_rank, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
     """For every (Gaussian, tile) pair, write one record (depth rank, column, sum of w) per label
-    slot of the tile that received weight; column = level_offsets[level] + label. Tile t writes
-    at rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records, in increasing rank
-    order) and sets rec_count[t]."""
+    slot of the tile that received weight; column = level_offsets[level] + label. The levels
+    from zero_from on leave out their label-0 slots (zero_from = L: none left out). Tile t
+    writes at rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records, in increasing
+    rank order) and sets rec_count[t]."""
     n_tiles = tile_start.shape[0] - 1
     n_levels = labels.shape[0]
     for t in numba.prange(n_tiles):
@@ -325,12 +326,14 @@ def _contrib_kernel(
         masks = np.zeros((total_slots, 256), F32)
         slot_col = np.empty(total_slots, np.int64)
         slot_single = np.empty(total_slots, np.bool_)
+        slot_left_out = np.empty(total_slots, np.bool_)
         slot_span = np.empty((total_slots, 2), np.int64)  # pixels [first row, last row + 1) of the slot
         s0 = 0
         for lv in range(n_levels):
             for s in range(n_slots[lv]):
                 slot_col[s0 + s] = level_offsets[lv] + slot_label[lv, s]
                 slot_single[s0 + s] = n_slots[lv] == 1
+                slot_left_out[s0 + s] = (lv >= zero_from) & (slot_label[lv, s] == 0)
                 slot_span[s0 + s, 0], slot_span[s0 + s, 1] = 256, 0
             for p in range(256):
                 s = slot_of_pixel[lv, p]
@@ -350,6 +353,8 @@ def _contrib_kernel(
             if total == ZERO:
                 continue
             for s in range(total_slots):
+                if slot_left_out[s]:
+                    continue
                 if slot_single[s]:
                     acc = total
                 else:  # only the rows that both the Gaussian and the slot's pixels reach
