@@ -410,3 +410,18 @@ def test_contributions_can_leave_out_label_zero_of_the_finer_levels():
     assert (lean.weights != expected).nnz == 0
     np.testing.assert_array_equal(lean.total, full.total)
     np.testing.assert_array_equal(lean.centre_labels, full.centre_labels)
+
+
+def test_projection_without_colours_changes_nothing_else():
+    """project(colours=False), what contributions and label renders use, skips only the SH
+    evaluation: every other column is the same, colours are 0 without a workspace."""
+    from extrinsplat import synthetic
+
+    scene = synthetic.make_scene(n_objects=3, gaussians_per_object=200, n_views=1, width=64, height=48, seed=2, sh_degree=3)
+    cam = scene.cameras[0]
+    with_colours = raster.project(scene.gaussians, cam)
+    without = raster.project(scene.gaussians, cam, colours=False)
+    for name in ("depths", "means2d", "cov2d", "conics", "radii", "tile_rects", "alpha_ellipse", "opacities"):
+        np.testing.assert_array_equal(getattr(without, name), getattr(with_colours, name), err_msg=name)
+    assert with_colours.visible.any() and with_colours.colors[with_colours.visible].any()
+    assert not without.colors.any()

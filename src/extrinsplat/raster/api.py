@@ -148,10 +148,11 @@ def _check_inputs(g: Gaussians, cam: Camera) -> None:
         raise TypeError(f"expected Camera, got {type(cam).__name__}")
 
 
-def rasterize_setup(g: Gaussians, cam: Camera, settings: RasterSettings) -> tuple[Projection, TileBins]:
-    """Projection and tile lists of one view (shared by all kernels)."""
+def rasterize_setup(g: Gaussians, cam: Camera, settings: RasterSettings, colours: bool = True) -> tuple[Projection, TileBins]:
+    """Projection and tile lists of one view (shared by all kernels); colours=False for the
+    kernels that do not read them (see project)."""
     _check_inputs(g, cam)
-    proj = project(g, cam, settings, workspace=scratch)
+    proj = project(g, cam, settings, workspace=scratch, colours=colours)
     return proj, bin_tiles(proj, cam.width, cam.height, workspace=scratch)
 
 
@@ -503,7 +504,7 @@ def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backen
         _check_inputs(g, cam)
         weights, total, centres = cuda_backend.contributions(g, cam, labels, level_offsets, settings)
         return Contributions(weights, level_offsets, total, total > 0, centres, cam.name, backend="cuda")
-    proj, bins = rasterize_setup(g, cam, settings)
+    proj, bins = rasterize_setup(g, cam, settings, colours=False)  # weights only
     srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     n, (grid_x, grid_y) = len(g), bins.grid
 
@@ -548,7 +549,7 @@ def render_labels(
     if not np.issubdtype(gaussian_labels.dtype, np.integer):
         raise ValueError(f"gaussian_labels must be integers, got {gaussian_labels.dtype}")
     gaussian_labels = np.ascontiguousarray(gaussian_labels, dtype=np.int64)
-    proj, bins = rasterize_setup(g, cam, settings)
+    proj, bins = rasterize_setup(g, cam, settings, colours=False)  # weights only
     srt = bins.sorted  # per-Gaussian kernel inputs in depth order
     n_levels, h, w = gaussian_labels.shape[0], cam.height, cam.width
     out_labels = np.zeros((n_levels, h, w), np.int32)

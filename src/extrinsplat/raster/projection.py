@@ -361,7 +361,8 @@ def _project_kernel(
             for k in range(4):
                 packed[g, ELLIPSE + k] = shape[21 + k, i]
                 packed_ints[g, RECT + k] = int(shape[17 + k, i])
-            _view_colour(g, means, campos, sh, degree, packed)
+            if degree >= 0:  # -1: no colours wanted
+                _view_colour(g, means, campos, sh, degree, packed)
 
 
 @numba.njit(cache=True, inline="always")
@@ -385,11 +386,13 @@ def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
     )  # fmt: skip
 
 
-def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None) -> Projection:
+def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None, colours: bool = True) -> Projection:
     """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0.
 
     With a `workspace` (raster.workspace.Workspace) the arrays are its reused buffers, and only
-    depths and radii are defined for culled Gaussians; without one they are fresh and zeroed."""
+    depths and radii are defined for culled Gaussians; without one they are fresh and zeroed.
+    colours=False leaves the colours out (undefined with a workspace, else 0): the kernels
+    that only weigh Gaussians (contributions, label renders) skip the SH evaluation."""
     n = len(g)
 
     def array(name, shape, dtype):
@@ -408,7 +411,7 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspa
     )  # fmt: skip
     intr = (cam.fx, cam.fy, cam.cx, cam.cy)
     _project_kernel(
-        g.means, g.quats, g.scales, g.opacities, g.sh, g.sh_degree, cam.viewmat, cam.center, intr,
+        g.means, g.quats, g.scales, g.opacities, g.sh, g.sh_degree if colours else -1, cam.viewmat, cam.center, intr,
         cam.width, cam.height, consts, settings.rules == "gsplat",
         depths, cov2d, radii, packed, packed.view(np.int32),
     )  # fmt: skip
