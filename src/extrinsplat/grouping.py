@@ -39,11 +39,11 @@ from .raster import INRIA, RasterSettings
 from .raster.api import DENSE_COLUMNS, contributions_prepared, prepare_labels
 
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
-SLOTS_PER_LEVEL = 2  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
+SLOTS_PER_LEVEL = 4  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
 LABEL_BITS = 32  # key = level << LABEL_BITS | label
 # The pool's arrays are views of arrays this many times its first blocks, allocated untouched
 # (the system gives pages as they are first written), so it grows without a copy until then.
-POOL_RESERVE = 16 if sys.platform != "win32" else 2  # Windows commits what is allocated
+POOL_RESERVE = 8 if sys.platform != "win32" else 2  # Windows commits what is allocated
 FMA = {"contract"}  # the S_o sums may fuse t * 1 + s: exact either way
 SUM_BLOCK = 1024  # Gaussians per block of the final S_o sum (their entries and slots stay in cache)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
