@@ -79,6 +79,26 @@ def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))
 
 
+def test_pool_without_address_space_for_its_reservation(scene, degraded_masks, monkeypatch):
+    """Where the system refuses the reserved arrays (MemoryError), the pool starts at its own
+    size and grows by realloc: the same groups."""
+    full = group_objects(scene.gaussians, scene.cameras, degraded_masks)
+    monkeypatch.setattr(grouping, "SLOTS_PER_LEVEL", 1)
+    original, refused = grouping._Accumulator._new_arrays, []
+
+    def new_arrays(self, size):
+        if size > 2 * self.end:  # the reservation, not the plain pool
+            refused.append(size)
+            raise MemoryError
+        return original(self, size)
+
+    monkeypatch.setattr(grouping._Accumulator, "_new_arrays", new_arrays)
+    chained = group_objects(scene.gaussians, scene.cameras, degraded_masks)
+    assert refused
+    assert (chained.members != full.members).nnz == 0
+    np.testing.assert_array_equal(chained.diagnostics["member_margin"], full.diagnostics["member_margin"])
+
+
 @pytest.mark.parametrize("reserve", [1, grouping.POOL_RESERVE])
 def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch, reserve):
     """With one slot per level to start with, most Gaussians are moved to larger blocks, some
