@@ -335,3 +335,27 @@ def test_save_and_load_round_trip(scene, degraded_masks, tmp_path):
     np.savez(tmp_path / "future.npz", format=np.array("extrinsplat.groups"), version=np.array(99))
     with pytest.raises(GroupsFormatError, match="version 99 is newer"):
         load_groups(tmp_path / "future.npz")
+
+
+@pytest.mark.parametrize("n, widest_gap, leading", [(1, 0, 0), (7, 2, 0), (300, 0, 0), (5000, 3, 0), (5000, 3, 40000), (20000, 40, 0)])
+def test_parallel_compaction_matches_the_serial_one(n, widest_gap, leading):
+    """The pool's compaction in parallel waves gives the serial compaction's pool, byte for
+    byte: no gaps (nothing moves), narrow and wide ones, a wide hole first (every block moves
+    far), empty blocks, blocks in shuffled order."""
+    rng = np.random.default_rng(n + leading)
+    capacity = rng.integers(0, 9, n).astype(np.int32)
+    n_used = (capacity * rng.random(n)).astype(np.int32)
+    order = rng.permutation(n).astype(np.int64)  # the blocks' order in the pool
+    extent = capacity[order] + rng.integers(0, widest_gap + 1, n)  # each block's room, gap included
+    block_start = np.empty(n, np.int64)
+    block_start[order] = leading + np.concatenate([[0], np.cumsum(extent)[:-1]])
+    size = int(leading + extent.sum() + 1)
+    pools = [(rng.integers(0, 99, size).astype(np.int32), rng.random(size), rng.integers(0, 9, size).astype(np.uint16))]
+    pools.append(tuple(a.copy() for a in pools[0]))
+    starts = [block_start.copy(), block_start.copy()]
+    end_serial = grouping._compact_in_place_serial(order, *pools[0], starts[0], capacity, n_used)
+    end_parallel = grouping._compact_in_place(order, *pools[1], starts[1], capacity, n_used, 64)
+    assert end_serial == end_parallel == capacity.sum()
+    np.testing.assert_array_equal(starts[1], starts[0])
+    for serial, parallel in zip(*pools):
+        np.testing.assert_array_equal(parallel, serial)

@@ -45,6 +45,7 @@ LABEL_BITS = 32  # key = level << LABEL_BITS | label
 # (the system gives pages as they are first written), so it grows without a copy until then.
 POOL_RESERVE = 8 if sys.platform != "win32" else 2  # Windows commits what is allocated
 FMA = {"contract"}  # the S_o sums may fuse t * 1 + s: exact either way
+COMPACT_CHUNKS = 64  # chunks of the pool's compaction, copied in parallel waves
 SUM_BLOCK = 1024  # Gaussians per block of the final S_o sum (their entries and slots stay in cache)
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
@@ -346,9 +347,10 @@ def _move_blocks(rows, new_start, new_capacity, keys, w1, inside, block_start, c
 
 
 @numba.njit(cache=True)
-def _compact_in_place(order, keys, w1, inside, block_start, capacity, n_used):
+def _compact_in_place_serial(order, keys, w1, inside, block_start, capacity, n_used):
     """Slide every block down to close the gaps, in increasing order of block start (`order`),
-    so that a block only ever moves over space already vacated. Returns the new end."""
+    so that a block only ever moves over space already vacated. Returns the new end. The
+    readable form of _compact_in_place (the tests compare the two)."""
     end = 0
     for g in order:
         a = block_start[g]
@@ -357,6 +359,34 @@ def _compact_in_place(order, keys, w1, inside, block_start, capacity, n_used):
         block_start[g] = end
         end += capacity[g]
     return end
+
+
+@numba.njit(parallel=True, cache=True)
+def _compact_in_place(order, keys, w1, inside, block_start, capacity, n_used, n_chunks):
+    """_compact_in_place_serial in parallel waves of chunks of `order`. A block moves down only,
+    so its copy can only overwrite the sources of blocks before it: consecutive chunks k..b can
+    be copied at the same time when chunk b's destinations end at or below the first source of
+    chunk k (each chunk in order, as the serial loop). Returns the new end."""
+    n = order.shape[0]
+    dest = np.empty(n + 1, np.int64)  # new block starts, in block order
+    dest[0] = 0
+    for i in range(n):
+        dest[i + 1] = dest[i] + capacity[order[i]]
+    k = 0
+    while k < n_chunks:
+        first_source = block_start[order[k * n // n_chunks]] if k * n // n_chunks < n else 0
+        b = k
+        while b + 1 < n_chunks and dest[(b + 2) * n // n_chunks] <= first_source:
+            b += 1
+        for c in numba.prange(k, b + 1):
+            for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+                g, d = order[i], dest[i]
+                a = block_start[g]
+                for j in range(n_used[g]):
+                    keys[d + j], w1[d + j], inside[d + j] = keys[a + j], w1[a + j], inside[a + j]
+                block_start[g] = d
+        k = b + 1
+    return dest[n]
 
 
 class _Accumulator:
@@ -406,7 +436,8 @@ class _Accumulator:
         """Close the gaps in the pool in place, then enlarge it to 1.5 x its blocks plus `extra`
         slots (within the reserved arrays, no copy)."""
         self.order, self.moves = self._block_order(), []  # compaction keeps the order of the blocks
-        self.end = _compact_in_place(self.order, self.keys, self.w1, self.inside, self.block_start, self.capacity, self.n_used)
+        self.end = _compact_in_place(self.order, self.keys, self.w1, self.inside, self.block_start, self.capacity,
+                                     self.n_used, COMPACT_CHUNKS)  # fmt: skip
         self._use((self.end + extra) * 3 // 2)
 
     def _block_order(self) -> np.ndarray:
