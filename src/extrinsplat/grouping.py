@@ -37,6 +37,7 @@ from .fileio import write_atomically
 from .gaussians import Gaussians
 from .raster import INRIA, RasterSettings
 from .raster.api import DENSE_COLUMNS, contributions_prepared, prepare_labels
+from .raster.intrinsics import prefetch
 
 NEUTRAL_MODES = ("off", "entropy", "opacity", "both")
 SLOTS_PER_LEVEL = 4  # initial slots per Gaussian and level: the objects it touches (see _Accumulator)
@@ -275,6 +276,10 @@ def _original_keys(keys: np.ndarray, originals: list[np.ndarray]) -> np.ndarray:
 # (parallel, those Gaussians only).
 
 
+# Rows ahead whose pool block _add_view prefetches (raster/intrinsics.py).
+ADD_AHEAD = 8
+
+
 @numba.njit(inline="always")
 def _slot_of(keys, w1, inside, a, used, capacity, key):
     """(slot, used): where `key` sits among the `used` slots of the block starting at a, claiming
@@ -299,7 +304,14 @@ def _add_view(rows, old_used, indptr, indices, data, col_object, level_offsets, 
     i.e. whose key is not among g's first old_used[g] keys."""
     second = old_used.shape[0] > 0
     n_levels = centres.shape[0]
-    for i in numba.prange(rows.shape[0]):
+    n_rows = rows.shape[0]
+    for i in numba.prange(n_rows):
+        if i + ADD_AHEAD < n_rows:  # the block of a row ahead: scattered in the pool
+            a_ahead = block_start[rows[i + ADD_AHEAD]]
+            prefetch(keys, a_ahead)
+            prefetch(w1, a_ahead)
+            prefetch(w1, a_ahead + 8)
+            prefetch(inside, a_ahead)
         g = rows[i]
         a, used, room = block_start[g], n_used[g], capacity[g]
         first_new = old_used[i] if second else 0  # slots below it were added in the first pass
@@ -338,7 +350,14 @@ def _relabel_in_place(values, new_value):
 @numba.njit(parallel=True, cache=True)
 def _move_blocks(rows, new_start, new_capacity, keys, w1, inside, block_start, capacity, n_used):
     """Copy each row's used slots to its new, larger block (new_start, new_capacity)."""
-    for i in numba.prange(rows.shape[0]):
+    n_rows = rows.shape[0]
+    for i in numba.prange(n_rows):
+        if i + ADD_AHEAD < n_rows:  # the old block of a row ahead (the new ones are in order)
+            a_ahead = block_start[rows[i + ADD_AHEAD]]
+            prefetch(keys, a_ahead)
+            prefetch(w1, a_ahead)
+            prefetch(w1, a_ahead + 8)
+            prefetch(inside, a_ahead)
         g = rows[i]
         a, b = block_start[g], new_start[i]
         for k in range(n_used[g]):
