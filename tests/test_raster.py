@@ -412,6 +412,31 @@ def test_contributions_can_leave_out_label_zero_of_the_finer_levels():
     np.testing.assert_array_equal(lean.centre_labels, full.centre_labels)
 
 
+def test_contributions_unsorted_columns_hold_the_same_weights():
+    """sort_columns=False (what group_objects asks for) leaves each row's columns unsorted but
+    holds the same (column, weight) pairs, and the CSR says which it is."""
+    from extrinsplat import synthetic
+    from extrinsplat.raster.api import contributions_prepared, prepare_labels
+
+    scene = synthetic.make_scene(n_objects=6, gaussians_per_object=300, n_views=1, width=96, height=64, seed=3, levels=3)
+    cam = scene.cameras[0]
+    prepared, level_offsets, _ = prepare_labels(synthetic.render_label_images(scene, cam), cam)
+    ordered = contributions_prepared(scene.gaussians, cam, prepared, level_offsets)
+    loose = contributions_prepared(scene.gaussians, cam, prepared, level_offsets, sort_columns=False)
+    w = ordered.weights
+    rows_in_order = [np.all(np.diff(w.indices[a:b]) > 0) for a, b in zip(w.indptr[:-1], w.indptr[1:])]
+    assert all(rows_in_order) and w.has_sorted_indices
+    assert not loose.weights.has_sorted_indices  # as set, not as checked: scipy sorts when it must
+    np.testing.assert_array_equal(loose.weights.indptr, w.indptr)
+    by_row = loose.weights.copy()
+    by_row.sort_indices()
+    np.testing.assert_array_equal(by_row.indices, w.indices)
+    np.testing.assert_array_equal(by_row.data, w.data)
+    np.testing.assert_array_equal(loose.total, ordered.total)
+    # the test means something only if some row had its columns out of order
+    assert any(np.any(np.diff(loose.weights.indices[a:b]) < 0) for a, b in zip(w.indptr[:-1], w.indptr[1:]))
+
+
 def test_projection_without_colours_changes_nothing_else():
     """project(colours=False), what contributions and label renders use, skips only the SH
     evaluation: every other column is the same, colours are 0 without a workspace."""

@@ -782,7 +782,7 @@ def group_objects(
         labels, level_offsets, originals = prepare_labels(view_labels(get_masks, int(v), cams[v], n_levels), cams[v])
         n_levels = labels.shape[0]
         t0 = time.perf_counter()
-        c = contributions_prepared(g, cams[v], labels, level_offsets, settings, backend, zero_from=1)
+        c = contributions_prepared(g, cams[v], labels, level_offsets, settings, backend, zero_from=1, sort_columns=False)
         t1 = time.perf_counter()
         keys, areas = mask_areas(labels, level_offsets)
         object_keys = keys if originals is None else _original_keys(keys, originals)

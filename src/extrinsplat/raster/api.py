@@ -401,10 +401,11 @@ DENSE_COLUMNS = 1 << 18
 
 
 @numba.njit(parallel=True, cache=True)
-def _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_chunks, row_length, total):
+def _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_chunks, sort_columns, row_length, total):
     """Per row r (a depth rank), in place on its segment row_start[r]:row_start[r+1]: sum the
-    records of equal column into the segment's first row_length[r] entries, columns sorted,
-    and total[r] = the sum over the level-0 columns (float64). Runs over n_chunks chunks of
+    records of equal column into the segment's first row_length[r] entries (columns sorted if
+    sort_columns, else in order of first appearance), and total[r] = the sum over the level-0
+    columns (float64). Runs over n_chunks chunks of
     rows in parallel; each chunk keeps, for every column, where that column sits in the row
     being summed (-1: not yet), so each record is one lookup. Equal columns are summed in
     record order."""
@@ -427,7 +428,8 @@ def _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_chunks, row_
                     weights[a + p] += wgt
             for k in range(a, a + u):
                 position[cols[k]] = -1
-            _sort_by_column(cols, weights, a, a + u)
+            if sort_columns:
+                _sort_by_column(cols, weights, a, a + u)
             row_length[r], total[r] = u, tot
 
 
@@ -448,10 +450,12 @@ def _sort_by_column(cols, weights, a, b):
         cols[j + 1], weights[j + 1] = col, wgt
 
 
-def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end):
+def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end, sort_columns=True):
     """The tiles' (depth rank, column, weight) records as a CSR (n, n_cols) over Gaussian ids
     (rank r is Gaussian order[r]) with duplicates summed, and the per-Gaussian total over the
-    level-0 columns (float64). Temporaries are scratch buffers; the returned arrays are fresh."""
+    level-0 columns (float64). sort_columns=False leaves each row's columns in the order they
+    first appear (the CSR says so: has_sorted_indices is False). Temporaries are scratch
+    buffers; the returned arrays are fresh."""
     n_chunks = max(1, numba.get_num_threads())
     m_ranks, m = order.shape[0], int(rec_count.sum())
     row_start = scratch.array("merge.row_start", m_ranks + 1, np.int64)
@@ -465,14 +469,16 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     rank_length = scratch.array("merge.rank_length", m_ranks, np.int64)
     rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
     n_sum_chunks = max(1, min(m_ranks, 8 * n_chunks))
-    _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_sum_chunks, rank_length, rank_total)
+    _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_sum_chunks, sort_columns, rank_length, rank_total)
     total = np.empty(n, np.float64)
     indptr = np.empty(n + 1, np.int64)
     _ids_from_ranks(order, rank_length, rank_total, total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
     _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
-    return sp.csr_matrix((data, indices, indptr), shape=(n, n_cols)), total
+    csr = sp.csr_matrix((data, indices, indptr), shape=(n, n_cols))
+    csr.has_sorted_indices = sort_columns  # known, so scipy need not check (False: it sorts when it must)
+    return csr, total
 
 
 def contributions(
@@ -490,13 +496,17 @@ def contributions(
     return c if originals is None else with_original_ids(c, originals)
 
 
-def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backend="cpu", zero_from=None) -> Contributions:
+def contributions_prepared(
+    g, cam, labels, level_offsets, settings=INRIA, backend="cpu", zero_from=None, sort_columns=True
+) -> Contributions:
     """contributions of label images as prepare_labels gives them (L, H, W) int32, level l
     having the columns level_offsets[l] : level_offsets[l + 1].
 
     zero_from: the CPU kernel may leave out the label-0 columns of the levels from this one on
     (None: of none). group_objects passes 1: it reads label 0 only at level 0, where it makes
-    the totals, and on the room a third of the weights are label 0 at levels 1 and 2."""
+    the totals, and on the room a third of the weights are label 0 at levels 1 and 2.
+    sort_columns=False: the CPU merge leaves each row's columns in the order they first appear
+    (group_objects, which searches them anyway: 3.6 ms less per room view)."""
     use_cuda = resolve_backend(backend) == "cuda"
     if use_cuda:
         from . import cuda as cuda_backend
@@ -526,8 +536,9 @@ def contributions_prepared(g, cam, labels, level_offsets, settings=INRIA, backen
         settings.exact_exp, rec_start, rec_rank, rec_col, rec_weight, rec_count,
     )  # fmt: skip
     weights, total = merge_records(
-        rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1])
-    )
+        rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1]),
+        sort_columns,
+    )  # fmt: skip
     visible = total > 0
     centres = centre_labels(bins, labels, visible)
     return Contributions(weights, level_offsets, total, visible, centres, cam.name)
