@@ -277,37 +277,42 @@ def _level_min_max(labels):
 
 
 @numba.njit(parallel=True, cache=True)
-def _centre_labels(order, sorted_means2d, labels, visible, out):
-    """out[:, order[i]] = label under the projected centre sorted_means2d[i] of each visible
-    Gaussian order[i]; -1 everywhere else (out is filled here)."""
+def _centre_labels(order, sorted_means2d, labels, ranks, out):
+    """out[:, order[r]] = label under the projected centre sorted_means2d[r] of the Gaussian of
+    each depth rank r in `ranks` (the visible ones); -1 everywhere else (out is filled here)."""
     n_levels, h, w = labels.shape
     for g in numba.prange(out.shape[1]):
         for lv in range(n_levels):
             out[lv, g] = -1
-    m = order.shape[0]
-    for i in numba.prange(m):
-        if i + MERGE_AHEAD < m:  # every access below is scattered: ask for a later one's now
-            ahead = order[i + MERGE_AHEAD]
-            xa = min(max(int(sorted_means2d[i + MERGE_AHEAD, 0]), 0), w - 1)
-            ya = min(max(int(sorted_means2d[i + MERGE_AHEAD, 1]), 0), h - 1)
-            prefetch(visible, ahead)
+    m = ranks.shape[0]
+    for k in numba.prange(m):
+        # every access below is scattered: a later rank's row, then what a nearer one reads
+        if k + 2 * MERGE_AHEAD < m:
+            prefetch(sorted_means2d, ranks[k + 2 * MERGE_AHEAD])
+            prefetch(order, ranks[k + 2 * MERGE_AHEAD])
+        if k + MERGE_AHEAD < m:
+            r_ahead = ranks[k + MERGE_AHEAD]
+            g_ahead = order[r_ahead]
+            xa = min(max(int(sorted_means2d[r_ahead, 0]), 0), w - 1)
+            ya = min(max(int(sorted_means2d[r_ahead, 1]), 0), h - 1)
             for lv in range(n_levels):
-                prefetch(out, (lv, ahead))
+                prefetch(out, (lv, g_ahead))
                 prefetch(labels, (lv, ya, xa))
-        g = order[i]
-        if not visible[g]:
-            continue
-        x, y = int(math.floor(sorted_means2d[i, 0])), int(math.floor(sorted_means2d[i, 1]))
+        r = ranks[k]
+        g = order[r]
+        x, y = int(math.floor(sorted_means2d[r, 0])), int(math.floor(sorted_means2d[r, 1]))
         if 0 <= x < w and 0 <= y < h:
             for lv in range(n_levels):
                 out[lv, g] = labels[lv, y, x]
 
 
-def centre_labels(bins: TileBins, labels: np.ndarray, visible: np.ndarray) -> np.ndarray:
-    """(L, N) int32 label under each visible Gaussian's projected centre, -1 elsewhere. Only
-    the binned Gaussians (bins.order) can be visible; their centres are read in depth order."""
-    out = np.empty((labels.shape[0], visible.shape[0]), np.int32)
-    _centre_labels(bins.order, bins.sorted.means2d, labels, visible, out)
+def centre_labels(bins: TileBins, labels: np.ndarray, visible_ranks: np.ndarray, n: int) -> np.ndarray:
+    """(L, n) int32 label under each visible Gaussian's projected centre, -1 elsewhere.
+    visible_ranks: the depth ranks (rows of bins.order) of the visible Gaussians: only binned
+    Gaussians can be visible, and the list skips the others (room: 8.5 -> 5.7 ms a view, with
+    the list made by merge_records)."""
+    out = np.empty((labels.shape[0], n), np.int32)
+    _centre_labels(bins.order, bins.sorted.means2d, labels, visible_ranks, out)
     return out
 
 
@@ -453,9 +458,10 @@ def _sort_by_column(cols, weights, a, b):
 def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end, sort_columns=True):
     """The tiles' (depth rank, column, weight) records as a CSR (n, n_cols) over Gaussian ids
     (rank r is Gaussian order[r]) with duplicates summed, and the per-Gaussian total over the
-    level-0 columns (float64). sort_columns=False leaves each row's columns in the order they
-    first appear (the CSR says so: has_sorted_indices is False). Temporaries are scratch
-    buffers; the returned arrays are fresh."""
+    level-0 columns (float64), and the ranks whose Gaussian received weight (ascending).
+    sort_columns=False leaves each row's columns in the order they first appear (the CSR says
+    so: has_sorted_indices is False). Temporaries are scratch buffers; the returned arrays are
+    fresh."""
     n_chunks = max(1, numba.get_num_threads())
     m_ranks, m = order.shape[0], int(rec_count.sum())
     row_start = scratch.array("merge.row_start", m_ranks + 1, np.int64)
@@ -478,7 +484,7 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
     csr = sp.csr_matrix((data, indices, indptr), shape=(n, n_cols))
     csr.has_sorted_indices = sort_columns  # known, so scipy need not check (False: it sorts when it must)
-    return csr, total
+    return csr, total, np.flatnonzero(rank_total > 0)
 
 
 def contributions(
@@ -535,12 +541,12 @@ def contributions_prepared(
         level_offsets, zero_from, srt.packed, srt.opacities, _kernel_params(settings),
         settings.exact_exp, rec_start, rec_rank, rec_col, rec_weight, rec_count,
     )  # fmt: skip
-    weights, total = merge_records(
+    weights, total, visible_ranks = merge_records(
         rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1]),
         sort_columns,
     )  # fmt: skip
     visible = total > 0
-    centres = centre_labels(bins, labels, visible)
+    centres = centre_labels(bins, labels, visible_ranks, n)
     return Contributions(weights, level_offsets, total, visible, centres, cam.name)
 
 
