@@ -364,18 +364,20 @@ def _records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts
 
 
 @numba.njit(parallel=True, cache=True)
-def _ids_from_ranks(order, rank_length, rank_total, total, indptr):
+def _ids_from_ranks(order, ranks, rank_length, rank_total, total, indptr):
     """From per-rank row lengths and totals to per-Gaussian ones: total (n,) (0 for Gaussians
-    without a rank) and the CSR indptr (n + 1,) over Gaussian ids, whose row lengths are first
-    written in place of the row ends and then summed up."""
+    without a row) and the CSR indptr (n + 1,) over Gaussian ids, whose row lengths are first
+    written in place of the row ends and then summed up. ranks: the ranks with a row."""
     n = total.shape[0]
     for g in numba.prange(n):
         indptr[g + 1], total[g] = 0, 0.0
-    m = order.shape[0]
-    for r in numba.prange(m):
-        if r + MERGE_AHEAD < m:  # scattered writes by Gaussian id
-            prefetch(indptr, order[r + MERGE_AHEAD] + 1)
-            prefetch(total, order[r + MERGE_AHEAD])
+    m = ranks.shape[0]
+    for k in numba.prange(m):
+        if k + MERGE_AHEAD < m:  # scattered writes by Gaussian id
+            g_ahead = order[ranks[k + MERGE_AHEAD]]
+            prefetch(indptr, g_ahead + 1)
+            prefetch(total, g_ahead)
+        r = ranks[k]
         indptr[order[r] + 1], total[order[r]] = rank_length[r], rank_total[r]
     indptr[0] = 0
     for g in range(n):
@@ -383,17 +385,19 @@ def _ids_from_ranks(order, rank_length, rank_total, total, indptr):
 
 
 @numba.njit(parallel=True, cache=True)
-def _rows_by_id(order, row_start, row_length, cols, weights, indptr, indices, data):
-    """Copy rank r's first row_length[r] entries from row_start[r] to CSR row order[r]."""
-    m = order.shape[0]
-    for r in numba.prange(m):
+def _rows_by_id(order, ranks, row_start, row_length, cols, weights, indptr, indices, data):
+    """Copy rank r's first row_length[r] entries from row_start[r] to CSR row order[r], for
+    the ranks r in `ranks` (those with a row)."""
+    m = ranks.shape[0]
+    for k in numba.prange(m):
         # scattered by Gaussian id: the row start of a rank further ahead, then the row itself
-        if r + 2 * MERGE_AHEAD < m:
-            prefetch(indptr, order[r + 2 * MERGE_AHEAD])
-        if r + MERGE_AHEAD < m:
-            ahead = indptr[order[r + MERGE_AHEAD]]
+        if k + 2 * MERGE_AHEAD < m:
+            prefetch(indptr, order[ranks[k + 2 * MERGE_AHEAD]])
+        if k + MERGE_AHEAD < m:
+            ahead = indptr[order[ranks[k + MERGE_AHEAD]]]
             prefetch(indices, ahead)
             prefetch(data, ahead)
+        r = ranks[k]
         src, dst = row_start[r], indptr[order[r]]
         for i in range(row_length[r]):
             indices[dst + i] = cols[src + i]
@@ -476,15 +480,17 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     rank_total = scratch.array("merge.rank_total", m_ranks, np.float64)
     n_sum_chunks = max(1, min(m_ranks, 8 * n_chunks))
     _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_sum_chunks, sort_columns, rank_length, rank_total)
+    # the ranks with a row (weights > 0, so a total > 0): on the room 2 of 5 binned Gaussians
+    visible_ranks = np.flatnonzero(rank_total > 0)
     total = np.empty(n, np.float64)
     indptr = np.empty(n + 1, np.int64)
-    _ids_from_ranks(order, rank_length, rank_total, total, indptr)
+    _ids_from_ranks(order, visible_ranks, rank_length, rank_total, total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
-    _rows_by_id(order, row_start, rank_length, cols, weights, indptr, indices, data)
+    _rows_by_id(order, visible_ranks, row_start, rank_length, cols, weights, indptr, indices, data)
     csr = sp.csr_matrix((data, indices, indptr), shape=(n, n_cols))
     csr.has_sorted_indices = sort_columns  # known, so scipy need not check (False: it sorts when it must)
-    return csr, total, np.flatnonzero(rank_total > 0)
+    return csr, total, visible_ranks
 
 
 def contributions(
