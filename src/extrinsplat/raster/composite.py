@@ -229,6 +229,19 @@ def _render_kernel(
 # -- contributions ---------------------------------------------------------------------------
 
 
+@numba.njit(cache=True, inline="always")
+def _tile_is_uniform(labels, lv, x0, y0, n_x, n_y):
+    """Whether the n_y x n_x pixels of level lv from (x0, y0) all hold the same label (no early
+    exit, so that each row's comparisons vectorise)."""
+    first = labels[lv, y0, x0]
+    same = True
+    for r in range(n_y):
+        row = labels[lv, y0 + r, x0 : x0 + n_x]
+        for i in range(n_x):
+            same &= row[i] == first
+    return same
+
+
 @numba.njit(cache=True)
 def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
     """Map the labels present in tile t to slots, per level.
@@ -237,12 +250,18 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
     the image), slot_label (L,256) with each slot's label and n_slots (L,) with their number."""
     n_levels, height, width = labels.shape
     x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
-    n_x = min(16, width - x0)  # columns of the tile inside the image
+    n_x, n_y = min(16, width - x0), min(16, height - y0)  # columns and rows inside the image
     slot_of_pixel[:, :] = -1
     for lv in range(n_levels):
+        if _tile_is_uniform(labels, lv, x0, y0, n_x, n_y):  # most tiles: one slot, no search
+            slot_label[lv, 0] = labels[lv, y0, x0]
+            n_slots[lv] = 1
+            for r in range(n_y):
+                slot_of_pixel[lv, 16 * r : 16 * r + n_x] = 0
+            continue
         n = 0
         prev_label, prev_slot = np.int32(-1), 0  # labels are >= 0 (check_labels)
-        for r in range(min(16, height - y0)):
+        for r in range(n_y):
             row = labels[lv, y0 + r, x0 : x0 + n_x]
             out = slot_of_pixel[lv, 16 * r : 16 * r + n_x]
             for i in range(n_x):
@@ -335,7 +354,7 @@ def _contrib_kernel(
                 slot_single[s0 + s] = n_slots[lv] == 1
                 slot_left_out[s0 + s] = (lv >= zero_from) & (slot_label[lv, s] == 0)
                 slot_span[s0 + s, 0], slot_span[s0 + s, 1] = 256, 0
-            for p in range(256):
+            for p in range(256 if n_slots[lv] > 1 else 0):  # a single slot's sum is the total
                 s = slot_of_pixel[lv, p]
                 if s >= 0:
                     masks[s0 + s, p] = ONE
