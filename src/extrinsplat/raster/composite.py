@@ -246,19 +246,19 @@ def _tile_is_uniform(labels, lv, x0, y0, n_x, n_y):
 def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
     """Map the labels present in tile t to slots, per level.
 
-    labels (L,H,W); fills slot_of_pixel (L,256) with the slot of each pixel's label (-1 outside
-    the image), slot_label (L,256) with each slot's label and n_slots (L,) with their number."""
+    labels (L,H,W); fills slot_label (L,256) with each slot's label, n_slots (L,) with their
+    number and, for the levels with more than one slot, slot_of_pixel (L,256) with the slot of
+    each pixel's label (-1 outside the image; the rows of single-slot levels are left as they
+    were: every pixel inside the image has slot 0)."""
     n_levels, height, width = labels.shape
     x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
     n_x, n_y = min(16, width - x0), min(16, height - y0)  # columns and rows inside the image
-    slot_of_pixel[:, :] = -1
     for lv in range(n_levels):
         if _tile_is_uniform(labels, lv, x0, y0, n_x, n_y):  # most tiles: one slot, no search
             slot_label[lv, 0] = labels[lv, y0, x0]
             n_slots[lv] = 1
-            for r in range(n_y):
-                slot_of_pixel[lv, 16 * r : 16 * r + n_x] = 0
             continue
+        slot_of_pixel[lv, :] = -1
         n = 0
         prev_label, prev_slot = np.int32(-1), 0  # labels are >= 0 (check_labels)
         for r in range(n_y):
