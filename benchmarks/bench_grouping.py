@@ -10,6 +10,11 @@ Cases
             and their parts and sub-parts), 180 views at 986x728; wall time and peak memory
             (targets 45 s and 2 GB on a 2-core machine)
 
+Scaling and ratio time each call --repeats times (default 5), the two calls in turn, and
+report the best time of each, their ratio, and the ratios of the runs made side by side (this
+machine's speed drifts by up to 1.3x within minutes; the median side-by-side ratio is the
+steadier figure then).
+
 The label images are rendered from the room's true labels ahead of the timed calls (scaling,
 ratio) or lazily inside group_objects (teatime, where 180 views of masks would not fit in
 memory as int32); in the latter case the time spent making masks is measured and subtracted.
@@ -58,26 +63,38 @@ def keep_objects(labels: np.ndarray, n_objects: int) -> np.ndarray:
     return np.where(labels <= n_objects, labels, 0).astype(np.int32)
 
 
-def best_time(fn, repeats: int) -> float:
-    times = []
+def seconds(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def interleaved_times(fns: dict, repeats: int) -> dict:
+    """{name: [seconds per repeat]}, the functions run in turn within each repeat: this machine's
+    speed drifts by up to 1.3x within minutes, so each ratio compares runs made side by side."""
+    times = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return min(times)
+        for name, fn in fns.items():
+            times[name].append(seconds(fn))
+    return times
+
+
+def paired_ratio(times: dict, top: str, bottom: str) -> dict:
+    """min / min over the repeats, and the median of the per-repeat ratios (side by side runs)."""
+    per_repeat = np.asarray(times[top]) / np.asarray(times[bottom])
+    return dict(ratio=min(times[top]) / min(times[bottom]), ratio_median_paired=float(np.median(per_repeat)),
+                ratios_paired=[round(float(r), 3) for r in per_repeat])  # fmt: skip
 
 
 def case_scaling(scene, cams, repeats: int) -> dict:
     level0 = np.stack([synthetic.render_label_images(scene, cam)[0] for cam in cams])
     present = np.unique(level0[level0 > 0])
     ids = {5: present[4], 100: present[min(99, present.size - 1)]}
-    out = {}
-    for k, top in ids.items():
-        masks = keep_objects(level0, int(top))[:, None]
-        xs.group_objects(scene.gaussians, cams, masks)  # warm-up
-        grp = xs.group_objects(scene.gaussians, cams, masks)
-        out[k] = dict(objects=len(grp), seconds=best_time(lambda: xs.group_objects(scene.gaussians, cams, masks), repeats))
-    return dict(objects_5=out[5], objects_100=out[100], ratio=out[100]["seconds"] / out[5]["seconds"])
+    masks = {k: keep_objects(level0, int(top))[:, None] for k, top in ids.items()}
+    objects = {k: len(xs.group_objects(scene.gaussians, cams, m)) for k, m in masks.items()}  # also the warm-up
+    times = interleaved_times({k: (lambda m=m: xs.group_objects(scene.gaussians, cams, m)) for k, m in masks.items()}, repeats)
+    out = {k: dict(objects=objects[k], seconds=min(times[k])) for k in masks}
+    return dict(objects_5=out[5], objects_100=out[100], **paired_ratio(times, 100, 5))
 
 
 def case_ratio(scene, cams, repeats: int) -> dict:
@@ -85,11 +102,14 @@ def case_ratio(scene, cams, repeats: int) -> dict:
     g = scene.gaussians
     xs.render(g, cams[0])
     xs.group_objects(g, cams[:1], masks[:1])  # warm-up
-    render_s = best_time(lambda: [xs.render(g, cam) for cam in cams], repeats)
     timings: dict = {}
-    match_s = best_time(lambda: xs.group_objects(g, cams, masks, timings=timings), repeats)
+    times = interleaved_times(
+        {"render": lambda: [xs.render(g, cam) for cam in cams], "matching": lambda: xs.group_objects(g, cams, masks, timings=timings)},
+        repeats,
+    )  # fmt: skip
     grp = xs.group_objects(g, cams, masks)
-    return dict(views=len(cams), objects=len(grp), render_s=render_s, matching_s=match_s, ratio=match_s / render_s,
+    return dict(views=len(cams), objects=len(grp), render_s=min(times["render"]), matching_s=min(times["matching"]),
+                **paired_ratio(times, "matching", "render"),
                 contributions_share=timings["contributions"] / (timings["contributions"] + timings["grouping"]))  # fmt: skip
 
 
@@ -124,7 +144,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--views", type=int, default=None, help="views (default 12, teatime 180)")
     ap.add_argument("--gaussians", type=int, default=1_000_000)
     ap.add_argument("--threads", type=int, default=numba.config.NUMBA_NUM_THREADS)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5, help="runs of each timed call, in turn (default 5)")
     ap.add_argument("--json", help="also write the figures to this file")
     args = ap.parse_args(argv)
     numba.set_num_threads(args.threads)
@@ -135,12 +155,12 @@ def main(argv=None) -> dict:
     if args.case in ("scaling", "all"):
         r = results["scaling"] = case_scaling(scene, cams, args.repeats)
         print(f"scaling: 5 objects {r['objects_5']['seconds']:.3f} s, 100 objects {r['objects_100']['seconds']:.3f} s,"
-              f" ratio {r['ratio']:.3f} (target <= 1.2)")  # fmt: skip
+              f" ratio {r['ratio']:.3f} (target <= 1.2); side by side {r['ratios_paired']}")  # fmt: skip
     if args.case in ("ratio", "all"):
         r = results["ratio"] = case_ratio(scene, cams, args.repeats)
         print(f"ratio: {r['views']} views, {r['objects']} objects: renders {r['render_s']:.3f} s, whole matching"
-              f" {r['matching_s']:.3f} s, ratio {r['ratio']:.3f} (target <= 1.5);"
-              f" contributions are {100 * r['contributions_share']:.0f} % of the matching")  # fmt: skip
+              f" {r['matching_s']:.3f} s, ratio {r['ratio']:.3f} (target <= 1.5); side by side {r['ratios_paired']},"
+              f" median {r['ratio_median_paired']:.3f}; contributions are {100 * r['contributions_share']:.0f} % of the matching")  # fmt: skip
     if args.case == "teatime":
         r = results["teatime"] = case_teatime(scene, cams)
         print(f"teatime: {r['gaussians']:,} Gaussians, {r['views']} views, objects per level {r['objects_per_level']}:"
