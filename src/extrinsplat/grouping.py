@@ -276,8 +276,17 @@ def _original_keys(keys: np.ndarray, originals: list[np.ndarray]) -> np.ndarray:
 # (parallel, those Gaussians only).
 
 
-# Rows ahead whose pool block _add_view prefetches (raster/intrinsics.py).
+# Rows ahead whose pool block _add_view and _move_blocks prefetch (raster/intrinsics.py).
 ADD_AHEAD = 8
+
+
+@numba.njit(inline="always")
+def _prefetch_block(keys, w1, inside, a):
+    """Ask for the first cache lines of the block starting at slot a (w1's 8-byte slots: two)."""
+    prefetch(keys, a)
+    prefetch(w1, a)
+    prefetch(w1, a + 8)
+    prefetch(inside, a)
 
 
 @numba.njit(inline="always")
@@ -307,11 +316,7 @@ def _add_view(rows, old_used, indptr, indices, data, col_object, level_offsets, 
     n_rows = rows.shape[0]
     for i in numba.prange(n_rows):
         if i + ADD_AHEAD < n_rows:  # the block of a row ahead: scattered in the pool
-            a_ahead = block_start[rows[i + ADD_AHEAD]]
-            prefetch(keys, a_ahead)
-            prefetch(w1, a_ahead)
-            prefetch(w1, a_ahead + 8)
-            prefetch(inside, a_ahead)
+            _prefetch_block(keys, w1, inside, block_start[rows[i + ADD_AHEAD]])
         g = rows[i]
         a, used, room = block_start[g], n_used[g], capacity[g]
         first_new = old_used[i] if second else 0  # slots below it were added in the first pass
@@ -353,11 +358,7 @@ def _move_blocks(rows, new_start, new_capacity, keys, w1, inside, block_start, c
     n_rows = rows.shape[0]
     for i in numba.prange(n_rows):
         if i + ADD_AHEAD < n_rows:  # the old block of a row ahead (the new ones are in order)
-            a_ahead = block_start[rows[i + ADD_AHEAD]]
-            prefetch(keys, a_ahead)
-            prefetch(w1, a_ahead)
-            prefetch(w1, a_ahead + 8)
-            prefetch(inside, a_ahead)
+            _prefetch_block(keys, w1, inside, block_start[rows[i + ADD_AHEAD]])
         g = rows[i]
         a, b = block_start[g], new_start[i]
         for k in range(n_used[g]):
