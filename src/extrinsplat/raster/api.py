@@ -414,10 +414,9 @@ def _sum_duplicates(row_start, cols, weights, level0_end, n_cols, n_chunks, sort
     """Per row r (a depth rank), in place on its segment row_start[r]:row_start[r+1]: sum the
     records of equal column into the segment's first row_length[r] entries (columns sorted if
     sort_columns, else in order of first appearance), and total[r] = the sum over the level-0
-    columns (float64). Runs over n_chunks chunks of
-    rows in parallel; each chunk keeps, for every column, where that column sits in the row
-    being summed (-1: not yet), so each record is one lookup. Equal columns are summed in
-    record order."""
+    columns (float64). Runs over n_chunks chunks of rows in parallel; each chunk keeps, for
+    every column, where that column sits in the row being summed (-1: not yet), so each record
+    is one lookup. Equal columns are summed in record order."""
     n_rows = row_start.shape[0] - 1
     for c in numba.prange(n_chunks):
         position = np.full(n_cols, -1, np.int32)
