@@ -270,6 +270,26 @@ def test_contributions_match_reference(levels, blocky):
     np.testing.assert_array_equal(c.visible, c.total > 0)
 
 
+def test_contributions_largest_slot_by_difference_keeps_exact_zeros():
+    """In a tile with several labels, the largest label's sum is taken as the total minus the
+    others' (where that is not small): the values still match per-pixel sums, and a Gaussian
+    that does not reach a label's pixels gets no entry for it, not a rounding residue."""
+    g = random_gaussians(400, seed=21, log_scale=-4.0)
+    cam = camera()
+    labels = np.ones((2, cam.height, cam.width), np.int32)
+    labels[0, :, np.arange(cam.width) % 16 >= 10] = 2  # 6 columns of label 2 in every tile, 10 of label 1
+    labels[0, 3::16, :] = 3
+    labels[1, :, :7] = 0  # level 1: labels 0 and 1 side by side, 0 the smaller where both are
+    c = raster.contributions(g, cam, labels, EXACT)
+    dense = ref.contributions_reference(g, cam, labels)
+    for level in range(2):
+        got = c.level(level).toarray()
+        np.testing.assert_allclose(got, dense[level], rtol=1e-5, atol=1e-6)
+        np.testing.assert_array_equal(got > 0, dense[level] > 0)
+    assert ((dense[0][:, 1] > 0) & (dense[0][:, 2] > 0)).sum() > 20  # Gaussians across label borders
+    assert ((dense[0][:, 1] == 0) & (dense[0][:, 2] > 0)).sum() > 5  # ... and some only on the small one
+
+
 def test_contributions_total_equals_alpha_sum():
     g = random_gaussians(250, seed=4)
     cam = camera()

@@ -321,6 +321,40 @@ def _span_masked_sum(masks, s, w, p0, p1):
     return total
 
 
+# How the contributions kernel gets each slot's sum of w (slot_kind):
+LEFT_OUT = 0  # not wanted (label 0 of a level from zero_from on): no sum, no record
+WHOLE = 1  # the only slot of its level: the entry's total
+PART = 2  # one of several slots of its level: summed over its pixels
+FIRST_PART = 3  # the same, and the first slot of its level (it starts the level's running sum)
+REST = 4  # the last slot of its level, its largest, where no slot is left out: total - the others
+# REST takes total - (the level's other sums) only where that is at least this fraction of the
+# total: its rounding error (a few float32 ulps of the total) is then at most 8x that relative
+# to the result, and a slot that the Gaussian misses (a true 0) is never given a rounding
+# residue. Below it, the slot is summed like the others.
+REST_MIN_FRACTION = np.float32(0.125)
+
+
+@numba.njit(cache=True, inline="always")
+def _tile_slot_order(lv, n_slot, zero_from, slot_label, slot_of_pixel):
+    """Per slot s of level lv (n_slot > 1 of them): its place among the level's slots in the
+    kernel's order (the REST slot, if any, goes last), and whether that last one is REST: the
+    slot covering the most pixels, where the level has no left-out slot."""
+    place = np.arange(n_slot)
+    if lv >= zero_from:
+        for s in range(n_slot):
+            if slot_label[lv, s] == 0:  # a left-out slot: every other sum is needed exactly
+                return place, False
+    pixels = np.zeros(n_slot, np.int64)
+    for p in range(256):
+        if slot_of_pixel[lv, p] >= 0:
+            pixels[slot_of_pixel[lv, p]] += 1
+    largest = np.argmax(pixels)
+    for s in range(largest + 1, n_slot):
+        place[s] = s - 1
+    place[largest] = n_slot - 1
+    return place, True
+
+
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
     tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed, opacities,
@@ -340,27 +374,39 @@ def _contrib_kernel(
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = np.empty(n_levels, np.int64)
         _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
-        # One-hot pixel masks of the slots of levels with more than one label in this tile.
+        # The tile's slots, level after level (see slot_kind above), and one-hot pixel masks of
+        # those summed over their pixels.
         total_slots = n_slots.sum()
         masks = np.zeros((total_slots, 256), F32)
         slot_col = np.empty(total_slots, np.int64)
-        slot_single = np.empty(total_slots, np.bool_)
-        slot_left_out = np.empty(total_slots, np.bool_)
+        slot_kind = np.empty(total_slots, np.int64)
         slot_span = np.empty((total_slots, 2), np.int64)  # pixels [first row, last row + 1) of the slot
         s0 = 0
         for lv in range(n_levels):
-            for s in range(n_slots[lv]):
-                slot_col[s0 + s] = level_offsets[lv] + slot_label[lv, s]
-                slot_single[s0 + s] = n_slots[lv] == 1
-                slot_left_out[s0 + s] = (lv >= zero_from) & (slot_label[lv, s] == 0)
-                slot_span[s0 + s, 0], slot_span[s0 + s, 1] = 256, 0
-            for p in range(256 if n_slots[lv] > 1 else 0):  # a single slot's sum is the total
+            k = n_slots[lv]
+            if k == 1:
+                slot_col[s0] = level_offsets[lv] + slot_label[lv, 0]
+                slot_kind[s0] = LEFT_OUT if (lv >= zero_from) & (slot_label[lv, 0] == 0) else WHOLE
+                s0 += 1
+                continue
+            place, has_rest = _tile_slot_order(lv, k, zero_from, slot_label, slot_of_pixel)
+            for s in range(k):
+                j = s0 + place[s]
+                slot_col[j] = level_offsets[lv] + slot_label[lv, s]
+                slot_kind[j] = FIRST_PART if place[s] == 0 else PART
+                if (lv >= zero_from) & (slot_label[lv, s] == 0):
+                    slot_kind[j] = LEFT_OUT
+                slot_span[j, 0], slot_span[j, 1] = 256, 0
+            if has_rest:
+                slot_kind[s0 + k - 1] = REST
+            for p in range(256):
                 s = slot_of_pixel[lv, p]
                 if s >= 0:
-                    masks[s0 + s, p] = ONE
-                    slot_span[s0 + s, 0] = min(slot_span[s0 + s, 0], (p // 16) * 16)
-                    slot_span[s0 + s, 1] = max(slot_span[s0 + s, 1], (p // 16 + 1) * 16)
-            s0 += n_slots[lv]
+                    j = s0 + place[s]
+                    masks[j, p] = ONE
+                    slot_span[j, 0] = min(slot_span[j, 0], (p // 16) * 16)
+                    slot_span[j, 1] = max(slot_span[j, 1], (p // 16 + 1) * 16)
+            s0 += k
         x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T)
         out = rec_start[t]
         for j in range(tile_start[t], tile_start[t + 1]):
@@ -371,14 +417,22 @@ def _contrib_kernel(
             total = _span_sum(w, p0, p1)
             if total == ZERO:
                 continue
+            level_sum = ZERO  # of the level's PART slots so far
             for s in range(total_slots):
-                if slot_left_out[s]:
+                kind = slot_kind[s]
+                if kind == LEFT_OUT:
                     continue
-                if slot_single[s]:
-                    acc = total
-                else:  # only the rows that both the Gaussian and the slot's pixels reach
+                acc = total
+                if kind == REST:
+                    acc = total - level_sum
+                if (kind == PART) | (kind == FIRST_PART) | ((kind == REST) & (acc < total * REST_MIN_FRACTION)):
+                    # only the rows that both the Gaussian and the slot's pixels reach
                     q0, q1 = max(p0, slot_span[s, 0]), min(p1, slot_span[s, 1])
                     acc = _span_masked_sum(masks, s, w, q0, q1) if q1 > q0 else ZERO
+                if kind == FIRST_PART:
+                    level_sum = acc
+                elif kind == PART:
+                    level_sum += acc
                 if acc > ZERO:
                     rec_rank[out] = g
                     rec_col[out] = slot_col[s]
