@@ -482,7 +482,9 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     # the ranks with a row (weights > 0, so a total > 0): on the room 2 of 5 binned Gaussians
     visible_ranks = np.flatnonzero(rank_total > 0)
     total = np.empty(n, np.float64)
-    indptr = np.empty(n + 1, np.int64)
+    # int32 where it fits, as scipy would store it: given int64, its constructor checks and
+    # converts the whole array (room: 2-6 ms a view)
+    indptr = np.empty(n + 1, cursor_dtype)
     _ids_from_ranks(order, visible_ranks, rank_length, rank_total, total, indptr)
     indices = np.empty(indptr[-1], np.int32)
     data = np.empty(indptr[-1], np.float32)
