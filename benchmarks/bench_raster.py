@@ -9,7 +9,8 @@ Workloads
 
 For each workload and thread count it prints the median time per view of projection, depth
 sort + binning, compositing and the whole render; the whole contributions call and its ratio to
-the render of the same views; Gaussian-pixel evaluations per second; and the process's peak
+the render of the same views (of the medians, and the median of each view's own ratio, its two
+calls timed one after the other); Gaussian-pixel evaluations per second; and the process's peak
 memory. Times are medians over the views after one warm-up view (Numba compilation excluded).
 
     python benchmarks/bench_raster.py                      # both workloads, 1 and 2 threads
@@ -126,21 +127,26 @@ def run(name, g, cams, labels, threads: int) -> dict:
         compositing_ms=1e3 * compositing, render_ms=1e3 * med["render"],
         contributions_ms=1e3 * med["contributions"],
         contributions_over_render=med["contributions"] / med["render"],
+        # each view's contributions over its own render, timed one right after the other: steadier
+        # than the ratio of the medians while the machine's speed drifts during the run
+        paired_ratio=float(np.median([r["contributions"] / r["render"] for r in rows])),
         evaluations_per_s=med["evaluated"] / max(compositing, 1e-9),
         peak_rss_mb=peak_rss_mb(),
     )  # fmt: skip
 
 
 def print_table(results: list[dict]) -> None:
-    head = f"{'workload':<40} {'thr':>3} {'proj':>6} {'bin':>6} {'comp':>6} {'render':>7} {'contrib':>8} {'c/r':>5} {'Geval/s':>8} {'peak MB':>8}"
+    head = f"{'workload':<40} {'thr':>3} {'proj':>6} {'bin':>6} {'comp':>6} {'render':>7} {'contrib':>8} {'c/r':>5} {'paired':>6} {'Geval/s':>8} {'peak MB':>8}"
     print(head)
     print("-" * len(head))
     for r in results:
         print(f"{r['workload'][:40]:<40} {r['threads']:>3} {r['project_ms']:>6.1f} {r['binning_ms']:>6.1f} "
               f"{r['compositing_ms']:>6.1f} {r['render_ms']:>7.1f} {r['contributions_ms']:>8.1f} "
-              f"{r['contributions_over_render']:>5.2f} {r['evaluations_per_s'] / 1e9:>8.2f} {r['peak_rss_mb']:>8.0f}")  # fmt: skip
+              f"{r['contributions_over_render']:>5.2f} {r['paired_ratio']:>6.2f} {r['evaluations_per_s'] / 1e9:>8.2f} "
+              f"{r['peak_rss_mb']:>8.0f}")  # fmt: skip
     print("times: median ms per view; proj + bin + comp = render (comp = render - proj - bin); "
-          "c/r = contributions / render of the same views")  # fmt: skip
+          "c/r = contributions / render of the same views; paired = median over the views of each view's "
+          "contributions / its render, timed one after the other")  # fmt: skip
 
 
 def main(argv=None) -> int:
