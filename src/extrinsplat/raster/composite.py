@@ -335,15 +335,20 @@ REST_MIN_FRACTION = np.float32(0.125)
 
 
 @numba.njit(cache=True, inline="always")
+def _is_left_out(lv, label, zero_from):
+    """Whether label `label` of level lv gets no record: label 0 of the levels from zero_from on."""
+    return (lv >= zero_from) & (label == 0)
+
+
+@numba.njit(cache=True, inline="always")
 def _tile_slot_order(lv, n_slot, zero_from, slot_label, slot_of_pixel):
     """Per slot s of level lv (n_slot > 1 of them): its place among the level's slots in the
     kernel's order (the REST slot, if any, goes last), and whether that last one is REST: the
     slot covering the most pixels, where the level has no left-out slot."""
     place = np.arange(n_slot)
-    if lv >= zero_from:
-        for s in range(n_slot):
-            if slot_label[lv, s] == 0:  # a left-out slot: every other sum is needed exactly
-                return place, False
+    for s in range(n_slot):
+        if _is_left_out(lv, slot_label[lv, s], zero_from):  # every other sum is needed exactly
+            return place, False
     pixels = np.zeros(n_slot, np.int64)
     for p in range(256):
         if slot_of_pixel[lv, p] >= 0:
@@ -386,7 +391,7 @@ def _contrib_kernel(
             k = n_slots[lv]
             if k == 1:
                 slot_col[s0] = level_offsets[lv] + slot_label[lv, 0]
-                slot_kind[s0] = LEFT_OUT if (lv >= zero_from) & (slot_label[lv, 0] == 0) else WHOLE
+                slot_kind[s0] = LEFT_OUT if _is_left_out(lv, slot_label[lv, 0], zero_from) else WHOLE
                 s0 += 1
                 continue
             place, has_rest = _tile_slot_order(lv, k, zero_from, slot_label, slot_of_pixel)
@@ -394,7 +399,7 @@ def _contrib_kernel(
                 j = s0 + place[s]
                 slot_col[j] = level_offsets[lv] + slot_label[lv, s]
                 slot_kind[j] = FIRST_PART if place[s] == 0 else PART
-                if (lv >= zero_from) & (slot_label[lv, s] == 0):
+                if _is_left_out(lv, slot_label[lv, s], zero_from):
                     slot_kind[j] = LEFT_OUT
                 slot_span[j, 0], slot_span[j, 1] = 256, 0
             if has_rest:
