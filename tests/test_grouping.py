@@ -73,7 +73,7 @@ def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     opacity = rng.choice(np.array([0.05, 0.1, 0.1000001, 0.5], np.float32), m)
     code = grouping.NEUTRAL_CODES[mode]
     h = np.array([grouping._entropy(inside[i], n_valid[i]) for i in range(m)])
-    neutral = np.array([grouping._is_neutral(inside[i], n_valid[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
+    neutral = np.array([grouping._is_neutral(h[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
     expect_h = binary_entropy(np.where(n_valid > 0, inside / np.maximum(n_valid, 1), 0.0))
     np.testing.assert_allclose(h, expect_h, rtol=1e-12, atol=0)
     np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))

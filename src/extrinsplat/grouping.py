@@ -15,7 +15,7 @@ Gaussian a block of slots accumulates W1 and the centre-inside count for each ob
 label) it touches; each view keeps only its visible Gaussians' totals and whether their centre fell
 inside the image (S_o and the entropy's denominator need them for views where g did not touch o
 yet). After the last view one pass over those lists sums S_o for the candidate pairs only (W1 > 0
-or a centre inside the mask). No dense objects x Gaussians or views x Gaussians array is ever
+or a centre inside the mask) and decides each pair in its slot. No dense objects x Gaussians or views x Gaussians array is ever
 made.
 """
 
@@ -48,6 +48,8 @@ POOL_RESERVE = 8 if sys.platform != "win32" else 2  # Windows commits what is al
 FMA = {"contract"}  # the S_o sums may fuse t * 1 + s: exact either way
 COMPACT_CHUNKS = 64  # chunks of the pool's compaction, copied in parallel waves
 SUM_BLOCK = 1024  # Gaussians per block of the final S_o sum (their entries and slots stay in cache)
+# A candidate pair's decision bits, which replace its centre-inside count once it is decided
+CANDIDATE, FOREGROUND, NEUTRAL = 1, 2, 4  # W1 > 0; W1 > W0 (F_o); in C_o as well
 GROUPS_FORMAT, GROUPS_VERSION = "extrinsplat.groups", 1
 
 
@@ -508,7 +510,8 @@ class _Accumulator:
             _add_view(rows, old_used, *view, *self._state())
 
     def tighten(self) -> None:
-        """Close every gap (each block shrinks to its used slots) and give back the rest of the pool."""
+        """Close every gap (each block shrinks to its used slots) and give back the rest of the
+        pool: the final passes then read the used slots alone, in one run."""
         if self.keys is None:
             return
         self.capacity[:] = self.n_used
@@ -615,13 +618,34 @@ def _block_view_lists(view_ids, view_totals, view_centre_in, g0, g1):
     return start, view, total, centre_in
 
 
+@numba.njit(cache=True, inline="always")
+def _decide(e, s_o, n_valid, w1, flags, scores, opacity, tau_h, tau_alpha, mode):
+    """Decide candidate pair e from its S_o and its count of views with a valid centre, in
+    place: flags[e] (the pool's centre-inside count until now) becomes its decision bits, and
+    for a foreground pair scores[2 e], scores[2 e + 1] (float32, the bytes of w1[e]) its margin
+    (W1 - W0) / (W1 + W0) and entropy. W1 > W0 is decided in float64 before w1[e] is written."""
+    w = w1[e]
+    w0 = s_o - w
+    decision = CANDIDATE if w > 0 else 0
+    if w > w0:  # W1 > W0
+        entropy = _entropy(flags[e], n_valid)
+        decision |= FOREGROUND
+        if _is_neutral(entropy, opacity, tau_h, tau_alpha, mode):
+            decision |= NEUTRAL
+        total = w + w0  # S_o, > 0 for a foreground pair (guarded all the same)
+        scores[2 * e] = (w - w0) / (total if total > 0 else 1.0)
+        scores[2 * e + 1] = entropy
+    flags[e] = decision
+
+
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
-def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start, n_used, objects, s_sum,
-                    n_valid, block_size):  # fmt: skip
-    """For each candidate pair (g, o) (Gaussian g's slots e, objects[e]): s_sum[e] = the sum, in
-    view order, of g's totals over the views v where o's mask is present (present (O, V)
-    float32: 1 or 0), and n_valid[e] = how many of those had g's centre inside the image.
-    view_ids[v] (ascending), view_totals[v], view_centre_in[v]: the view's visible Gaussians.
+def _decide_over_views(view_ids, view_totals, view_centre_in, present, block_start, n_used, objects, w1, flags,
+                       scores, opacities, tau_h, tau_alpha, mode, block_size):  # fmt: skip
+    """Decide every candidate pair (g, o) (Gaussian g's slots e, objects[e]) in place (_decide),
+    from S_o = the sum, in view order, of g's totals over the views v where o's mask is present
+    (present (O, V) float32: 1 or 0), and the count of those views that had g's centre inside
+    the image. view_ids[v] (ascending), view_totals[v], view_centre_in[v]: the view's visible
+    Gaussians.
 
     Blocks of block_size Gaussians run in parallel. A block first lists its Gaussians' entries
     per Gaussian (_block_view_lists); then each slot's sum runs down its Gaussian's list in a
@@ -635,6 +659,7 @@ def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start,
         for k in range(g1 - g0):
             j0, j1 = start[k], start[k + 1]
             e, end = block_start[g0 + k], block_start[g0 + k] + n_used[g0 + k]
+            opacity = opacities[g0 + k]
             while e + 4 <= end:
                 on0, on1, on2, on3 = present[objects[e]], present[objects[e + 1]], present[objects[e + 2]], present[objects[e + 3]]
                 s0 = s1 = s2 = s3 = 0.0
@@ -643,8 +668,10 @@ def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start,
                     v, t, c = view[j], total[j], centre_in[j]
                     s0, s1, s2, s3 = s0 + t * on0[v], s1 + t * on1[v], s2 + t * on2[v], s3 + t * on3[v]
                     c0, c1, c2, c3 = c0 + c * (on0[v] > 0), c1 + c * (on1[v] > 0), c2 + c * (on2[v] > 0), c3 + c * (on3[v] > 0)
-                s_sum[e], s_sum[e + 1], s_sum[e + 2], s_sum[e + 3] = s0, s1, s2, s3
-                n_valid[e], n_valid[e + 1], n_valid[e + 2], n_valid[e + 3] = c0, c1, c2, c3
+                _decide(e, s0, c0, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
+                _decide(e + 1, s1, c1, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
+                _decide(e + 2, s2, c2, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
+                _decide(e + 3, s3, c3, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
                 e += 4
             for e in range(e, end):
                 on = present[objects[e]]
@@ -652,7 +679,7 @@ def _sum_over_views(view_ids, view_totals, view_centre_in, present, block_start,
                 for j in range(j0, j1):
                     s += total[j] * on[view[j]]
                     count += centre_in[j] * (on[view[j]] > 0)
-                s_sum[e], n_valid[e] = s, count
+                _decide(e, s, count, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -689,50 +716,47 @@ def _entropy(inside, n_valid):
 
 
 @numba.njit(cache=True, inline="always")
-def _is_neutral(inside, n_valid, opacity, tau_h, tau_alpha, mode):
-    """neutral_mask of one candidate (mode: NEUTRAL_CODES); the entropy only where it decides."""
+def _is_neutral(entropy, opacity, tau_h, tau_alpha, mode):
+    """neutral_mask of one candidate (mode: NEUTRAL_CODES)."""
     faint = opacity <= tau_alpha
-    if mode == 0 or (mode == 3 and not faint):
+    if mode == 0:
         return False
+    if mode == 1:
+        return entropy > tau_h
     if mode == 2:
         return faint
-    return _entropy(inside, n_valid) > tau_h
+    return faint and entropy > tau_h
 
 
 @numba.njit(parallel=True, cache=True)
-def _count_decisions(block_start, n_used, objects, w1, s_sum, inside, n_valid, opacities, tau_h,
-                     tau_alpha, mode, counts):  # fmt: skip
+def _count_decisions(block_start, n_used, objects, flags, counts):
     """counts (4, n_chunks, O), zeroed: per chunk of Gaussians (contiguous, ascending) and object,
-    the members G_o, the foreground F_o, the neutral points removed and the candidates W1 > 0."""
+    the members G_o, the foreground F_o, the neutral points removed and the candidates W1 > 0
+    (flags: the decisions of _decide)."""
     n_chunks, n = counts.shape[1], block_start.shape[0]
     for c in numba.prange(n_chunks):
         for g in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             for e in range(block_start[g], block_start[g] + n_used[g]):
-                o = objects[e]
-                counts[3, c, o] += w1[e] > 0
-                if w1[e] > s_sum[e] - w1[e]:  # W1 > W0
+                o, f = objects[e], flags[e]
+                counts[3, c, o] += (f & CANDIDATE) != 0
+                if f & FOREGROUND:
                     counts[1, c, o] += 1
-                    neutral = _is_neutral(inside[e], n_valid[e], opacities[g], tau_h, tau_alpha, mode)
-                    counts[2 if neutral else 0, c, o] += 1
+                    counts[2 if f & NEUTRAL else 0, c, o] += 1
 
 
 @numba.njit(parallel=True, cache=True)
-def _fill_members(block_start, n_used, objects, w1, s_sum, inside, n_valid, opacities, tau_h,
-                  tau_alpha, mode, cursor, indices, margins, entropies):  # fmt: skip
+def _fill_members(block_start, n_used, objects, flags, scores, cursor, indices, margins, entropies):
     """Write each member (g, o) at cursor[chunk, o] (then advance it): its Gaussian into indices,
-    its margin and entropy. Chunks are those of _count_decisions, so each object's members come
-    out in increasing Gaussian order."""
+    its margin and entropy (scores, as _decide left them). Chunks are those of _count_decisions,
+    so each object's members come out in increasing Gaussian order."""
     n_chunks, n = cursor.shape[0], block_start.shape[0]
     for c in numba.prange(n_chunks):
         for g in range(c * n // n_chunks, (c + 1) * n // n_chunks):
             for e in range(block_start[g], block_start[g] + n_used[g]):
-                w0 = s_sum[e] - w1[e]
-                if w1[e] > w0 and not _is_neutral(inside[e], n_valid[e], opacities[g], tau_h, tau_alpha, mode):
+                if (flags[e] & (FOREGROUND | NEUTRAL)) == FOREGROUND:  # a member: F_o, not C_o
                     o = objects[e]
                     k = cursor[c, o]
-                    indices[k], entropies[k] = g, _entropy(inside[e], n_valid[e])
-                    total = w1[e] + w0  # S_o, > 0 for a member (guarded all the same)
-                    margins[k] = (w1[e] - w0) / (total if total > 0 else 1.0)
+                    indices[k], margins[k], entropies[k] = g, scores[2 * e], scores[2 * e + 1]
                     cursor[c, o] = k + 1
 
 
@@ -818,44 +842,42 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
         (np.concatenate(area_values) if area_values else np.zeros(0, np.int64), (area_obj, view_of)),
         shape=(n_obj, n_views),
     )
-    # Candidates (g, o) with W1 > 0 or a centre inside o's mask: the slots themselves, each
-    # block shrunk to its used slots in place (no second copy of them at the peak).
+    # Candidates (g, o) with W1 > 0 or a centre inside o's mask: the slots themselves, decided
+    # in place (no per-slot array is made).
     accumulator_bytes = acc.nbytes()
     acc.tighten()
     objects = acc.sorted_objects(object_keys)
     w1 = acc.w1 if acc.w1 is not None else np.zeros(0)
-    inside = acc.inside if acc.inside is not None else np.zeros(0, np.int32)
-    s_sum, n_valid = np.zeros(w1.size, np.float64), np.zeros(w1.size, inside.dtype)
+    flags = acc.inside if acc.inside is not None else np.zeros(0, np.uint16)
     present = np.zeros((n_views, n_obj), bool)
     present[view_of, area_obj] = True
     if len(used):
         present_by_object = np.ascontiguousarray(present[np.asarray(used, np.int64)].T, dtype=np.float32)
-        _sum_over_views(*view_totals.typed_lists(), present_by_object, acc.block_start, acc.n_used,
-                        objects, s_sum, n_valid, SUM_BLOCK)  # fmt: skip
+        # opacities and tau_alpha compared in float32, as neutral_mask compares the float32 opacities
+        _decide_over_views(*view_totals.typed_lists(), present_by_object, acc.block_start, acc.n_used, objects, w1,
+                           flags, w1.view(np.float32), g.opacities.astype(np.float32), float(tau_h),
+                           np.float32(tau_alpha), NEUTRAL_CODES[neutral], SUM_BLOCK)  # fmt: skip
     seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
     view_totals.release()  # not needed any more: its memory goes before the members are built
-    # F_o, C_o and G_o per candidate, in two passes over the Gaussians (count, then write), so
-    # that the members come out as CSR rows sorted by Gaussian without a sort.
-    # opacities and tau_alpha compared in float32, as neutral_mask compares the float32 opacities
-    decide = (acc.block_start, acc.n_used, objects, w1, s_sum, inside, n_valid, g.opacities.astype(np.float32),
-              float(tau_h), np.float32(tau_alpha), NEUTRAL_CODES[neutral])  # fmt: skip
+    # G_o per object in two passes over the Gaussians (count, then write), so that the members
+    # come out as CSR rows sorted by Gaussian without a sort.
     n_chunks = max(1, min(4 * numba.get_num_threads(), n // 1024 + 1))
     counts = np.zeros((4, n_chunks, n_obj), np.int64)
-    _count_decisions(*decide, counts)
+    _count_decisions(acc.block_start, acc.n_used, objects, flags, counts)
     members, foreground, neutral_removed, candidates = counts.sum(axis=1)
     indptr = np.zeros(n_obj + 1, np.int64)
     np.cumsum(members, out=indptr[1:])
     cursor = indptr[:-1] + np.cumsum(counts[0], axis=0) - counts[0]  # (n_chunks, O): first slot of each chunk
     indices = np.empty(indptr[-1], np.int32)
-    margin, entropy = np.empty(indptr[-1], np.float64), np.empty(indptr[-1], np.float64)
-    _fill_members(*decide, cursor, indices, margin, entropy)
+    margin, entropy = np.empty(indptr[-1], np.float32), np.empty(indptr[-1], np.float32)
+    _fill_members(acc.block_start, acc.n_used, objects, flags, w1.view(np.float32), cursor, indices, margin, entropy)
     kept = sp.csr_matrix((np.ones(indices.size, bool), indices, indptr), shape=(n_obj, n))
     diagnostics = dict(
         foreground=foreground,
         neutral_removed=neutral_removed,
         candidates=candidates,
-        member_margin=margin.astype(np.float32),
-        member_entropy=entropy.astype(np.float32),
+        member_margin=margin,
+        member_entropy=entropy,
         tau_h=float(tau_h), tau_alpha=float(tau_alpha), neutral=neutral,
         views_used=np.asarray(used, np.int64),
         seen=seen,
