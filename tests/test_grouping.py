@@ -54,6 +54,30 @@ def test_matches_reference_on_degraded_masks(scene, degraded_masks, degraded_sta
         assert groups.diagnostics["neutral_removed"].sum() > 0  # the neutral rule did something
 
 
+@pytest.mark.parametrize("neutral", ["both", "entropy"])
+def test_diagnostics_match_reference_statistics(scene, degraded_masks, degraded_statistics, neutral):
+    """Per object: |F_o|, |F_o & C_o| and the candidates W1 > 0 as the reference counts them, and
+    each member's margin (W1 - W0) / (W1 + W0) and entropy (float32) from the reference's W1, W0
+    and entropy, in the order of members.indices."""
+    g = scene.gaussians
+    groups = group_objects(g, scene.cameras, degraded_masks, neutral=neutral, tau_h=0.8, tau_alpha=0.15)
+    d = groups.diagnostics
+    assert len(groups) == len(degraded_statistics)
+    for o, (level, label, w1, w0, h) in enumerate(degraded_statistics):
+        foreground = w1 > w0
+        neutral_points = foreground & neutral_mask(h, g.opacities, 0.8, 0.15, neutral)
+        assert d["foreground"][o] == foreground.sum(), groups.object_ids[o]
+        assert d["neutral_removed"][o] == neutral_points.sum(), groups.object_ids[o]
+        assert d["candidates"][o] == (w1 > 0).sum(), groups.object_ids[o]
+        at = slice(groups.members.indptr[o], groups.members.indptr[o + 1])
+        ids = groups.members.indices[at]
+        margin = (w1[ids] - w0[ids]) / (w1[ids] + w0[ids])  # members have W1 > 0
+        np.testing.assert_allclose(d["member_margin"][at], margin, rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(d["member_entropy"][at], h[ids], rtol=1e-6, atol=1e-7)
+    assert d["member_margin"].dtype == d["member_entropy"].dtype == np.float32
+    assert (d["member_margin"] > 0).all() and (d["member_margin"] <= 1).all()
+
+
 def test_matches_reference_on_a_view_subset_and_clean_masks(scene):
     masks = np.stack(list(render_all_label_images(scene)))
     groups = group_objects(scene.gaussians, scene.cameras, masks, views=2)

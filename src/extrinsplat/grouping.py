@@ -623,7 +623,8 @@ def _decide(e, s_o, n_valid, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
     """Decide candidate pair e from its S_o and its count of views with a valid centre, in
     place: flags[e] (the pool's centre-inside count until now) becomes its decision bits, and
     for a foreground pair scores[2 e], scores[2 e + 1] (float32, the bytes of w1[e]) its margin
-    (W1 - W0) / (W1 + W0) and entropy. W1 > W0 is decided in float64 before w1[e] is written."""
+    (W1 - W0) / (W1 + W0) in (0, 1] and entropy. W1 > W0 is decided in float64 before w1[e] is
+    written."""
     w = w1[e]
     w0 = s_o - w
     decision = CANDIDATE if w > 0 else 0
@@ -632,8 +633,11 @@ def _decide(e, s_o, n_valid, w1, flags, scores, opacity, tau_h, tau_alpha, mode)
         decision |= FOREGROUND
         if _is_neutral(entropy, opacity, tau_h, tau_alpha, mode):
             decision |= NEUTRAL
-        total = w + w0  # S_o, > 0 for a foreground pair (guarded all the same)
-        scores[2 * e] = (w - w0) / (total if total > 0 else 1.0)
+        # W1 > 0 here (2 W1 > S_o >= 0). Where the true W0 is 0, S_o - W1 can come out a rounding
+        # below it (the two sums run in different orders): the margin takes W0 >= 0, so it stays
+        # within (0, 1]; the decision above keeps the sums as they are.
+        w0 = max(w0, 0.0)
+        scores[2 * e] = (w - w0) / (w + w0)
         scores[2 * e + 1] = entropy
     flags[e] = decision
 
