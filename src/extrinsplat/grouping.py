@@ -15,8 +15,8 @@ Gaussian a block of slots accumulates W1 and the centre-inside count for each ob
 label) it touches; each view keeps only its visible Gaussians' totals and whether their centre fell
 inside the image (S_o and the entropy's denominator need them for views where g did not touch o
 yet). After the last view one pass over those lists sums S_o for the candidate pairs only (W1 > 0
-or a centre inside the mask) and decides each pair in its slot. No dense objects x Gaussians or views x Gaussians array is ever
-made.
+or a centre inside the mask) and decides each pair in its own slot. No dense objects x Gaussians
+or views x Gaussians array is ever made.
 """
 
 from __future__ import annotations
@@ -852,14 +852,15 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     acc.tighten()
     objects = acc.sorted_objects(object_keys)
     w1 = acc.w1 if acc.w1 is not None else np.zeros(0)
-    flags = acc.inside if acc.inside is not None else np.zeros(0, np.uint16)
+    flags = acc.inside if acc.inside is not None else np.zeros(0, np.uint16)  # decisions, once decided
+    scores = w1.view(np.float32)  # a foreground pair's margin and entropy, once decided (_decide)
     present = np.zeros((n_views, n_obj), bool)
     present[view_of, area_obj] = True
     if len(used):
         present_by_object = np.ascontiguousarray(present[np.asarray(used, np.int64)].T, dtype=np.float32)
         # opacities and tau_alpha compared in float32, as neutral_mask compares the float32 opacities
         _decide_over_views(*view_totals.typed_lists(), present_by_object, acc.block_start, acc.n_used, objects, w1,
-                           flags, w1.view(np.float32), g.opacities.astype(np.float32), float(tau_h),
+                           flags, scores, g.opacities.astype(np.float32), float(tau_h),
                            np.float32(tau_alpha), NEUTRAL_CODES[neutral], SUM_BLOCK)  # fmt: skip
     seen, view_totals_bytes = view_totals.seen(n), view_totals.nbytes()
     view_totals.release()  # not needed any more: its memory goes before the members are built
@@ -874,7 +875,7 @@ def _finish(g, cams, acc, view_totals, area_keys, area_values, area_views, tau_h
     cursor = indptr[:-1] + np.cumsum(counts[0], axis=0) - counts[0]  # (n_chunks, O): first slot of each chunk
     indices = np.empty(indptr[-1], np.int32)
     margin, entropy = np.empty(indptr[-1], np.float32), np.empty(indptr[-1], np.float32)
-    _fill_members(acc.block_start, acc.n_used, objects, flags, w1.view(np.float32), cursor, indices, margin, entropy)
+    _fill_members(acc.block_start, acc.n_used, objects, flags, scores, cursor, indices, margin, entropy)
     kept = sp.csr_matrix((np.ones(indices.size, bool), indices, indptr), shape=(n_obj, n))
     diagnostics = dict(
         foreground=foreground,
