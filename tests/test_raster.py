@@ -290,6 +290,36 @@ def test_contributions_largest_slot_by_difference_keeps_exact_zeros():
     assert ((dense[0][:, 1] == 0) & (dense[0][:, 2] > 0)).sum() > 5  # ... and some only on the small one
 
 
+@pytest.mark.parametrize("reserve_fraction", [10.0, 0.0])
+def test_contributions_tiles_with_many_labels_run_again(monkeypatch, reserve_fraction):
+    """A tile whose records pass the room first given to it (RECORDS_PER_LEVEL per entry and
+    level) is run again with exact room: in the reserve after the other tiles' records, or in
+    grown arrays where the reserve is too small. Only those tiles run again, and the weights
+    are those of the reference."""
+    g = random_gaussians(300, seed=11)
+    cam = camera()
+    labels = np.ones((3, cam.height, cam.width), np.int32)
+    labels[:, 40:, 50:] = 2
+    labels[:, :20, :40] = np.random.default_rng(5).integers(0, 40, (3, 20, 40))  # many labels a tile
+    tiles_run_again = []
+
+    def count_tile_slots(labels_, grid_x, tiles):
+        tiles_run_again.extend(tiles.tolist())
+        return composite._count_tile_slots(labels_, grid_x, tiles)
+
+    monkeypatch.setattr(api, "RESERVE_FRACTION", reserve_fraction)
+    monkeypatch.setattr(api, "_count_tile_slots", count_tile_slots)
+    c = raster.contributions(g, cam, labels, EXACT)
+    assert 0 < len(tiles_run_again) <= 6  # of the 30 tiles, those of the noisy corner
+    dense = ref.contributions_reference(g, cam, labels)
+    for level in range(3):
+        np.testing.assert_allclose(c.level(level).toarray(), dense[level], rtol=1e-5, atol=1e-5)
+    tiles_run_again.clear()
+    uniform = raster.contributions(g, cam, np.ones_like(labels), EXACT)
+    assert not tiles_run_again
+    np.testing.assert_allclose(uniform.level(2).toarray()[:, 1], dense[0].sum(axis=1), rtol=1e-5, atol=1e-5)
+
+
 def test_contributions_total_equals_alpha_sum():
     g = random_gaussians(250, seed=4)
     cam = camera()

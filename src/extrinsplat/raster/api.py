@@ -494,6 +494,53 @@ def merge_records(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n,
     return csr, total, visible_ranks
 
 
+# Room for this many records per (tile entry, level) before a tile is run again with room for
+# one per (entry, label slot of the tile): on biker 0-2 tiles of 3,600 a view need more, on the
+# room none (3 levels). Counting every tile's slots first, for exact room, took 4-6 % of
+# contributions (biker, 2 threads).
+RECORDS_PER_LEVEL = 2
+# Room kept after the tiles' own, for the tiles run again, as a fraction of theirs.
+RESERVE_FRACTION = 0.125
+
+
+def _tile_records(bins: TileBins, cam: Camera, labels, level_offsets, zero_from, settings):
+    """Run the contributions kernel over every tile: (rec_start, rec_count, rec_rank, rec_col,
+    rec_weight), tile t's records at rec_start[t] : rec_start[t] + rec_count[t] (see
+    _contrib_kernel). Each tile first gets room for RECORDS_PER_LEVEL records per (entry,
+    level); the few tiles that need more are run again, with exact room, in a reserve after
+    the others (grown if it is too small)."""
+    srt, (grid_x, grid_y) = bins.sorted, bins.grid
+    entries_per_tile = np.diff(bins.tile_start)
+    room = entries_per_tile * (RECORDS_PER_LEVEL * labels.shape[0])
+    rec_start = np.zeros_like(room)
+    np.cumsum(room[:-1], out=rec_start[1:])
+    used = int(room.sum())
+    reserve = int(RESERVE_FRACTION * used)
+    rec_rank = scratch.array("records.rank", used + reserve, np.int32)
+    rec_col = scratch.array("records.col", used + reserve, np.int32)
+    rec_weight = scratch.array("records.weight", used + reserve, np.float32)
+    rec_end, rec_count = rec_start + room, np.empty_like(room)
+
+    def run(tiles):
+        _contrib_kernel(
+            tiles, bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
+            level_offsets, zero_from, srt.packed, srt.opacities, _kernel_params(settings),
+            settings.exact_exp, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
+        )  # fmt: skip
+
+    run(np.arange(grid_x * grid_y))
+    again = np.flatnonzero(rec_count < 0)
+    if again.size:
+        exact = entries_per_tile[again] * _count_tile_slots(labels, grid_x, again)
+        rec_start[again] = used + np.cumsum(exact) - exact
+        rec_end[again] = rec_start[again] + exact
+        if int(exact.sum()) > reserve:  # rare: fresh arrays with the records so far
+            more = used + int(exact.sum())
+            rec_rank, rec_col, rec_weight = (np.concatenate([a[:used], np.empty(more - used, a.dtype)]) for a in (rec_rank, rec_col, rec_weight))
+        run(again)
+    return rec_start, rec_count, rec_rank, rec_col, rec_weight
+
+
 def contributions(
     g: Gaussians,
     cam: Camera,
@@ -528,32 +575,14 @@ def contributions_prepared(
         weights, total, centres = cuda_backend.contributions(g, cam, labels, level_offsets, settings)
         return Contributions(weights, level_offsets, total, total > 0, centres, cam.name, backend="cuda")
     proj, bins = rasterize_setup(g, cam, settings, colours=False)  # weights only
-    srt = bins.sorted  # per-Gaussian kernel inputs in depth order
-    n, (grid_x, grid_y) = len(g), bins.grid
-
-    # Room for one record per (Gaussian of the tile, label slot of the tile).
-    slots = _count_tile_slots(labels, grid_x, grid_x * grid_y)
-    capacity = np.diff(bins.tile_start) * slots
-    rec_start = np.zeros_like(capacity)
-    np.cumsum(capacity[:-1], out=rec_start[1:])
-    size = int(capacity.sum())
-    rec_rank = scratch.array("records.rank", size, np.int32)
-    rec_col = scratch.array("records.col", size, np.int32)
-    rec_weight = scratch.array("records.weight", size, np.float32)
-    rec_count = np.zeros_like(capacity)
     # level 0 always keeps its label 0: the totals are its row sums
     zero_from = labels.shape[0] if zero_from is None else max(1, int(zero_from))
-    _contrib_kernel(
-        bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
-        level_offsets, zero_from, srt.packed, srt.opacities, _kernel_params(settings),
-        settings.exact_exp, rec_start, rec_rank, rec_col, rec_weight, rec_count,
-    )  # fmt: skip
+    records = _tile_records(bins, cam, labels, level_offsets, zero_from, settings)
     weights, total, visible_ranks = merge_records(
-        rec_start, rec_count, rec_rank, rec_col, rec_weight, bins.order, n, int(level_offsets[-1]), int(level_offsets[1]),
-        sort_columns,
+        *records, bins.order, len(g), int(level_offsets[-1]), int(level_offsets[1]), sort_columns
     )  # fmt: skip
     visible = total > 0
-    centres = centre_labels(bins, labels, visible_ranks, n)
+    centres = centre_labels(bins, labels, visible_ranks, len(g))
     return Contributions(weights, level_offsets, total, visible, centres, cam.name)
 
 

@@ -282,18 +282,18 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
 
 
 @numba.njit(parallel=True, cache=True)
-def _count_tile_slots(labels, grid_x, n_tiles):
-    """(n_tiles,) total number of (level, label) slots present in each tile."""
-    n_levels = labels.shape[0]
+def _count_tile_slots(labels, grid_x, tiles):
+    """(len(tiles),) total number of (level, label) slots present in each tile of `tiles`."""
+    n_levels, n_tiles = labels.shape[0], tiles.shape[0]
     out = np.zeros(n_tiles, np.int64)
     n_chunks = min(n_tiles, 64)
     for c in numba.prange(n_chunks):  # chunks of tiles: the scratch arrays are made once per chunk
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
         slot_label = np.empty((n_levels, 256), np.int64)
         n_slots = np.empty(n_levels, np.int64)
-        for t in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
-            _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
-            out[t] = n_slots.sum()
+        for i in range(c * n_tiles // n_chunks, (c + 1) * n_tiles // n_chunks):
+            _tile_label_slots(labels, tiles[i], grid_x, slot_of_pixel, slot_label, n_slots)
+            out[i] = n_slots.sum()
     return out
 
 
@@ -362,17 +362,18 @@ def _tile_slot_order(lv, n_slot, zero_from, slot_label, slot_of_pixel):
 
 @numba.njit(parallel=True, cache=True, fastmath=FMA)
 def _contrib_kernel(
-    tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed, opacities,
-    params, exact, rec_start, rec_rank, rec_col, rec_weight, rec_count,
+    tiles, tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed,
+    opacities, params, exact, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
-    """For every (Gaussian, tile) pair, write one record (depth rank, column, sum of w) per label
-    slot of the tile that received weight; column = level_offsets[level] + label. The levels
-    from zero_from on leave out their label-0 slots (zero_from = L: none left out). Tile t
-    writes at rec_start[t] onwards (room for n_gaussians(t) * n_slots(t) records, in increasing
-    rank order) and sets rec_count[t]."""
-    n_tiles = tile_start.shape[0] - 1
+    """For every (Gaussian, tile) pair of the tiles `tiles`, write one record (depth rank,
+    column, sum of w) per label slot of the tile that received weight; column =
+    level_offsets[level] + label. The levels from zero_from on leave out their label-0 slots
+    (zero_from = L: none left out). Tile t writes its records in increasing rank order from
+    rec_start[t] and sets rec_count[t] to their number, or to -1 if they would pass rec_end[t]
+    (the tile is then to be run again with more room)."""
     n_levels = labels.shape[0]
-    for t in numba.prange(n_tiles):
+    for i_tile in numba.prange(tiles.shape[0]):
+        t = tiles[i_tile]
         px, py, T, e = _tile_state()
         w = np.empty(256, F32)  # weights, written (and read) only over each entry's span
         slot_of_pixel = np.empty((n_levels, 256), np.int64)
@@ -413,9 +414,9 @@ def _contrib_kernel(
                     slot_span[j, 1] = max(slot_span[j, 1], (p // 16 + 1) * 16)
             s0 += k
         x0, y0, n_live = _init_tile(t, grid_x, width, height, px, py, T)
-        out = rec_start[t]
+        out, end, overflow = rec_start[t], rec_end[t], False
         for j in range(tile_start[t], tile_start[t + 1]):
-            if n_live == 0:
+            if (n_live == 0) | overflow:
                 break
             g, p0, p1 = _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
             n_live -= _weights_span(p0, p1, T, w, e, params)
@@ -439,11 +440,14 @@ def _contrib_kernel(
                 elif kind == PART:
                     level_sum += acc
                 if acc > ZERO:
+                    if out == end:
+                        overflow = True
+                        break
                     rec_rank[out] = g
                     rec_col[out] = slot_col[s]
                     rec_weight[out] = acc
                     out += 1
-        rec_count[t] = out - rec_start[t]
+        rec_count[t] = -1 if overflow else out - rec_start[t]
 
 
 # -- label images (for synthetic scenes and visual checks) -----------------------------------
