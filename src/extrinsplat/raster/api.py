@@ -521,24 +521,24 @@ def _tile_records(bins: TileBins, cam: Camera, labels, level_offsets, zero_from,
     rec_weight = scratch.array("records.weight", used + reserve, np.float32)
     rec_end, rec_count = rec_start + room, np.empty_like(room)
 
-    def run(tiles):
+    def run(tiles, records):
         _contrib_kernel(
             tiles, bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
             level_offsets, zero_from, srt.packed, srt.opacities, _kernel_params(settings),
-            settings.exact_exp, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
+            settings.exact_exp, rec_start, rec_end, *records, rec_count,
         )  # fmt: skip
 
-    run(np.arange(grid_x * grid_y))
+    records = (rec_rank, rec_col, rec_weight)
+    run(np.arange(grid_x * grid_y), records)
     again = np.flatnonzero(rec_count < 0)
     if again.size:
-        exact = entries_per_tile[again] * _count_tile_slots(labels, grid_x, again)
-        rec_start[again] = used + np.cumsum(exact) - exact
-        rec_end[again] = rec_start[again] + exact
-        if int(exact.sum()) > reserve:  # rare: fresh arrays with the records so far
-            more = used + int(exact.sum())
-            rec_rank, rec_col, rec_weight = (np.concatenate([a[:used], np.empty(more - used, a.dtype)]) for a in (rec_rank, rec_col, rec_weight))
-        run(again)
-    return rec_start, rec_count, rec_rank, rec_col, rec_weight
+        needed = entries_per_tile[again] * _count_tile_slots(labels, grid_x, again)
+        rec_start[again] = used + np.cumsum(needed) - needed
+        rec_end[again] = rec_start[again] + needed
+        if int(needed.sum()) > reserve:  # rare: fresh arrays with the records so far
+            records = tuple(np.concatenate([a[:used], np.empty(int(needed.sum()), a.dtype)]) for a in records)
+        run(again, records)
+    return (rec_start, rec_count, *records)
 
 
 def contributions(
