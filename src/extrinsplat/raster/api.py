@@ -512,8 +512,7 @@ def _tile_records(bins: TileBins, cam: Camera, labels, level_offsets, zero_from,
     srt, (grid_x, grid_y) = bins.sorted, bins.grid
     entries_per_tile = np.diff(bins.tile_start)
     room = entries_per_tile * (RECORDS_PER_LEVEL * labels.shape[0])
-    rec_start = np.zeros_like(room)
-    np.cumsum(room[:-1], out=rec_start[1:])
+    rec_start = np.cumsum(room) - room  # each tile's first record
     used = int(room.sum())
     reserve = int(RESERVE_FRACTION * used)
     rec_rank = scratch.array("records.rank", used + reserve, np.int32)
@@ -535,8 +534,9 @@ def _tile_records(bins: TileBins, cam: Camera, labels, level_offsets, zero_from,
         needed = entries_per_tile[again] * _count_tile_slots(labels, grid_x, again)
         rec_start[again] = used + np.cumsum(needed) - needed
         rec_end[again] = rec_start[again] + needed
-        if int(needed.sum()) > reserve:  # rare: fresh arrays with the records so far
-            records = tuple(np.concatenate([a[:used], np.empty(int(needed.sum()), a.dtype)]) for a in records)
+        extra = int(needed.sum())
+        if extra > reserve:  # rare: fresh arrays with the records so far
+            records = tuple(np.concatenate([a[:used], np.empty(extra, a.dtype)]) for a in records)
         run(again, records)
     return (rec_start, rec_count, *records)
 
