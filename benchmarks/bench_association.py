@@ -13,7 +13,6 @@ adjusted Rand index per level against the true ids, and the process's peak memor
 from __future__ import annotations
 
 import argparse
-import resource
 import time
 
 import numpy as np
@@ -22,10 +21,7 @@ import pytest
 import extrinsplat as xs
 from extrinsplat import synthetic as sy
 from extrinsplat.masks.association import Associator, adjusted_rand_index, proximity_order
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from machine import machine_line, peak_rss_mb
 
 
 def renumbered(labels: np.ndarray, rng) -> np.ndarray:
@@ -84,6 +80,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--quick", action="store_true", help="a smaller room")
     args = ap.parse_args(argv)
+    print(machine_line())
     print(f"baseline peak memory after imports: {peak_rss_mb():.0f} MB")
     head = f"{'workload':<44} {'contrib':>8} {'assoc':>7} {'a/c':>5} {'final':>7} {'ARI per level':>22} {'objects/true':>18} {'peak MB':>8}"
     print(head)

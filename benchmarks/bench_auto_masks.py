@@ -29,7 +29,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 pytest.importorskip("onnx")
-from test_auto_masks import LOCAL_DECODERS, SAM_DECODER, block_image  # noqa: E402
+from test_auto_masks import LOCAL_DECODERS, SAM_DECODER  # noqa: E402
 from test_sam import make_model  # noqa: E402
 
 from extrinsplat.masks import auto  # noqa: E402

@@ -25,20 +25,15 @@ from __future__ import annotations
 import argparse
 import inspect
 import json
-import resource
 import sys
 import time
 from pathlib import Path
 
-import numba
 import numpy as np
 
 import extrinsplat as xs
 from extrinsplat import synthetic
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from machine import describe_machine, machine_line, peak_rss_mb
 
 
 class DeviceMemory:
@@ -192,8 +187,9 @@ def main(argv=None) -> int:
         if cuda_backend.is_simulator():
             print("NUMBA_ENABLE_CUDASIM is set: the simulator is far too slow for this benchmark", file=sys.stderr)
             return 2
-    print(f"numba {numba.__version__}, {numba.config.NUMBA_NUM_THREADS} CPU threads; "
-          f"peak memory after imports {peak_rss_mb():.0f} MB")  # fmt: skip
+    machine = describe_machine()
+    print(machine_line(machine))
+    print(f"peak memory after imports {peak_rss_mb():.0f} MB")
     scene, masks = build_workload(n_gaussians, n_views)
     g, cams = scene.gaussians, scene.cameras
     memory = DeviceMemory()
@@ -216,7 +212,7 @@ def main(argv=None) -> int:
             print(f"target: whole matching <= 5 s on one GPU: {gpu['matching_s']:.2f} s ({verdict})")
     print(f"peak host memory {peak_rss_mb():.0f} MB; whole run {time.perf_counter() - t_start:.0f} s")
     if args.json:
-        info = dict(views=n_views, gaussians=n_gaussians, cpu_views=n_cpu, rows=rows,
+        info = dict(machine=machine, views=n_views, gaussians=n_gaussians, cpu_views=n_cpu, rows=rows,
                     first_view_s=gpu and gpu["first_view_s"], device_peak_bytes=memory.peak or None)  # fmt: skip
         Path(args.json).write_text(json.dumps(info, indent=2))
     return 0

@@ -37,10 +37,7 @@ import numpy as np
 
 import extrinsplat as xs
 from extrinsplat import synthetic
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+from machine import describe_machine, machine_line, peak_rss_mb
 
 
 def current_rss_mb() -> float:
@@ -151,7 +148,9 @@ def main(argv=None) -> dict:
     n_views = args.views or (180 if args.case == "teatime" else 12)
     scene, cams = room(args.gaussians, n_views)
     print(f"room: {len(scene.gaussians):,} Gaussians, {len(cams)} views at {cams[0].width}x{cams[0].height}, {args.threads} threads")
-    results: dict = dict(threads=args.threads)
+    machine = describe_machine()
+    print(machine_line(machine))
+    results: dict = dict(machine=machine, threads=args.threads)
     if args.case in ("scaling", "all"):
         r = results["scaling"] = case_scaling(scene, cams, args.repeats)
         print(f"scaling: 5 objects {r['objects_5']['seconds']:.3f} s, 100 objects {r['objects_100']['seconds']:.3f} s,"

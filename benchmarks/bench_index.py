@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import tempfile
 import time
@@ -36,13 +35,10 @@ import numpy as np
 import scipy.sparse as sp
 
 from extrinsplat.grouping import ObjectGroups
+from machine import describe_machine, machine_line, peak_rss_mb
 from extrinsplat.index import CODEC_NAMES, build_index, encode_groups, information_bound_bits, load_index, query
 
 PAPER_CLIP_FEATURE_BYTES = 3e6
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
@@ -185,6 +181,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dims", type=int, nargs="+", default=[384, 512])
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
+    machine = describe_machine()
+    print(machine_line(machine))
     print(f"peak memory after imports: {peak_rss_mb():.0f} MB")
     points, rows, levels = scene_groups(args.gaussians)
     results = []
@@ -210,7 +208,7 @@ def main(argv=None) -> int:
         )
     print(f"\npeak memory: {peak_rss_mb():.0f} MB")
     if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
+        args.json.write_text(json.dumps(dict(machine=machine, results=results), indent=1))
     return 0
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import time
 from pathlib import Path
@@ -34,13 +33,10 @@ import extrinsplat as xs
 from extrinsplat import synthetic
 from extrinsplat.raster.binning import bin_tiles, depth_order
 from extrinsplat.raster.workspace import scratch
+from machine import describe_machine, machine_line, peak_rss_mb
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO.parent / "shared" / "data"
-
-
-def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def orbit(center, radius, n, width, height, fov_x_deg=50.0, up=(0.0, -1.0, 0.0), elevation=0.3):
@@ -158,8 +154,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="also write the results to this JSON file")
     args = ap.parse_args(argv)
     threads = [int(t) for t in args.threads.split(",")]
-    print(f"baseline peak memory after imports: {peak_rss_mb():.0f} MB; numba {numba.__version__}, "
-          f"{numba.config.NUMBA_NUM_THREADS} hardware threads")  # fmt: skip
+    machine = describe_machine()
+    print(machine_line(machine))
+    print(f"baseline peak memory after imports: {peak_rss_mb():.0f} MB")
     workloads = []
     if args.workload in ("biker", "all"):
         workloads.append(lambda: biker_workload(args.views or 64))
@@ -177,7 +174,7 @@ def main(argv=None) -> int:
     print()
     print_table(results)
     if args.json:
-        Path(args.json).write_text(json.dumps(results, indent=2))
+        Path(args.json).write_text(json.dumps(dict(machine=machine, results=results), indent=2))
     return 0
 
 
