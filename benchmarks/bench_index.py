@@ -35,8 +35,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from extrinsplat.grouping import ObjectGroups
-from machine import describe_machine, machine_line, peak_rss_mb
 from extrinsplat.index import CODEC_NAMES, build_index, encode_groups, information_bound_bits, load_index, query
+from machine import describe_machine, machine_line, peak_rss_mb
 
 PAPER_CLIP_FEATURE_BYTES = 3e6
 
