@@ -4,6 +4,7 @@ scene) and query semantics, with a small word-hashing encoder and hand-made obje
 from __future__ import annotations
 
 import io
+import json
 import zipfile
 import zlib
 
@@ -258,7 +259,9 @@ def test_corrupt_files_refused(tmp_path, index):
     [
         (lambda a: a.update(format=np.array("something else")), "not an extrinsplat-index file"),
         (lambda a: a.pop("embeddings"), "corrupt index file"),
-        (lambda a: a.update(group_counts=a["group_counts"] + 1), "does not decode"),
+        (lambda a: a.update(group_counts=a["group_counts"] + 1), "ids in a range of"),
+        (lambda a: a.update(group_payload=np.zeros_like(a["group_payload"])), "does not decode"),
+        (lambda a: a.update(group_lows=a["group_lows"].astype(np.int64) + 10**6), r"holds (Gaussian ids|positions) \[\d+, \d+\) outside \[0, \d+\)"),
         (lambda a: a.update(group_offsets=a["group_offsets"][:-1]), "offsets do not fit"),
         (lambda a: a.update(embeddings=a["embeddings"][:-1]), "embeddings have shape"),
         (lambda a: a.update(noun_offsets=a["noun_offsets"][::-1].copy()), "nouns offsets"),
@@ -270,6 +273,74 @@ def test_inconsistent_files_refused(tmp_path, index, change, message):
     _rewrite(path, change)
     with pytest.raises(IndexFileError, match=f"scene.xsi: .*{message}"):
         load_index(path)
+
+
+def _set_group(a, o, codec, count, universe, lo=0):
+    """Object o's group fields in the file arrays a, as a damaged file might declare them."""
+    for name, value in (("codecs", codec), ("counts", count), ("universes", universe), ("lows", lo)):
+        column = a[f"group_{name}"].astype(np.int64)
+        column[o] = value
+        a[f"group_{name}"] = column
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        # would allocate 8 TB of ids before any check, if decoded first
+        (lambda a: _set_group(a, 5, RANGE, 10**12, 10**12), r"group 5 holds Gaussian ids \[0, 1000000000000\) outside \[0, 5000\)"),
+        (lambda a: _set_group(a, 5, COMPLEMENT, 10, 10**12), "outside"),
+        (lambda a: _set_group(a, 5, ELIAS_FANO, 0, 5), "declares 0 ids in a range of 5"),
+        (lambda a: _set_group(a, 5, COMPLEMENT, 5, 5), "declares 5 ids in a range of 5"),
+        (lambda a: a.update(meta=np.frombuffer(json.dumps({**json.loads(a["meta"].tobytes()), "n_gaussians": 10**12}).encode(), np.uint8)), "n_gaussians"),
+        (lambda a: a.update(meta=np.frombuffer(b"[" * 100000 + b"]" * 100000, np.uint8)), "corrupt index file"),
+        (lambda a: a.update(embeddings=np.full_like(a["embeddings"], np.nan)), "NaN"),
+        (lambda a: a.update(object_ids=np.array(["L0_1"] * len(a["object_ids"]))), "appears twice"),
+        (lambda a: a.update(levels=a["levels"].astype(np.float64) + 0.5), "levels are stored as float64"),
+        (lambda a: a.update(nouns=np.arange(len(a["nouns"]))), "nouns are stored as int64"),
+    ],
+)
+def test_damaged_fields_refused_before_decoding(tmp_path, index, change, message):
+    path = index.save(tmp_path / "scene.xsi")
+    _rewrite(path, change)
+    with pytest.raises(IndexFileError, match=f"scene.xsi: .*{message}"):
+        load_index(path)
+
+
+def test_member_declaring_more_than_the_file_holds(tmp_path, index):
+    """An .npy header inside the archive that declares 10^12 values is refused before numpy
+    allocates them."""
+    path = index.save(tmp_path / "scene.xsi")
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(buffer, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "group_payload.npy":
+                header = io.BytesIO()
+                np.lib.format.write_array_header_1_0(header, {"descr": "|u1", "fortran_order": False, "shape": (10**12,)})
+                data = header.getvalue() + b"\0" * 16
+            dst.writestr(info.filename, data)
+    path.write_bytes(buffer.getvalue())
+    with pytest.raises(IndexFileError, match=r"scene.xsi: corrupt index file \(member 'group_payload': declares shape \(1000000000000,\)"):
+        load_index(path)
+
+
+def _bits_payload(bits) -> bytes:
+    return np.packbits(np.array(bits, np.uint8), bitorder="little").tobytes()
+
+
+def test_decoded_ids_must_increase():
+    """Elias-Fano bits can spell repeated or decreasing ids with the right count and ends; such
+    payloads are refused, every other one decodes to strictly increasing ids."""
+    # k = 4 ids in a range of 8: 1 low bit each, then the high parts 0, 3, 3, 3 as unary bits
+    repeated = _bits_payload([0, 1, 0, 1] + [1, 0, 0, 0, 1, 1, 1, 0])  # the ids 0, 7, 6, 7
+    with pytest.raises(ValueError, match="not increasing"):
+        decode_ids(ELIAS_FANO, 0, 8, 4, repeated)
+    for byte in range(256):  # k = 3 in a range of 4 (no low bits): every one-byte payload
+        try:
+            ids = decode_ids(ELIAS_FANO, 0, 4, 3, bytes([byte]))
+        except ValueError:
+            continue
+        assert (np.diff(ids) > 0).all() and ids[0] == 0 and ids[-1] == 3
 
 
 def test_future_version_refused(tmp_path, index):

@@ -24,7 +24,6 @@ import hashlib
 import json
 import math
 import os
-import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -32,10 +31,14 @@ from typing import Mapping, Sequence
 import numpy as np
 import scipy.sparse as sp
 
-from .fileio import write_atomically
+from .fileio import DamagedNpzError, read_npz, write_atomically
 
 FORMAT = "extrinsplat-index"
 VERSION = 1
+# Gaussian ids are int32 in the groups' CSR matrices
+MAX_GAUSSIANS = np.iinfo(np.int32).max
+# the group table's members in the file, each "group_" + name
+_TABLE_FIELDS = ("codecs", "parents_plus_one", "lows", "universes", "counts", "offsets", "payload")
 EMPTY, RANGE, BITMAP, ELIAS_FANO, VARINT, COMPLEMENT = range(6)
 CODEC_NAMES = ("empty", "range", "bitmap", "elias-fano", "varint", "complement elias-fano")
 
@@ -145,6 +148,8 @@ def _varint(values: np.ndarray) -> bytes:
 def decode_ids(codec: int, lo: int, universe: int, count: int, payload: bytes | np.ndarray) -> np.ndarray:
     """The sorted int64 ids that encode_ids coded; ValueError when the payload does not fit."""
     buf = np.frombuffer(payload, np.uint8) if isinstance(payload, (bytes, bytearray)) else np.asarray(payload, np.uint8)
+    if codec != EMPTY and not 0 < count <= universe:
+        raise ValueError(f"{count} ids do not fit a range of {universe}")
     if codec == EMPTY:
         ids = np.zeros(0, np.int64)
     elif codec == RANGE:
@@ -158,8 +163,8 @@ def decode_ids(codec: int, lo: int, universe: int, count: int, payload: bytes | 
     elif codec == VARINT:
         ids = _decode_varint(buf, lo, count)
     elif codec == COMPLEMENT:
-        if not 0 < count <= universe:
-            raise ValueError("complement count outside the range")
+        if count == universe:
+            raise ValueError("complement of an empty set (a full range is stored as a range)")
         inside = np.ones(universe, bool)
         inside[_decode_elias_fano(buf, universe - count, universe)] = False
         ids = lo + np.flatnonzero(inside).astype(np.int64)
@@ -167,6 +172,8 @@ def decode_ids(codec: int, lo: int, universe: int, count: int, payload: bytes | 
         raise ValueError(f"unknown codec {codec}")
     if len(ids) != count or (count and (ids[0] != lo or ids[-1] != lo + universe - 1)):
         raise ValueError("decoded ids do not match the stored count and range")
+    if count > 1 and not (np.diff(ids) > 0).all():
+        raise ValueError("decoded ids are not increasing")
     return ids
 
 
@@ -454,24 +461,21 @@ def load_index(path: str | os.PathLike) -> ExtrinsicIndex:
     when it is not an index, is corrupt (every group is decoded and checked), or is newer."""
     path = Path(path)
     try:
-        npz = np.load(path, allow_pickle=False)
+        arrays = read_npz(path)
     except FileNotFoundError:
         raise IndexFileError(f"{path}: index file not found") from None
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError) as e:
-        raise IndexFileError(f"{path}: not an index file ({type(e).__name__}: {e})") from None
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise IndexFileError(f"{path}: not an index file (a single .npy array)")
-    try:
-        with npz:
-            arrays = {name: npz[name] for name in npz.files}
-    except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
-        raise IndexFileError(f"{path}: corrupt index file ({type(e).__name__}: {e})") from None
+    except DamagedNpzError as e:
+        raise IndexFileError(f"{path}: corrupt index file ({e})") from None
+    except (ValueError, OSError) as e:
+        raise IndexFileError(f"{path}: not an index file ({e})") from None
     try:
         return _from_arrays(arrays)
     except IndexFileError as e:
         raise IndexFileError(f"{path}: {e}") from None
-    except (KeyError, ValueError, TypeError, IndexError) as e:
+    except (KeyError, ValueError, TypeError, IndexError, RecursionError) as e:
         raise IndexFileError(f"{path}: corrupt index file ({type(e).__name__}: {e})") from None
+    except MemoryError:
+        raise IndexFileError(f"{path}: corrupt index file (its groups need more memory than there is)") from None
 
 
 def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
@@ -485,7 +489,17 @@ def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
     if version < 1:
         raise IndexFileError(f"unknown index format version {version}")
     meta = json.loads(a["meta"].tobytes().decode())
+    if not isinstance(meta, dict):
+        raise IndexFileError("its metadata is not a JSON object")
+    for name in ("object_ids", "nouns", "key_views"):
+        if a[name].dtype.kind != "U" or a[name].ndim != 1:
+            raise IndexFileError(f"{name} are stored as {a[name].dtype} of shape {a[name].shape}, expected a list of text")
+    for name in ("levels", "labels", "noun_offsets", "key_view_offsets", *(f"group_{f}" for f in _TABLE_FIELDS)):
+        if a[name].dtype.kind not in "iu":
+            raise IndexFileError(f"{name} are stored as {a[name].dtype}, expected integers")
     object_ids = tuple(str(s) for s in a["object_ids"])
+    if len(set(object_ids)) != len(object_ids):
+        raise IndexFileError("an object id appears twice")
     n_objects = len(object_ids)
     nouns = _unflat(a["nouns"], a["noun_offsets"], n_objects, "nouns")
     views = _unflat(a["key_views"], a["key_view_offsets"], n_objects, "key views")
@@ -493,6 +507,8 @@ def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
     embeddings = a["embeddings"]
     if embeddings.dtype != np.float16 or embeddings.shape != (len(a["nouns"]), dim):
         raise IndexFileError(f"embeddings have shape {embeddings.shape} {embeddings.dtype}, expected ({len(a['nouns'])}, {dim}) float16")
+    if not np.isfinite(embeddings).all():
+        raise IndexFileError("embeddings hold NaN or infinite values")
     table = GroupTable(
         a["group_codecs"].astype(np.uint8),
         a["group_parents_plus_one"].astype(np.int64).astype(np.int32) - 1,
@@ -503,6 +519,8 @@ def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
         a["group_payload"].astype(np.uint8),
     )
     n = int(meta["n_gaussians"])
+    if not 0 <= n <= MAX_GAUSSIANS:
+        raise IndexFileError(f"n_gaussians {n} is outside [0, {MAX_GAUSSIANS}]")
     _check_table(table, n_objects, n)
     for arr, name in ((a["levels"], "levels"), (a["labels"], "labels")):
         if arr.shape != (n_objects,):
@@ -526,6 +544,7 @@ def _check_table(t: GroupTable, n_objects: int, n: int) -> None:
             raise IndexFileError(f"group {name} has shape {getattr(t, name).shape}, expected ({n_objects},)")
     if t.offsets.shape != (n_objects + 1,) or t.offsets[0] != 0 or t.offsets[-1] != len(t.payload) or np.any(np.diff(t.offsets) < 0):
         raise IndexFileError("group payload offsets do not fit the payload")
+    _check_ranges(t, n)
     cache: dict = {}
     for o in np.lexsort((np.arange(n_objects), -t.counts)):  # parents before children
         p = int(t.parents[o])
@@ -537,6 +556,32 @@ def _check_table(t: GroupTable, n_objects: int, n: int) -> None:
             raise IndexFileError(f"group {o} does not decode: {e}") from None
         if len(ids) and (ids[0] < 0 or ids[-1] >= n):
             raise IndexFileError(f"group {o} holds Gaussian ids outside [0, {n})")
+
+
+def _check_ranges(t: GroupTable, n: int) -> None:
+    """Every group's fields must be consistent before anything is decoded (decoding allocates by
+    them): a valid parent, counts that fit their range, and stored values within [0, n) (or
+    within the parent's ids)."""
+    n_objects = len(t.parents)
+    rows = np.arange(n_objects)
+    has_parent = t.parents >= 0
+    parent = np.where(has_parent & (t.parents < n_objects), t.parents, 0)
+    limit = np.where(has_parent, t.counts[parent], n)
+    empty = t.codecs == EMPTY
+    problems = (
+        (has_parent & ((t.parents >= n_objects) | (t.parents == rows) | (t.counts[parent] < t.counts)),
+         lambda o: f"has an invalid parent {t.parents[o]}"),
+        ((t.lows < 0) | (t.universes < 0) | (t.counts < 0), lambda o: "has a negative start, range or count"),
+        ((empty & (t.counts != 0)) | (~empty & ((t.counts > t.universes) | (t.counts == 0)))
+         | ((t.codecs == RANGE) & (t.counts != t.universes)) | ((t.codecs == COMPLEMENT) & (t.counts == t.universes)),
+         lambda o: f"declares {t.counts[o]} ids in a range of {t.universes[o]} ({CODEC_NAMES[t.codecs[o]] if t.codecs[o] < len(CODEC_NAMES) else 'unknown codec'})"),
+        (t.lows > limit - t.universes,
+         lambda o: f"holds {'positions' if has_parent[o] else 'Gaussian ids'} [{t.lows[o]}, {t.lows[o] + t.universes[o]}) outside [0, {limit[o]})"),
+    )  # fmt: skip
+    for bad, describe in problems:
+        if bad.any():
+            o = int(np.flatnonzero(bad)[0])
+            raise IndexFileError(f"group {o} {describe(o)}")
 
 
 # -------------------------------------------------------------------------------------------
