@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import errno
+import io
 import os
 import warnings
+import zipfile
 
 import numpy as np
 import pytest
@@ -125,6 +127,48 @@ def test_new_file_mode_follows_the_umask(tmp_path):
     finally:
         os.umask(old)
     assert path.stat().st_mode & 0o777 == 0o644  # like open(), not mkstemp's 0o600
+
+
+def test_overwrite_keeps_the_permissions_of_the_file_it_replaces(tmp_path):
+    path = tmp_path / "private.bin"
+    path.write_bytes(b"old")
+    path.chmod(0o600)
+    write_atomically(path, lambda f: f.write(b"new"), overwrite=True)
+    assert path.read_bytes() == b"new" and path.stat().st_mode & 0o777 == 0o600
+
+
+def test_missing_folder_names_the_target(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"out\.bin: cannot write: the folder .*nowhere does not exist"):
+        write_atomically(tmp_path / "nowhere" / "out.bin", lambda f: f.write(b"x"))
+
+
+# -- read_npz --------------------------------------------------------------------------------
+
+
+def test_read_npz_round_trip(tmp_path):
+    arrays = {"a": np.arange(5, dtype=np.int16), "b": np.array("text"), "c": np.zeros((2, 3), np.float32)}
+    np.savez(tmp_path / "x.npz", **arrays)
+    np.savez_compressed(tmp_path / "z.npz", **arrays)
+    for name in ("x.npz", "z.npz"):
+        back = fileio.read_npz(tmp_path / name)
+        assert sorted(back) == ["a", "b", "c"]
+        for key, value in arrays.items():
+            assert back[key].dtype == value.dtype and np.array_equal(back[key], value)
+
+
+def test_read_npz_refuses_objects_and_sizes_it_does_not_hold(tmp_path):
+    np.savez(tmp_path / "obj.npz", a=np.array([{"x": 1}], dtype=object))
+    with pytest.raises(fileio.DamagedNpzError, match="member 'a': holds Python objects"):
+        fileio.read_npz(tmp_path / "obj.npz")
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<f8", "fortran_order": False, "shape": (10**12,)})
+    with zipfile.ZipFile(tmp_path / "huge.npz", "w") as z:
+        z.writestr("a.npy", header.getvalue() + b"\0" * 64)
+    with pytest.raises(fileio.DamagedNpzError, match=r"member 'a': declares shape \(1000000000000,\) float64"):
+        fileio.read_npz(tmp_path / "huge.npz")
+    (tmp_path / "text.npz").write_text("not a zip")
+    with pytest.raises(fileio.NotNpzError):
+        fileio.read_npz(tmp_path / "text.npz")
 
 
 # -- to_uint8 and save_png -------------------------------------------------------------------
