@@ -356,9 +356,24 @@ def test_save_and_load_round_trip(scene, degraded_masks, tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(2))
     with pytest.raises(GroupsFormatError, match="not an extrinsplat groups file"):
         load_groups(tmp_path / "other.npz")
-    np.savez(tmp_path / "future.npz", format=np.array("extrinsplat.groups"), version=np.array(99))
+    with np.load(path) as z:
+        good = {k: z[k] for k in z.files}
+    np.savez(tmp_path / "future.npz", format=good["format"], version=np.array(99))
     with pytest.raises(GroupsFormatError, match="version 99 is newer"):
         load_groups(tmp_path / "future.npz")
+    damaged = {
+        "no_version": ({k: v for k, v in good.items() if k != "version"}, "no version number"),
+        "text_version": ({**good, "version": np.array("x")}, "no version number"),
+        "pair_version": ({**good, "version": np.array([1, 2])}, "no version number"),
+        "no_labels": ({k: v for k, v in good.items() if k != "labels"}, "no labels"),
+        "short_labels": ({**good, "labels": good["labels"][:2]}, "levels,.*labels"),
+        "short_margins": ({**good, "diag_member_margin": good["diag_member_margin"][:3]}, "diagnostic 'member_margin' has shape"),
+        "ids_past_n": ({**good, "n_gaussians": np.array(3)}, "damaged groups file"),
+    }
+    for name, (arrays, message) in damaged.items():
+        np.savez(tmp_path / f"{name}.npz", **arrays)
+        with pytest.raises(GroupsFormatError, match=f"{name}.npz: .*{message}"):
+            load_groups(tmp_path / f"{name}.npz")
 
 
 @pytest.mark.parametrize("n, widest_gap, leading", [(1, 0, 0), (7, 2, 0), (300, 0, 0), (5000, 3, 0), (5000, 3, 40000), (20000, 40, 0)])

@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .cameras import Camera
-from .fileio import write_atomically
+from .fileio import read_npz, write_atomically
 from .gaussians import Gaussians
 from .raster import INRIA, RasterSettings
 from .raster.api import DENSE_COLUMNS, contributions_prepared, prepare_labels
@@ -135,31 +135,63 @@ class ObjectGroups:
         return write_atomically(path, lambda f: np.savez(f, **arrays), overwrite=overwrite)
 
 
+_GROUPS_KEYS = ("format", "version", "n_gaussians", "members_indptr", "members_indices", "levels", "labels",
+                "view_names", "areas_indptr", "areas_indices", "areas_data")
+# diagnostics with one value per object, per member, per Gaussian
+_PER_OBJECT = ("foreground", "neutral_removed", "candidates")
+_PER_MEMBER, _PER_GAUSSIAN = ("member_margin", "member_entropy"), ("seen",)
+
+
 def load_groups(path) -> ObjectGroups:
     """Read groups written by ObjectGroups.save; GroupsFormatError names the file and the problem."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
+        data = read_npz(path)
     except FileNotFoundError:
         raise
-    except Exception as e:  # zip or npy damage
+    except (ValueError, OSError) as e:  # not a zip, damaged members, unreadable
         raise GroupsFormatError(f"{path}: not a readable groups file ({e})") from None
-    if str(data.get("format", "")) != GROUPS_FORMAT:
+    if data.get("format", np.zeros(0)).shape != () or str(data["format"]) != GROUPS_FORMAT:
         raise GroupsFormatError(f"{path}: not an extrinsplat groups file")
-    if int(data["version"]) > GROUPS_VERSION:
-        raise GroupsFormatError(f"{path}: groups format version {int(data['version'])} is newer than this extrinsplat reads ({GROUPS_VERSION}); upgrade extrinsplat")
     try:
-        n, levels = int(data["n_gaussians"]), data["levels"].astype(np.int32)
-        names = tuple(str(x) for x in data["view_names"])
-        members = sp.csr_matrix((np.ones(data["members_indices"].size, bool), data["members_indices"], data["members_indptr"]), shape=(levels.size, n))
-        areas = sp.csr_matrix((data["areas_data"], data["areas_indices"], data["areas_indptr"]), shape=(levels.size, len(names)))
-        members.check_format(full_check=True)
-        areas.check_format(full_check=True)
-    except (KeyError, ValueError) as e:
-        raise GroupsFormatError(f"{path}: damaged groups file ({e})") from None
+        return _groups_from_arrays(data)
+    except GroupsFormatError as e:
+        raise GroupsFormatError(f"{path}: {e}") from None
+    except (KeyError, ValueError, TypeError, IndexError) as e:
+        raise GroupsFormatError(f"{path}: damaged groups file ({type(e).__name__}: {e})") from None
+
+
+def _groups_from_arrays(data: dict[str, np.ndarray]) -> ObjectGroups:
+    version = data.get("version")
+    if version is None or version.shape != () or version.dtype.kind not in "iu":
+        raise GroupsFormatError("damaged groups file: no version number")
+    if int(version) > GROUPS_VERSION:  # before anything else: a newer file may hold other arrays
+        raise GroupsFormatError(f"groups format version {int(version)} is newer than this extrinsplat reads ({GROUPS_VERSION}); upgrade extrinsplat")
+    missing = [k for k in _GROUPS_KEYS if k not in data]
+    if missing:
+        raise GroupsFormatError(f"damaged groups file: no {', '.join(missing)}")
+    for key in _GROUPS_KEYS[2:]:
+        kind = "U" if key == "view_names" else "iuf" if key == "areas_data" else "iu"
+        if data[key].dtype.kind not in kind:
+            raise GroupsFormatError(f"damaged groups file: {key} stored as {data[key].dtype}")
+    if data["n_gaussians"].shape != ():
+        raise GroupsFormatError("damaged groups file: n_gaussians is not a single number")
+    n, levels, labels = int(data["n_gaussians"]), data["levels"].astype(np.int32), data["labels"].astype(np.int32)
+    if levels.ndim != 1 or labels.shape != levels.shape or data["view_names"].ndim != 1:
+        raise GroupsFormatError(f"damaged groups file: {levels.shape} levels, {labels.shape} labels, {data['view_names'].shape} view names")
+    names = tuple(str(x) for x in data["view_names"])
+    members = sp.csr_matrix((np.ones(data["members_indices"].size, bool), data["members_indices"], data["members_indptr"]), shape=(levels.size, n))
+    areas = sp.csr_matrix((data["areas_data"], data["areas_indices"], data["areas_indptr"]), shape=(levels.size, len(names)))
+    members.check_format(full_check=True)
+    areas.check_format(full_check=True)
     diagnostics = {k[5:]: (v.item() if v.ndim == 0 else v) for k, v in data.items() if k.startswith("diag_")}
-    return ObjectGroups(members, levels, data["labels"].astype(np.int32), areas, names, n, diagnostics)
+    sizes = dict.fromkeys(_PER_OBJECT, levels.size) | dict.fromkeys(_PER_MEMBER, members.nnz) | dict.fromkeys(_PER_GAUSSIAN, n)
+    for key, value in diagnostics.items():
+        if key in sizes:
+            expected = sizes[key]
+            if np.shape(value) != (expected,):
+                raise GroupsFormatError(f"damaged groups file: diagnostic {key!r} has shape {value.shape}, expected ({expected},)")
+    return ObjectGroups(members, levels, labels, areas, names, n, diagnostics)
 
 
 # ---------------------------------------------------------------------------------------------
