@@ -457,3 +457,45 @@ def test_encoder_mismatch(index):
 
     with pytest.raises(EncoderMismatchError, match="test-words.*other"):
         query(index, "cup", Other())
+
+
+class _NounsByGreen:
+    """A VLM stand-in: answers five nouns about the images it is shown, and keeps them."""
+
+    def __init__(self, fail_on=()):
+        self.shown, self.fail_on = [], set(fail_on)
+
+    def describe(self, images, prompt):
+        from extrinsplat.semantics.vlm import VLMError
+
+        self.shown.append(images)
+        if len(self.shown) in self.fail_on:
+            raise VLMError("server unavailable (503)", status=503)
+        return f"mug, cup, thing{len(self.shown)}, object, item"
+
+
+def test_build_index_asks_a_vlm_about_outlined_key_views(tmp_path):
+    from extrinsplat import group_objects, render, synthetic
+    from extrinsplat.fileio import to_uint8
+
+    s = synthetic.make_scene(n_objects=2, gaussians_per_object=200, n_views=4, width=48, height=36, seed=1)
+    photos = [to_uint8(render(s.gaussians, c).rgb) for c in s.cameras]
+    masks = [synthetic.render_label_images(s, c) for c in s.cameras]
+    groups = group_objects(s.gaussians, s.cameras, masks)
+    vlm = _NounsByGreen()
+    idx = build_index(groups, vlm, WordEncoder(), images=photos, masks=masks, n_key_views=2)
+    assert len(vlm.shown) == len(groups) and all(1 <= len(images) <= 2 for images in vlm.shown)
+    assert all(len(ns) == 5 and ns[:2] == ("mug", "cup") for ns in idx.nouns)
+    # the same views as the index records, asked once each: the cache answers a rerun
+    again = _NounsByGreen()
+    build_index(groups, vlm, WordEncoder(), images=photos, masks=masks, vlm_cache=tmp_path / "cache")
+    build_index(groups, again, WordEncoder(), images=photos, masks=masks, vlm_cache=tmp_path / "cache")
+    assert again.shown == []
+    with pytest.raises(ValueError, match=r"the VLM gave no nouns for 1 of .* allow_missing=True"):
+        build_index(groups, _NounsByGreen(fail_on={1}), WordEncoder(), images=photos, masks=masks)
+    partial = build_index(groups, _NounsByGreen(fail_on={1}), WordEncoder(), images=photos, masks=masks, allow_missing=True)
+    assert sum(1 for ns in partial.nouns if not ns) == 1
+    with pytest.raises(TypeError, match="needs images= and masks="):
+        build_index(groups, vlm, WordEncoder())
+    with pytest.raises(TypeError, match="a mapping .* or a VLM"):
+        build_index(groups, ["mug"], WordEncoder())

@@ -599,27 +599,39 @@ def _clean_nouns(object_id: str, nouns) -> tuple[str, ...]:
 
 def build_index(
     groups,
-    hypotheses: Mapping[str, Sequence[str]],
+    hypotheses,
     encoder,
     *,
     gaussians=None,
     n_key_views: int = 3,
     allow_missing: bool = False,
+    images=None,
+    masks=None,
+    n_nouns: int = 5,
+    vlm_cache=None,
 ) -> ExtrinsicIndex:
     """Index the object groups with their nouns.
 
     groups       ObjectGroups (members (O, N) CSR, levels, labels, object_ids, key_views(o, n), view_names)
     hypotheses   {object id: [nouns]}; every object needs at least one noun unless allow_missing
-                 (objects without nouns are kept but never match a query)
+                 (objects without nouns are kept but never match a query). Or a VLM (anything
+                 with describe(images, prompt) -> str, see extrinsplat.semantics), which is then
+                 asked for n_nouns nouns per object about its n_key_views key views, the object
+                 outlined in green: `images` and `masks` give, per view index (a sequence or a
+                 callable), the (H, W, 3) photo and the (L, H, W) label images the groups came
+                 from; vlm_cache, a directory, keeps the answers so that a rerun asks nothing twice.
+                 Objects the VLM fails on are an error unless allow_missing.
     encoder      a TextEncoder; all nouns are embedded in one call and stored as float16
     gaussians    the scene (Gaussians or (N, 3) means) for the fingerprint; without it only the
                  Gaussian count is checked by check_scene
     """
     if not isinstance(hypotheses, Mapping):
-        raise TypeError(
-            f"hypotheses must be a mapping {{object id: [nouns]}}, got {type(hypotheses).__name__}; "
-            "ask the VLM first (extrinsplat.semantics) and pass its answers"
-        )
+        if not callable(getattr(hypotheses, "describe", None)):
+            raise TypeError(
+                f"hypotheses must be a mapping {{object id: [nouns]}} or a VLM (with a describe method), "
+                f"got {type(hypotheses).__name__}"
+            )
+        hypotheses = _ask_vlm(groups, hypotheses, images, masks, n_key_views, n_nouns, vlm_cache, allow_missing)
     object_ids = tuple(groups.object_ids)
     unknown = sorted(set(hypotheses) - set(object_ids))
     if unknown:
@@ -657,6 +669,24 @@ def build_index(
         means_sha256=means_sha256,
         groups=encode_groups(groups.members),
     )
+
+
+def _ask_vlm(groups, vlm, images, masks, n_key_views: int, n_nouns: int, cache, allow_missing: bool) -> dict:
+    """build_index's hypotheses from a VLM: every object's key views, outlined, then its nouns."""
+    from .semantics.hypotheses import ask_hypotheses
+    from .semantics.keyviews import key_view_images
+
+    if images is None or masks is None:
+        raise TypeError("with a VLM for hypotheses, build_index needs images= and masks= (per view photos and label images)")
+    views = key_view_images(groups, images, masks, n_key_views)
+    result = ask_hypotheses(groups, vlm, views, n_nouns, cache=cache)
+    if result.failures and not allow_missing:
+        shown = "; ".join(f"{f.object_id}: {f.error}" for f in result.failures[:3])
+        raise ValueError(
+            f"the VLM gave no nouns for {len(result.failures)} of {len(groups.object_ids)} objects ({shown}); "
+            "pass allow_missing=True to index them without nouns, or vlm_cache= to keep the answers and retry"
+        )
+    return result.hypotheses
 
 
 # -------------------------------------------------------------------------------------------
