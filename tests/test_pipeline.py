@@ -351,3 +351,41 @@ def test_missing_photo_names_the_camera_and_the_option(scene_root):
     scene = Scene(truth.gaussians, list(truth.cameras), kind="inria", source={"images": str(root / "nowhere")})
     with pytest.raises(PipelineError, match=r"no image file for camera 'view_000' \(looked in .*nowhere\).*--images"):
         scene.image(0)
+
+
+def test_hand_edited_hypotheses_are_never_replaced(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "out"
+    _build(root, out)
+    edited = json.loads((out / "hypotheses.json").read_text())
+    edited["L0_1"] = ["my own noun"]
+    (out / "hypotheses.json").write_text(json.dumps(edited))
+    # an upstream change reruns the VLM stage, whose answers would replace the edits: refused
+    with pytest.raises(PipelineError, match=r"hypotheses.json: changed since the last build wrote it .*--hypotheses"):
+        _build(root, out, hypotheses=None, vlm=FakeVLM(), n_key_views=2)
+    other = tmp_path / "other_nouns.json"
+    other.write_text(json.dumps({**edited, "L0_1": ["another noun"]}))
+    with pytest.raises(PipelineError, match="changed since the last build"):
+        _build(root, out, hypotheses=other)  # another file: also refused
+    assert json.loads((out / "hypotheses.json").read_text())["L0_1"] == ["my own noun"]
+    result = _build(root, out, hypotheses=out / "hypotheses.json", n_key_views=2)  # given back: used
+    assert result.hypotheses["L0_1"] == ["my own noun"] and "L0_1" in query(result.index, "my own noun", open_built(out).encoder).object_ids
+    _build(root, out, hypotheses=None, vlm=FakeVLM(), n_key_views=3)  # unchanged since: replaced
+    assert json.loads((out / "hypotheses.json").read_text())["L0_1"][0] == "thing"
+
+
+def test_overwrite_never_replaces_what_the_folder_held(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "user"
+    (out / "masks").mkdir(parents=True)
+    (out / "masks" / "painted.png").write_bytes(b"mine")
+    (out / "notes.txt").write_text("mine")
+    masks = [np.stack([np.zeros((48, 64), np.int32)] * 2) for _ in range(6)]
+    with pytest.raises(PipelineError, match=r"user/masks: was in the output folder before the build .* move it away"):
+        build_scene_index(root / "output", out, masks=masks, hypotheses=root / "nouns.json", quiet=True, overwrite=True)
+    assert (out / "masks" / "painted.png").read_bytes() == b"mine" and (out / "notes.txt").read_text() == "mine"
+    # entries of other names stay beside the build's own
+    (out / "masks" / "painted.png").unlink()
+    (out / "masks").rmdir()
+    _build(root, out, overwrite=True)
+    assert (out / "notes.txt").read_text() == "mine" and (out / "index.npz").is_file()

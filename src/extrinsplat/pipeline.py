@@ -307,9 +307,12 @@ class _Run:
         manifest = out_dir / MANIFEST
         if out_dir.exists() and any(out_dir.iterdir()) and not manifest.is_file() and not overwrite:
             raise FileExistsError(f"{out_dir}: folder exists, is not empty and holds no {MANIFEST}; choose another output folder or pass --overwrite")
+        first = not manifest.is_file()
+        # what the folder held before the first build is the user's: never replaced or deleted
+        foreign = sorted(os.listdir(out_dir)) if first and out_dir.is_dir() else []
         out_dir.mkdir(parents=True, exist_ok=True)
-        self.manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "stages": {}}
-        if manifest.is_file():
+        self.manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "stages": {}, "foreign": foreign, "written": {}}
+        if not first:
             try:
                 old = json.loads(manifest.read_text())
                 if old.get("format") == MANIFEST_FORMAT and isinstance(old.get("stages"), dict):
@@ -344,13 +347,44 @@ class _Run:
     def progress(self, label: str, total: int) -> Progress:
         return Progress(label, total, quiet=self.quiet)
 
+    def path(self, name: str) -> Path:
+        """OUT/name, to be written: a PipelineError if its top-level entry was in the folder
+        before the first build (the user's, e.g. a scene's own masks/ with overwrite=True)."""
+        top = Path(name).parts[0]
+        if top in self.manifest.get("foreign", ()):
+            raise PipelineError(
+                f"{self.out / top}: was in the output folder before the build and would be replaced; "
+                "move it away or choose another output folder"
+            )
+        return self.out / name
+
     def clear(self, sub: str) -> Path:
         """An empty subfolder of the output folder (its old files belong to an earlier run)."""
-        path = self.out / sub
+        path = self.path(sub)
         if path.is_dir():
             shutil.rmtree(path)
         path.mkdir(parents=True)
         return path
+
+    def check_not_edited(self, name: str, given=None) -> Path:
+        """OUT/name, to be replaced: a PipelineError if it changed since a build last wrote it
+        (hand edits), unless it is the file `given` (the edits are what is being used). Folders
+        from builds that recorded nothing (older versions) are not checked."""
+        path = self.path(name)
+        written = self.manifest.get("written")
+        if written is None or not path.is_file() or (given is not None and path.resolve() == Path(given).resolve()):
+            return path
+        if written.get(name) != _file_sha(path):
+            raise PipelineError(
+                f"{path}: changed since the last build wrote it (edited by hand?) and would be replaced: to use the "
+                f"edits, give it back as the hypotheses (--hypotheses {path}); to replace it, move it away first"
+            )
+        return path
+
+    def record_written(self, name: str) -> None:
+        """Remember OUT/name's content, so that later edits to it are noticed."""
+        self.manifest.setdefault("written", {})[name] = _file_sha(self.out / name)
+        _write_json(self.out / MANIFEST, self.manifest)
 
 
 # =============================================================================================
@@ -630,7 +664,9 @@ def build_scene_index(
     tau_h, tau_alpha, neutral   neutral points (grouping.group_objects)
     n_key_views, max_side       key views per object and their longest side in pixels
     allow_missing   index objects whose hypotheses failed or are absent (they never match)
-    overwrite    write into a non-empty folder that is not an earlier build
+    overwrite    write into a non-empty folder that is not an earlier build; the entries it held
+                 before are never replaced (a PipelineError names one the build would write), nor
+                 is a hypotheses.json edited since a build wrote it
     quiet        no progress bars and no printed report; log(str) receives the report lines
     """
     from .grouping import group_objects, load_groups
@@ -675,7 +711,7 @@ def build_scene_index(
         run.add("matching (contributions)", timings.get("contributions", 0.0))
         run.add("grouping + neutral points", timings.get("grouping", 0.0))
         t0 = time.perf_counter()
-        groups.save(run.out / "groups.npz", overwrite=True)
+        groups.save(run.path("groups.npz"), overwrite=True)
         run.add("I/O", time.perf_counter() - t0)
         run.finish("groups", gkey, ["groups.npz"], objects=len(groups))
         run.status["groups"] = f"{len(groups)} objects"
@@ -713,8 +749,8 @@ def build_scene_index(
             raise PipelineError(f"hypotheses: {e.args[0]}") from None
         run.add("encoding", time.perf_counter() - t0)
         t0 = time.perf_counter()
-        index.save(run.out / "index.npz", overwrite=True)
-        _write_json(run.out / "encoder.json", spec)
+        index.save(run.path("index.npz"), overwrite=True)
+        _write_json(run.path("encoder.json"), spec)
         run.add("I/O", time.perf_counter() - t0)
         run.finish("index", ikey, ["index.npz", "encoder.json"], objects=len(index))
         run.status["index"] = f"{len(index)} objects, {sum(len(n) for n in index.nouns)} nouns"
@@ -747,7 +783,7 @@ def _record_scene(run: _Run, scene: Scene, scene_key: str) -> None:
             save_gs_cameras_json(folder / "cameras.json", scene.cameras)
             run.finish("scene", run.key("scene", scene=scene_key), ["scene/point_cloud.ply", "scene/cameras.json"])
         source = dict(path="scene", iteration=None, ply=None, images=None, scale=None)
-    _write_json(run.out / "scene.json", source)
+    _write_json(run.path("scene.json"), source)
 
 
 def _keyviews_stage(run: _Run, scene: Scene, groups, labels, objects: list, n: int, max_side: int) -> None:
@@ -812,7 +848,9 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
         if hyps is None:
             hyps = load_hypotheses(path, groups.object_ids)
         _check_missing(hyps, objects, allow_missing, "the hypotheses file")
+        run.check_not_edited("hypotheses.json", given=None if isinstance(hypotheses, Mapping) else hypotheses)
         save_hypotheses(out_file, hyps, overwrite=True)
+        run.record_written("hypotheses.json")
         run.add("I/O", time.perf_counter() - t0)
         run.finish("hypotheses", key, ["hypotheses.json"], source="file", objects=len(hyps))
         run.status["hypotheses"] = f"{len(hyps)} objects from the file"
@@ -825,8 +863,9 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
     if run.done("hypotheses", key):
         run.status["hypotheses"] = "skipped (done)"
         return load_hypotheses(out_file), [], key
+    run.check_not_edited("hypotheses.json")  # before asking: the answers would replace the edits
     t0 = time.perf_counter()
-    cache = VLMCache(run.out / "vlm_cache")
+    cache = VLMCache(run.path("vlm_cache"))
     folder = run.out / "keyviews"
 
     def images(oid: str) -> list[bytes]:
@@ -843,7 +882,7 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
             bar.update(len(part))
     run.add("VLM", time.perf_counter() - t0)
     if failures:
-        _write_json(run.out / "hypotheses_failures.json", [f.__dict__ for f in failures])
+        _write_json(run.path("hypotheses_failures.json"), [f.__dict__ for f in failures])
         if not allow_missing:
             run.forget("hypotheses")
             first = failures[0]
@@ -856,6 +895,7 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
         save_hypotheses(out_file, hyps, overwrite=True)
     except HypothesisError as e:
         raise PipelineError(str(e)) from None
+    run.record_written("hypotheses.json")
     run.finish("hypotheses", key, ["hypotheses.json"], source=vlm_name(vlm), objects=len(hyps), failed=len(failures))
     run.status["hypotheses"] = f"{len(hyps)} objects from {vlm_name(vlm)}, {len(failures)} failed, {len(cache)} answers cached"
     return hyps, failures, key
@@ -873,6 +913,7 @@ def _contact_sheet(run: _Run, groups, objects: list, view_files: dict, hyps: dic
     from .contact_sheet import SheetObject, write_contact_sheet
 
     run.clear("contact_sheet")
+    run.path("index.html")
     sizes = groups.sizes()
     rows = []
     for oid in objects:
@@ -895,7 +936,7 @@ def _report(run: _Run, result: BuildResult, total: float) -> None:
     other = total - sum(steps.values())
     report = {"seconds": steps, "other": max(0.0, other), "total": total, "peak_rss_mb": result.peak_rss_mb,
               "status": result.status}  # fmt: skip
-    _write_json(run.out / "timings.json", report)
+    _write_json(run.path("timings.json"), report)
     for line in format_report(report):
         run.log(line)
 
