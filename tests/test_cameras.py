@@ -367,6 +367,10 @@ def test_cameras_json_conversion_and_sorting(tmp_path):
         (_gs_entry(fx=-1.0), "focal"),
         (_gs_entry(width=64.5), "integers"),
         (_gs_entry(img_name=None), "img_name"),
+        (_gs_entry(width=1e300), "1..65536"),
+        (_gs_entry(height=10**7), "1..65536"),
+        (_gs_entry(position=["1", "2", "3"]), "array of numbers"),
+        (_gs_entry(rotation=[[True, 0, 0], [0, 1, 0], [0, 0, 1]]), "array of numbers"),
     ],
 )
 def test_malformed_cameras_json(tmp_path, entry, needle):
@@ -484,6 +488,43 @@ def test_malformed_transforms_json(tmp_path, frame, needle):
     path.write_text(json.dumps({"fl_x": 10, "w": 20, "h": 10, "frames": [frame]}))
     with _raises("transforms.json", needle):
         load_cameras(path)
+
+
+@pytest.mark.parametrize("angle", [0, 1e-300, np.pi, 4.0, -0.5])
+def test_transforms_json_angles_outside_a_field_of_view(tmp_path, angle):
+    path = tmp_path / "transforms.json"
+    frames = [{"file_path": "x", "transform_matrix": np.eye(4).tolist()}]
+    for key in ("camera_angle_x", "camera_angle_y"):
+        path.write_text(json.dumps({"w": 20, "h": 10, "camera_angle_x": 0.7, key: angle, "frames": frames}))
+        with _raises("transforms.json", key, "between 0 and pi"):
+            load_cameras(path)
+
+
+def test_json_damage_that_the_parser_lets_through(tmp_path):
+    path = tmp_path / "cameras.json"
+    path.write_text('[{"id": 0, "img_name": "a", "fx": 1, "fx": 2}]')
+    with _raises("cameras.json", "'fx' appears twice"):
+        load_cameras(path)
+    path.write_text("[" * 100000 + "]" * 100000)
+    with _raises("cameras.json", "nested too deeply"):
+        load_cameras(path)
+    frames = [{"file_path": "x", "transform_matrix": np.eye(4).tolist()}]
+    (tmp_path / "transforms.json").write_text(json.dumps({"fl_x": 10, "w": 10**15, "h": 10, "frames": frames}))
+    with _raises("transforms.json", "1..65536"):
+        load_cameras(tmp_path / "transforms.json")
+
+
+def test_colmap_image_size_beyond_any_photo(tmp_path):
+    _write_text_model(tmp_path, "1 PINHOLE 99999999999999999999 48 100 100 32 24\n", "1 1 0 0 0 0 0 2 1 a.jpg\n\n")
+    with _raises("cameras.txt", "1..65536"):
+        load_cameras(tmp_path)
+
+
+def test_camera_size_must_be_whole_pixels_within_bounds():
+    with pytest.raises(ValueError, match="whole pixels"):
+        Camera(np.eye(4), np.eye(3), 3.7, 4)
+    with pytest.raises(ValueError, match="1..65536"):
+        Camera(np.eye(4), np.eye(3), 1 << 17, 4)
 
 
 def test_transforms_json_without_focal(tmp_path):

@@ -27,6 +27,11 @@ from typing import Iterable, Iterator, Sequence
 import numpy as np
 
 
+# The largest image side accepted (pixels): larger sizes in a camera file are damage, and the
+# rasterizer would try to allocate them.
+MAX_IMAGE_SIDE = 1 << 16
+
+
 @dataclass(frozen=True, eq=False)
 class Camera:
     """One pinhole view. See the module docstring for the conventions."""
@@ -45,8 +50,10 @@ class Camera:
             raise ValueError(f"Camera {self.name!r}: viewmat must be 4x4 and K 3x3, got {viewmat.shape}, {K.shape}")
         if not (np.isfinite(viewmat).all() and np.isfinite(K).all()):
             raise ValueError(f"Camera {self.name!r}: viewmat and K must be finite")
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise ValueError(f"Camera {self.name!r}: width and height must be positive, got {self.width}x{self.height}")
+        if int(self.width) != self.width or int(self.height) != self.height:
+            raise ValueError(f"Camera {self.name!r}: width and height must be whole pixels, got {self.width}x{self.height}")
+        if not (0 < int(self.width) <= MAX_IMAGE_SIDE and 0 < int(self.height) <= MAX_IMAGE_SIDE):
+            raise ValueError(f"Camera {self.name!r}: width and height must be in 1..{MAX_IMAGE_SIDE} pixels, got {self.width}x{self.height}")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise ValueError(f"Camera {self.name!r}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
         object.__setattr__(self, "viewmat", viewmat)
@@ -360,8 +367,8 @@ def _parse_colmap_camera(path, where: str, cid, model: str, width, height, param
         raise _fail(path, f"{where}: camera {cid}: model {model} takes {_MODEL_PARAMS[model]} parameters, got {params.size}")
     if not np.isfinite(params).all():
         raise _fail(path, f"{where}: camera {cid}: parameters are not finite: {params.tolist()}")
-    if width <= 0 or height <= 0:
-        raise _fail(path, f"{where}: camera {cid}: image size must be positive, got {width}x{height}")
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        raise _fail(path, f"{where}: camera {cid}: image size must be in 1..{MAX_IMAGE_SIDE} pixels, got {width}x{height}")
     return ColmapCamera(int(cid), model, int(width), int(height), params)
 
 
@@ -666,11 +673,30 @@ def _colmap_rotation(image: ColmapImage, path, what: str) -> np.ndarray:
 # -- 3DGS cameras.json --------------------------------------------------------------------
 
 
+def _unique_keys(pairs: list) -> dict:
+    keys = [k for k, _ in pairs]
+    repeated = sorted({k for k in keys if keys.count(k) > 1})
+    if repeated:
+        raise ValueError(f"the key {repeated[0]!r} appears twice in one object")
+    return dict(pairs)
+
+
 def _load_json(path: Path):
     try:
-        return json.loads(_read_text(path))
+        return json.loads(_read_text(path), object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as e:
         raise _fail(path, f"not valid JSON ({e})") from e
+    except ValueError as e:
+        raise _fail(path, str(e)) from e
+    except RecursionError:
+        raise _fail(path, "not usable JSON (nested too deeply)") from None
+
+
+def _is_number_tree(value) -> bool:
+    """Nested lists of JSON numbers (not strings, not booleans) only."""
+    if isinstance(value, list):
+        return all(_is_number_tree(v) for v in value)
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _number(entry: dict, key: str, path, what: str) -> float:
@@ -682,6 +708,8 @@ def _number(entry: dict, key: str, path, what: str) -> float:
 
 def _matrix(value, shapes: tuple[tuple[int, ...], ...], path, what: str) -> np.ndarray:
     """A finite float64 array of one of `shapes`, else CameraFormatError."""
+    if not _is_number_tree(value):
+        raise _fail(path, f"{what}: expected a {' or '.join(map(str, shapes))} array of numbers, got {value!r:.80}")
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -795,18 +823,26 @@ def _ns_size(intr: dict, image_path: str | None, path, what: str) -> tuple[int, 
         raise _fail(path, f"{what}: image size unknown and {image_path} cannot be read ({e})") from e
 
 
+def _angle(intr: dict, key: str, path, what: str) -> float:
+    """A full field-of-view angle in radians, in (0.001, pi - 0.001): outside, no pinhole focal length."""
+    angle = _number(intr, key, path, what)
+    if not 1e-3 < angle < math.pi - 1e-3:
+        raise _fail(path, f"{what}: {key!r} must be a field of view in radians between 0 and pi, got {angle}")
+    return angle
+
+
 def _ns_K(intr: dict, w: int, h: int, path, what: str) -> np.ndarray:
     """(3, 3) intrinsics from fl_x/fl_y/cx/cy or camera_angle_x/_y (radians, full angle)."""
     if "fl_x" in intr:
         fx = _number(intr, "fl_x", path, what)
     elif "camera_angle_x" in intr:
-        fx = 0.5 * w / math.tan(0.5 * _number(intr, "camera_angle_x", path, what))
+        fx = 0.5 * w / math.tan(0.5 * _angle(intr, "camera_angle_x", path, what))
     else:
         raise _fail(path, f"{what}: no focal length (need 'fl_x' or 'camera_angle_x')")
     if "fl_y" in intr:
         fy = _number(intr, "fl_y", path, what)
     elif "camera_angle_y" in intr:
-        fy = 0.5 * h / math.tan(0.5 * _number(intr, "camera_angle_y", path, what))
+        fy = 0.5 * h / math.tan(0.5 * _angle(intr, "camera_angle_y", path, what))
     else:
         fy = fx
     cx = _number(intr, "cx", path, what) if "cx" in intr else w / 2
