@@ -506,6 +506,33 @@ def test_truncated_ascii(tmp_path):
     assert "truncated" in load_error(tmp_path / "cut.ply")
 
 
+@pytest.mark.parametrize("text", [False, True])
+def test_rows_beyond_the_declared_count(tmp_path, text):
+    path = write_ply(tmp_path / "full.ply", inria_columns(5, 0), text=text)
+    data = path.read_bytes()
+    (tmp_path / "short.ply").write_bytes(data.replace(b"element vertex 5", b"element vertex 4", 1))
+    message = load_error(tmp_path / "short.ply")
+    assert "after the last element" in message and ("1 lines" in message if text else "bytes" in message)
+
+
+def test_property_type_that_does_not_match_the_data(tmp_path):
+    """A float property declared as uchar: the rows misalign, which only leftover bytes show."""
+    path = write_ply(tmp_path / "full.ply", inria_columns(3, 0))
+    data = path.read_bytes()
+    (tmp_path / "typed.ply").write_bytes(data.replace(b"property float rot_3", b"property uchar rot_3", 1))
+    assert "property types do not match" in load_error(tmp_path / "typed.ply")
+
+
+def test_unreadable_file(tmp_path, monkeypatch):
+    path = write_ply(tmp_path / "locked.ply", inria_columns(3, 0))
+
+    def refuse(*args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(path))
+
+    monkeypatch.setattr("plyfile.PlyData.read", refuse)
+    assert "cannot read file (Permission denied)" in load_error(path)
+
+
 def test_errors_are_chained_not_raw(tmp_path):
     (tmp_path / "notes.ply").write_text("not a ply\n")
     with pytest.raises(PlyFormatError) as info:

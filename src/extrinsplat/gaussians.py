@@ -286,6 +286,8 @@ def _read_vertex_element(path: Path) -> plyfile.PlyElement:
         raise PlyFormatError(f"{path}: not a regular file")
     try:
         ply = plyfile.PlyData.read(str(path))
+    except PermissionError as e:
+        raise PlyFormatError(f"{path}: cannot read file ({e.strerror})") from e
     except plyfile.PlyHeaderParseError as e:
         raise PlyFormatError(f"{path}: not a valid PLY file (bad header: {e})") from e
     except plyfile.PlyElementParseError as e:
@@ -295,7 +297,34 @@ def _read_vertex_element(path: Path) -> plyfile.PlyElement:
     names = [element.name for element in ply.elements]
     if "vertex" not in names:
         raise PlyFormatError(f"{path}: no 'vertex' element (elements: {names or 'none'})")
+    _check_nothing_after_the_elements(path, ply)
     return ply["vertex"]
+
+
+def _check_nothing_after_the_elements(path: Path, ply: plyfile.PlyData) -> None:
+    """PlyFormatError when data is left after the elements the header declares: a vertex count
+    too small, or a property type that does not match the data (rows then misalign)."""
+    with open(path, "rb") as f:
+        head = f.read(1 << 20)
+        end = head.find(b"end_header")
+        if end < 0:
+            return  # plyfile parsed it, so the header is longer than this: nothing to compare
+        f.seek(head.index(b"\n", end) + 1)
+        if ply.text:
+            rows = sum(e.count for e in ply.elements)
+            left = sum(1 for line in f if line.strip()) - rows
+            unit = "lines"
+        elif any(isinstance(p, plyfile.PlyListProperty) for e in ply.elements for p in e.properties):
+            return  # list rows have no fixed size
+        else:
+            data = sum(e.count * e.dtype(ply.byte_order).itemsize for e in ply.elements)
+            left = os.fstat(f.fileno()).st_size - f.tell() - data
+            unit = "bytes"
+    if left > 0:
+        raise PlyFormatError(
+            f"{path}: {left:,} {unit} after the last element the header declares: the header's counts or "
+            "property types do not match the data"
+        )
 
 
 def _required_names(names: list[str], path: Path) -> list[str]:
