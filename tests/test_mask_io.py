@@ -200,6 +200,40 @@ def test_save_checks_shapes(tmp_path):
         save_label_images(tmp_path, [np.zeros((1, 5, 5), np.int32)], cams(["v0"]))
 
 
+@pytest.mark.parametrize("labels, problem", [(np.full((2, 2), 2**40), "does not fit in int32"), (np.full((2, 2), 3.7), "integer array"),
+                                             (np.full((2, 2), -1), ">= 0")])  # fmt: skip
+def test_npy_ids_are_checked_like_png_ones(tmp_path, labels, problem):
+    with pytest.raises(LabelFormatError, match=problem):
+        save_label_image(tmp_path / "x.npy", labels)
+    assert not (tmp_path / "x.npy").exists()
+
+
+def test_a_failing_view_removes_what_the_call_wrote(tmp_path):
+    cameras = cams(["a", "b", "c"])
+    with pytest.raises(LabelFormatError, match="labels of view 'b'"):
+        save_label_images(tmp_path, [ids(1), np.zeros((3, 3), np.int32), ids(3)], cameras)
+    assert sorted(p.name for p in tmp_path.rglob("*") if p.is_file()) == []
+    written = save_label_images(tmp_path, [ids(1), ids(2), ids(3)], cameras)  # the retry is not blocked
+    assert len(written) == 6
+
+
+def test_lossy_file_named_png_is_refused(tmp_path):
+    labels = np.zeros((8, 12), np.uint8)
+    labels[2:6, 3:9] = 7
+    (tmp_path / "v.png").write_bytes(cv2.imencode(".jpg", labels)[1].tobytes())
+    with pytest.raises(LabelFormatError, match="v.png: a JPEG file, not a PNG"):
+        load_label_folders(tmp_path, cams(["v"]))
+    with pytest.raises(LabelFormatError, match="v.png: a JPEG file, not a PNG"):
+        read_label_image(tmp_path / "v.png")
+
+
+def test_single_level_npy_among_multi_level_ones(tmp_path):
+    np.save(tmp_path / "a.npy", np.stack([ids(1), ids(2)]))
+    np.save(tmp_path / "b.npy", ids(3))
+    with pytest.raises(LabelFormatError, match=r"b.npy: shape \(8, 12\), but other .npy files of the folder hold \(L, H, W\)"):
+        load_label_folders(tmp_path, cams(["a", "b"]))
+
+
 def test_preview_without_photo_is_colours_on_black():
     labels = np.zeros((1, 4, 4), np.int32)
     labels[0, :2] = 3

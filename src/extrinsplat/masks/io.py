@@ -55,9 +55,12 @@ def label_file_shape(path: str | os.PathLike) -> tuple[int, ...]:
 
     try:
         with Image.open(path) as img:
-            return (img.height, img.width)
+            kind, shape = img.format, (img.height, img.width)
     except Exception as error:
         raise LabelFormatError(f"{path}: not a readable PNG ({error})") from None
+    if kind != "PNG":
+        raise LabelFormatError(f"{path}: a {kind} file, not a PNG: label images must be lossless (PNG or .npy)")
+    return shape
 
 
 def read_label_image(path: str | os.PathLike) -> np.ndarray:
@@ -90,11 +93,14 @@ def _read_png(path: Path) -> np.ndarray:
 
     try:
         with Image.open(path) as img:
-            mode = img.mode
-            if mode == "P":  # palette: the index is the id
+            mode, kind = img.mode, img.format
+            if kind == "PNG" and mode == "P":  # palette: the index is the id
                 return np.asarray(img)
     except Exception as error:
         raise LabelFormatError(f"{path}: not a readable image ({error})") from None
+    if kind != "PNG":
+        raise LabelFormatError(f"{path}: a {kind} file, not a PNG: label images must be lossless (PNG or .npy), "
+                               "or compression turns ids into others")  # fmt: skip
     data = np.fromfile(path, np.uint8)
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)  # keeps 16-bit values
     if image is None:
@@ -119,7 +125,11 @@ def _natural_key(text: str):
 def _label_files(folder: Path) -> dict[str, Path]:
     """stem -> file for the label files directly in folder; LabelFormatError on a repeated stem."""
     files: dict[str, Path] = {}
-    for p in sorted(folder.iterdir()):
+    try:
+        entries = sorted(folder.iterdir())
+    except OSError as error:
+        raise LabelFormatError(f"{folder}: cannot list the folder ({error.strerror or error})") from None
+    for p in entries:
         if p.is_file() and p.suffix.lower() in SUFFIXES and not p.name.startswith("."):
             if p.stem in files:
                 raise LabelFormatError(f"{folder}: two label files for view {p.stem!r}: {files[p.stem].name} and {p.name}")
@@ -250,8 +260,11 @@ def load_label_folders(levels, cameras, *, allow_missing: bool = False, warn_ext
 
 def _multi_level_npy(files: dict[str, Path]) -> int:
     """L when the folder's .npy files hold (L, H, W) arrays, else 0."""
-    shapes = {len(label_file_shape(p)) == 3 and label_file_shape(p)[0] for p in files.values() if p.suffix.lower() == ".npy"}
-    shapes.discard(False)
+    dims = {p: label_file_shape(p) for p in files.values() if p.suffix.lower() == ".npy"}
+    flat = [p for p, shape in dims.items() if len(shape) != 3]
+    if flat and len(flat) < len(dims):
+        raise LabelFormatError(f"{flat[0]}: shape {dims[flat[0]]}, but other .npy files of the folder hold (L, H, W) levels")
+    shapes = {shape[0] for shape in dims.values() if len(shape) == 3}
     if shapes and any(p.suffix.lower() != ".npy" for p in files.values()):
         raise LabelFormatError(f"{next(iter(files.values())).parent}: mixes (L, H, W) .npy files with single-level PNGs")
     if len(shapes) > 1:
@@ -273,14 +286,22 @@ def _check_size(path: Path, camera, n_levels: int | None) -> None:
 # -- writing ----------------------------------------------------------------------------------
 
 
-def encode_label_png(labels: np.ndarray) -> bytes:
-    """(H, W) ids -> PNG bytes: 8-bit when every id <= 255, else 16-bit; ids > 65535 refused."""
+def _checked_ids(labels: np.ndarray) -> tuple[np.ndarray, int]:
+    """(H, W) integer ids >= 0 that fit int32 (what read_label_image accepts), and the largest."""
     labels = np.asarray(labels)
     if labels.ndim != 2 or not (np.issubdtype(labels.dtype, np.integer) or labels.dtype == bool):
         raise LabelFormatError(f"label image must be an (H, W) integer array, got {labels.dtype} {labels.shape}")
-    top = int(labels.max()) if labels.size else 0
     if labels.size and labels.min() < 0:
         raise LabelFormatError("label ids must be >= 0")
+    top = int(labels.max()) if labels.size else 0
+    if top > np.iinfo(np.int32).max:
+        raise LabelFormatError(f"label id {top} does not fit in int32")
+    return labels, top
+
+
+def encode_label_png(labels: np.ndarray) -> bytes:
+    """(H, W) ids -> PNG bytes: 8-bit when every id <= 255, else 16-bit; ids > 65535 refused."""
+    labels, top = _checked_ids(labels)
     if top > 65535:
         raise LabelFormatError(f"label id {top} does not fit a 16-bit PNG; save as .npy (fmt='npy')")
     ok, buffer = cv2.imencode(".png", labels.astype(np.uint8 if top <= 255 else np.uint16))
@@ -294,7 +315,7 @@ def save_label_image(path, labels: np.ndarray, overwrite: bool = False) -> Path:
     path = Path(path)
     if path.suffix.lower() == ".npy":
         buffer = io.BytesIO()
-        np.save(buffer, np.asarray(labels).astype(np.int32), allow_pickle=False)
+        np.save(buffer, _checked_ids(labels)[0].astype(np.int32), allow_pickle=False)
         data = buffer.getvalue()
     else:
         data = encode_label_png(labels)
@@ -328,7 +349,8 @@ def save_label_images(folder, labels, cameras, *, fmt: str = "png", overwrite: b
     One level: folder/<name>.<fmt>; L > 1 levels: folder/level<k>/<name>.<fmt>.
     preview: also folder/preview/<name>.png, the levels side by side in colour over the photo
     (photos[v] if given, else the camera's image_path when it exists, else black).
-    Nothing is written when any target exists and overwrite is False."""
+    Nothing is written when any target exists and overwrite is False, and when a view fails (a
+    wrong shape, ids that do not fit), the files this call created are removed again."""
     if fmt not in ("png", "npy"):
         raise ValueError(f"fmt must be 'png' or 'npy', got {fmt!r}")
     folder = Path(folder)
@@ -343,7 +365,25 @@ def save_label_images(folder, labels, cameras, *, fmt: str = "png", overwrite: b
         taken = [p for paths, prev in targets for p in [*paths, prev] if p is not None and p.exists()]
         if taken:
             raise FileExistsError(f"{taken[0]}: file exists ({len(taken)} targets exist); pass overwrite=True to replace them")
+    created: list[Path] = []
+    try:
+        return _write_views(cameras, targets, first, get, n_levels, overwrite, photos, created)
+    except BaseException:
+        for p in created:
+            p.unlink(missing_ok=True)
+        raise
+
+
+def _write_views(cameras, targets, first, get, n_levels, overwrite, photos, created: list) -> list[Path]:
+    """save_label_images' writes; appends each file it creates (it did not exist) to `created`."""
     written = []
+
+    def write(p: Path, save) -> None:
+        existed = p.exists()
+        written.append(save())
+        if not existed:
+            created.append(p)
+
     for v, (cam, (paths, prev)) in enumerate(zip(cameras, targets)):
         lab = np.asarray(first if v == 0 else get(v))
         lab = lab[None] if lab.ndim == 2 else lab
@@ -351,10 +391,10 @@ def save_label_images(folder, labels, cameras, *, fmt: str = "png", overwrite: b
             raise LabelFormatError(f"labels of view {cam.name!r}: shape {lab.shape}, expected {(n_levels, cam.height, cam.width)}")
         for p, level in zip(paths, lab):
             p.parent.mkdir(parents=True, exist_ok=True)
-            written.append(save_label_image(p, level, overwrite))
+            write(p, lambda p=p, level=level: save_label_image(p, level, overwrite))
         if prev is not None:
             prev.parent.mkdir(parents=True, exist_ok=True)
-            written.append(save_png(prev, preview_image(lab, _photo(photos, v, cam)), overwrite))
+            write(prev, lambda: save_png(prev, preview_image(lab, _photo(photos, v, cam)), overwrite))
     return written
 
 
