@@ -292,8 +292,13 @@ def test_other_bad_files(tmp_path):
     path.write_text('{"L0_1": ["cup"], "L9_9": ["mug"]}')
     with pytest.raises(HypothesisError, match=f"{path}: unknown object ids L9_9"):
         load_hypotheses(path, object_ids=["L0_1"])
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="missing.json: no such hypotheses file"):
         load_hypotheses(tmp_path / "missing.json")
+    with pytest.raises(HypothesisError, match=f"{tmp_path}: cannot read it"):
+        load_hypotheses(tmp_path)
+    path.write_text("[" * 100000 + "]" * 100000)
+    with pytest.raises(HypothesisError, match="nested too deeply"):
+        load_hypotheses(path)
     with pytest.raises(HypothesisError, match="no nouns"):
         save_hypotheses(tmp_path / "out.json", {"L0_1": []})
     assert not (tmp_path / "out.json").exists()

@@ -389,3 +389,24 @@ def test_overwrite_never_replaces_what_the_folder_held(scene_root, tmp_path):
     (out / "masks").rmdir()
     _build(root, out, overwrite=True)
     assert (out / "notes.txt").read_text() == "mine" and (out / "index.npz").is_file()
+
+
+def test_damaged_build_files_are_named(built, tmp_path):
+    import shutil
+
+    out, _, _ = built
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy)
+    for name, content, problem in [
+        ("encoder.json", '{"kind": "minilm",', "damaged, not readable JSON"),
+        ("encoder.json", "[1, 2]", "damaged: a JSON list, expected an object"),
+        ("encoder.json", '{"kind": "nonsense"}', "cannot make the encoder"),
+        ("scene.json", b"\xff\xfe", "damaged, not readable JSON"),
+        ("scene.json", '{"path": null}', "damaged: path=None"),
+        ("scene.json", "[" * 100000 + "]" * 100000, "damaged, not readable JSON"),
+    ]:
+        good = (copy / name).read_bytes()
+        (copy / name).write_bytes(content if isinstance(content, bytes) else content.encode())
+        with pytest.raises(PipelineError, match=f"{name}: {problem}"):
+            open_built(copy) if name == "encoder.json" else reopen_scene(copy)
+        (copy / name).write_bytes(good)

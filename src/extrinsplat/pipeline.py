@@ -261,7 +261,12 @@ def reopen_scene(out_dir) -> Scene:
     path = out_dir / "scene.json"
     if not path.is_file():
         raise PipelineError(f"{out_dir}: no scene.json; is this a folder written by `extrinsplat build`?")
-    src = json.loads(path.read_text())
+    src = _read_json_object(path)
+    types = {"path": (str,), "iteration": (int, type(None)), "ply": (str, type(None)), "images": (str, type(None)),
+             "scale": (int, float, type(None))}  # fmt: skip
+    wrong = [k for k, allowed in types.items() if not isinstance(src.get(k), allowed) or isinstance(src.get(k), bool)]
+    if wrong:
+        raise PipelineError(f"{path}: damaged: {', '.join(f'{k}={src.get(k)!r}' for k in wrong)}")
     if src.get("path") and not Path(src["path"]).is_absolute():
         src["path"] = str(out_dir / src["path"])
     return load_scene(src["path"], src.get("iteration"), ply=src.get("ply"), images=src.get("images"), scale=src.get("scale"))
@@ -292,6 +297,19 @@ def _file_sha(path) -> str:
     return h.hexdigest()
 
 
+def _read_json_object(path: Path) -> dict:
+    """A JSON object from a file the build wrote; PipelineError naming the file when it is damaged."""
+    try:
+        value = json.loads(path.read_bytes().decode("utf-8"))
+    except OSError as e:
+        raise PipelineError(f"{path}: cannot read it ({e.strerror or e})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as e:
+        raise PipelineError(f"{path}: damaged, not readable JSON ({type(e).__name__}: {e})") from None
+    if not isinstance(value, dict):
+        raise PipelineError(f"{path}: damaged: a JSON {type(value).__name__}, expected an object")
+    return value
+
+
 def _write_json(path: Path, value) -> Path:
     data = json.dumps(value, indent=1, default=str).encode("utf-8")
     return write_atomically(path, lambda f: f.write(data), overwrite=True)
@@ -314,10 +332,10 @@ class _Run:
         self.manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "stages": {}, "foreign": foreign, "written": {}}
         if not first:
             try:
-                old = json.loads(manifest.read_text())
+                old = _read_json_object(manifest)
                 if old.get("format") == MANIFEST_FORMAT and isinstance(old.get("stages"), dict):
                     self.manifest = old
-            except (OSError, ValueError):
+            except PipelineError:
                 log(f"{manifest}: unreadable, every stage reruns")
         _write_json(manifest, self.manifest)  # from now on the folder is a build folder, resumable
         self.seconds: dict[str, float] = {}
@@ -988,6 +1006,9 @@ def open_built(out_dir, encoder=None) -> BuiltIndex:
     index = load_index(out_dir / "index.npz")
     if encoder is None:
         spec_path = out_dir / "encoder.json"
-        spec = json.loads(spec_path.read_text()) if spec_path.is_file() else {"kind": "minilm"}
-        encoder = make_encoder(spec)
+        spec = _read_json_object(spec_path) if spec_path.is_file() else {"kind": "minilm"}
+        try:
+            encoder = make_encoder(spec)
+        except (KeyError, TypeError, ValueError) as e:
+            raise PipelineError(f"{spec_path}: cannot make the encoder it describes ({e})") from None
     return BuiltIndex(out_dir, index, encoder)

@@ -303,10 +303,16 @@ def load_hypotheses(path: str | os.PathLike, object_ids: Iterable[str] | None = 
         text = path.read_bytes().decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise HypothesisError(f"{path}: not UTF-8 text (byte {exc.start})") from None
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: no such hypotheses file") from None
+    except OSError as exc:
+        raise HypothesisError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     try:
         data = json.loads(text, object_pairs_hook=_no_repeats)
     except json.JSONDecodeError as exc:
         raise HypothesisError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno}, column {exc.colno}") from None
+    except RecursionError:
+        raise HypothesisError(f"{path}: not usable JSON (nested too deeply)") from None
     except HypothesisError as exc:
         raise HypothesisError(f"{path}: {exc}") from None
     return validate_hypotheses(data, str(path), object_ids)
