@@ -33,11 +33,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cameras import Camera
+from ..cameras import MAX_IMAGE_SIDE, Camera
 from ..gaussians import Gaussians
 from ..raster import INRIA, RasterSettings, render
 
 PROTOCOLS = ("opengaussian", "per_frame_mean", "langsplat_2d")
+# Polygon points (pixels) beyond this are damage: cv2 takes them as int32 indices
+MAX_POLYGON_COORDINATE = 1 << 24
 DEFAULT_THRESHOLDS = {"opengaussian": 0.7, "per_frame_mean": 0.7, "langsplat_2d": 0.4}
 
 # The evaluated frames of each LERF-OVS scene (those with a label file), as listed by
@@ -99,6 +101,8 @@ def polygon_to_mask(points, height: int, width: int) -> np.ndarray:
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1 or not np.isfinite(pts).all():
         raise ValueError(f"polygon must be (P, 2) finite x, y points, got shape {pts.shape}")
+    if np.abs(pts).max() > MAX_POLYGON_COORDINATE:  # int32 pixel indices would wrap
+        raise ValueError(f"polygon point {pts[np.abs(pts).max(axis=1).argmax()].tolist()} lies far beyond any image")
     mask = np.zeros((height, width), np.uint8)
     cv2.fillPoly(mask, [pts.astype(np.int32)], 1)  # astype truncates towards zero, as LangSplat
     return mask.astype(bool)
@@ -116,6 +120,8 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
         raise AnnotationFormatError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise AnnotationFormatError(f"{path}: not a readable JSON file ({e})") from e
+    except RecursionError:
+        raise AnnotationFormatError(f"{path}: not a usable JSON file (nested too deeply)") from None
     if not isinstance(data, dict):
         raise AnnotationFormatError(f"{path}: expected a JSON object, got {type(data).__name__}")
     try:
@@ -143,8 +149,9 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
 
 
 def _size(path: Path, width, height) -> tuple[int, int]:
-    if not all(isinstance(v, (int, float)) and float(v).is_integer() and v > 0 for v in (width, height)):
-        raise AnnotationFormatError(f"{path}: image size must be positive integers, got {width!r} x {height!r}")
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and float(v).is_integer()
+               and 0 < v <= MAX_IMAGE_SIDE for v in (width, height)):  # fmt: skip
+        raise AnnotationFormatError(f"{path}: image size must be whole numbers in 1..{MAX_IMAGE_SIDE}, got {width!r} x {height!r}")
     return int(width), int(height)
 
 

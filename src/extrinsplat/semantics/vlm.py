@@ -582,7 +582,7 @@ class VLMCache:
             entry = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             return None
-        except (OSError, UnicodeDecodeError, ValueError) as exc:
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
             log.warning(f"{path}: unreadable cache entry ignored ({type(exc).__name__}: {exc})")
             return None
         if not isinstance(entry, dict) or entry.get("key") != key or not isinstance(entry.get("answer"), str):
