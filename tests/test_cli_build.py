@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 
 import cv2
@@ -102,6 +103,12 @@ def test_edit_operations_write_new_plys(built, capsys, tmp_path):
     ids_file.write_text("0\n1\n2\n")
     assert run_cli("edit", out, "--ids", ids_file, "--keep", "--out", tmp_path / "k.ply") == 0
     assert len(load_ply(tmp_path / "k.ply")) == 3
+    huge = tmp_path / "huge.npy"  # a header declaring 10^12 ids over 64 bytes of data
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(header, {"descr": "<i8", "fortran_order": False, "shape": (10**12,)})
+    huge.write_bytes(header.getvalue() + b"\0" * 64)
+    assert run_cli("edit", out, "--ids", huge, "--keep", "--out", tmp_path / "h.ply") == 2
+    _one_error_line(capsys, "huge.npy: not a list of Gaussian ids")
     assert run_cli("edit", out, "giraffe", "--remove", "--out", tmp_path / "g.ply") == 2
     _one_error_line(capsys, "the selection is empty")
     assert not (tmp_path / "g.ply").exists()

@@ -329,7 +329,9 @@ def _read_ids(path: Path, n: int):
         raise FileNotFoundError(f"{path}: no such ids file")
     try:
         if path.suffix.lower() == ".npy":
-            ids = np.load(path, allow_pickle=False)
+            # mapped first: numpy checks the declared shape against the file's size before
+            # anything is allocated (a header may declare any size)
+            ids = np.array(np.load(path, mmap_mode="r", allow_pickle=False))
         else:
             ids = np.array([int(t) for t in path.read_text().split()], np.int64)
     except ValueError as e:
