@@ -121,3 +121,10 @@ def test_demo_asks_a_configured_vlm_and_caches(tmp_path):
     assert by_text["mug"]["matched"]  # every object answered "mug"
     run_demo(tmp_path / "o", vlm=vlm, **args)  # the same folder: answers come from the cache
     assert vlm.calls == asked
+
+
+def test_demo_at_a_size_too_small_to_hold_the_objects(tmp_path):
+    """4x3 pixels: levels whose masks hold no object at all (the association indexed an empty
+    table); the demo finds nothing and says so, without failing."""
+    result = run_demo(tmp_path / "tiny", n_views=2, gaussians_per_object=GPO, width=4, height=3, log=lambda *a: None)
+    assert (tmp_path / "tiny" / "summary.json").is_file() and result is not None

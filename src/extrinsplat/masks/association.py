@@ -421,6 +421,8 @@ def _match_masks(r, a, area, tau_iou: float, tau_contain: float) -> tuple[np.nda
     n_masks = r.shape[1]
     row = np.full(n_masks, -1, np.int64)
     kind = np.full(n_masks, _NEW, np.int8)
+    if r.shape[0] == 0:  # no object seen so far is in this view: every mask starts one
+        return row, kind
     iou = _iou(r, a[:, None], area[None])
     for i, m in zip(*linear_sum_assignment(iou, maximize=True)):
         if iou[i, m] >= tau_iou:
@@ -597,7 +599,8 @@ class Associator:
             global_id, level_members = self._final_ids(level)
             for view, (local, owner) in self.levels[level].assignments.items():
                 lut = np.zeros(int(local.max()) + 1 if len(local) else 1, np.int32)
-                lut[local] = np.where(owner >= 0, global_id[np.maximum(owner, 0)], 0)
+                known = owner >= 0  # masks without an object (a level with none at all) stay 0
+                lut[local[known]] = global_id[owner[known]]
                 luts[view][level] = lut
             members.append(level_members)
         return AssociatedMasks(
