@@ -336,6 +336,15 @@ def test_clear_errors(scene):
         group_objects(g, cams, good, views=[1, 1])
     with pytest.raises(ValueError, match="stride must be >= 1"):
         group_objects(g, cams, good, views=0)
+    for bad_tau in (dict(tau_h=-1.0), dict(tau_h=float("nan")), dict(tau_alpha=5.0), dict(tau_alpha=-0.5)):
+        with pytest.raises(ValueError, match=rf"{next(iter(bad_tau))} must be in \[0, 1\]"):
+            group_objects(g, cams, good, **bad_tau)
+
+
+def test_a_scene_without_gaussians_has_empty_groups(scene, degraded_masks):
+    empty = scene.gaussians.subset(np.zeros(0, np.int64))
+    groups = group_objects(empty, scene.cameras, degraded_masks)
+    assert groups.members.shape == (len(groups), 0) and len(groups) > 0 and not groups.sizes().any()
 
 
 def test_save_and_load_round_trip(scene, degraded_masks, tmp_path):

@@ -410,3 +410,10 @@ def test_damaged_build_files_are_named(built, tmp_path):
         with pytest.raises(PipelineError, match=f"{name}: {problem}"):
             open_built(copy) if name == "encoder.json" else reopen_scene(copy)
         (copy / name).write_bytes(good)
+
+
+def test_scene_without_gaussians_is_refused(tmp_path):
+    s = synthetic.make_scene(n_objects=1, gaussians_per_object=50, n_views=2, width=16, height=12, seed=2)
+    scene = Scene(s.gaussians.subset(np.zeros(0, np.int64)), list(s.cameras), images=lambda v: np.zeros((12, 16, 3), np.uint8))
+    with pytest.raises(PipelineError, match="holds no Gaussians"):
+        build_scene_index(scene, tmp_path / "out", masks=[np.zeros((1, 12, 16), np.int32)] * 2, hypotheses={}, quiet=True)

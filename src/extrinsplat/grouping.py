@@ -464,9 +464,10 @@ class _Accumulator:
         self.moves: list[tuple[np.ndarray, np.ndarray]] = []
 
     def _start(self, n_levels: int) -> None:
-        self.capacity[:] = SLOTS_PER_LEVEL * n_levels
-        self.block_start = np.arange(self.n, dtype=np.int64) * self.capacity[0]
-        self.end = self.n * int(self.capacity[0])
+        per_gaussian = SLOTS_PER_LEVEL * n_levels
+        self.capacity[:] = per_gaussian
+        self.block_start = np.arange(self.n, dtype=np.int64) * per_gaussian
+        self.end = self.n * per_gaussian
         size = 2 * self.end
         try:
             self.reserved = self._new_arrays(max(size, POOL_RESERVE * self.end))
@@ -831,6 +832,9 @@ def group_objects(
     """
     if neutral not in NEUTRAL_MODES:
         raise ValueError(f"neutral must be one of {NEUTRAL_MODES}, got {neutral!r}")
+    for name, value in (("tau_h", tau_h), ("tau_alpha", tau_alpha)):  # an entropy in bits, an opacity
+        if not 0.0 <= float(value) <= 1.0:
+            raise ValueError(f"{name} must be in [0, 1], got {value}")
     cams = list(cams)
     used = resolve_views(views, len(cams))
     get_masks = mask_getter(masks, cams)

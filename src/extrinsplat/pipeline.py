@@ -707,6 +707,9 @@ def build_scene_index(
     _record_scene(run, scene, scene_key)
     run.add("I/O", time.perf_counter() - t0)
     cams, g = scene.cameras, scene.gaussians
+    if len(g) == 0:
+        where = scene.source.get("ply") or scene.source.get("path") or "the scene given"
+        raise PipelineError(f"{where}: holds no Gaussians; nothing to index")
     log(f"scene: {len(g):,} Gaussians, {len(cams)} cameras ({scene.kind})")
 
     labels, masks_key = _masks_stage(run, scene, scene_key, masks, sam, sam_settings, views, allow_missing)
