@@ -77,6 +77,25 @@ def test_query_prints_writes_ids_renders_and_ply(built, capsys, tmp_path):
     _one_error_line(capsys, "no camera named or numbered '99'")
 
 
+def test_query_results_are_not_replaced_unasked(built, capsys, tmp_path):
+    _, out, _ = built
+    mine = tmp_path / "mine" / "mug"
+    mine.mkdir(parents=True)
+    (mine / "ids.txt").write_text("my notes")
+    assert run_cli("query", out, "mug", "--no-render", "--out", tmp_path / "mine") == 2
+    _one_error_line(capsys, "mug: holds earlier results; pass --overwrite")
+    assert (mine / "ids.txt").read_text() == "my notes"
+    assert run_cli("query", out, "mug", "--no-render", "--out", tmp_path / "mine", "--overwrite") == 0
+    assert (mine / "ids.txt").read_text() != "my notes"
+    # two texts of one file name: two folders, in order
+    assert run_cli("query", out, "mug", "Mug!", "giraffe", "--no-render", "--out", tmp_path / "two") == 0
+    capsys.readouterr()
+    texts = [json.loads((tmp_path / "two" / name / "selection.json").read_text())["text"] for name in ("mug", "mug_2", "giraffe")]
+    assert texts == ["mug", "Mug!", "giraffe"]
+    assert run_cli("query", out, "mug", "--threshold", "nan", "--no-render") == 2
+    _one_error_line(capsys, "threshold must be a cosine in [-1, 1]")
+
+
 def test_edit_operations_write_new_plys(built, capsys, tmp_path):
     _, out, truth = built
     g0 = truth.gaussians

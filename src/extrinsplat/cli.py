@@ -139,6 +139,16 @@ def _slug(text: str) -> str:
     return slug or "query"
 
 
+def _result_folders(root: Path, texts: list[str]) -> list[Path]:
+    """One folder per query text, by slug; texts of the same slug get _2, _3, ... in order."""
+    folders, seen = [], {}
+    for text in texts:
+        slug = _slug(text)
+        seen[slug] = seen.get(slug, 0) + 1
+        folders.append(root / (slug if seen[slug] == 1 else f"{slug}_{seen[slug]}"))
+    return folders
+
+
 def _view_indices(spec: str | None, index, scene, selection) -> list[int]:
     """Camera indices from '0,5' / names, or the best object's first key view by default."""
     names = [c.name for c in scene.cameras]
@@ -255,10 +265,14 @@ def cmd_query(args) -> int:
         raise FileExistsError(f"{args.ply}: file exists; pass --overwrite to replace it")
     built = open_built(args.out_dir)
     out_root = Path(args.out) if args.out else Path(args.out_dir) / "queries"
-    for text in args.text:
+    folders = _result_folders(out_root, args.text)
+    if args.out and not args.overwrite:  # a folder the user named: its results are not replaced unasked
+        taken = [f for f in folders if f.exists() and any(f.iterdir())]
+        if taken:
+            raise FileExistsError(f"{taken[0]}: holds earlier results; pass --overwrite to replace them")
+    for text, folder in zip(args.text, folders):
         sel = _select(built, text, args)
         _print_selection(built, sel, args.threshold)
-        folder = out_root / _slug(text)
         folder.mkdir(parents=True, exist_ok=True)
         _write_ids(folder, sel)
         written = [folder / "ids.npy", folder / "ids.txt"]
@@ -491,7 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--no-render", action="store_true", help="write the ids only")
     q.add_argument("--ply", help="also write the selection alone as a PLY")
     q.add_argument("--out", help="folder for the results (default OUT_DIR/queries); one subfolder per text")
-    q.add_argument("--overwrite", action="store_true", help="replace an existing --ply file")
+    q.add_argument("--overwrite", action="store_true", help="replace an existing --ply file, or earlier results in --out")
     q.set_defaults(func=cmd_query)
 
     e = sub.add_parser("edit", help="edit the Gaussians a text selects and write a new PLY")

@@ -749,6 +749,8 @@ def query(
         )
     if top_k is not None and (not isinstance(top_k, (int, np.integer)) or top_k < 1):
         raise ValueError(f"top_k must be a positive integer, got {top_k!r}")
+    if threshold is not None and not -1.0 <= float(threshold) <= 1.0:  # a cosine; NaN fails too
+        raise ValueError(f"threshold must be a cosine in [-1, 1], got {threshold}")
     single = isinstance(text, str)
     texts = [text] if single else list(text)
     eta = None if (threshold is None and top_k is not None) else float(encoder.default_threshold if threshold is None else threshold)
