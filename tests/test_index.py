@@ -416,7 +416,9 @@ def test_query_examples(index):
     both = query(index, "mug handle", enc)
     assert set(both.object_ids) >= {"L1_2"}
     assert len(query(index, "zebra", enc)) == 0
-    assert len(query(index, "cup", enc, threshold=1.01)) == 0
+    for nonsense in (1.01, -5.0, float("nan")):  # not a cosine: refused, not an empty or full answer
+        with pytest.raises(ValueError, match="threshold must be a cosine"):
+            query(index, "cup", enc, threshold=nonsense)
     assert len(query(index, "cup", enc, threshold=-1.0)) == 6
 
 
