@@ -525,6 +525,8 @@ def test_camera_size_must_be_whole_pixels_within_bounds():
         Camera(np.eye(4), np.eye(3), 3.7, 4)
     with pytest.raises(ValueError, match="1..65536"):
         Camera(np.eye(4), np.eye(3), 1 << 17, 4)
+    with pytest.raises(ValueError, match="more than 268,435,456 pixels"):
+        Camera(np.eye(4), np.eye(3), 60000, 50000)  # what --scale 20 made of a 3000 x 2500 photo
 
 
 def test_transforms_json_without_focal(tmp_path):

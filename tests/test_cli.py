@@ -70,6 +70,8 @@ def test_demo_refuses_a_foreign_non_empty_folder(tmp_path, capsys):
     assert run_cli("demo", *TINY_DEMO_ARGS, "--out", out, "--overwrite") == 0
     assert (out / "notes.txt").read_text() == "keep me"
     assert (out / "demo.png").is_file() and (out / "summary.json").is_file()
+    assert not (out / MARKER).exists()  # still the user's folder: the next run asks again
+    assert run_cli("demo", *TINY_DEMO_ARGS, "--out", out) == 2
 
 
 @pytest.mark.parametrize("size", ["96", "96x", "x72", "0x72", "96x0", "-96x72", "96x72x3", "abc", "9.5x7", ""])
@@ -267,6 +269,24 @@ def test_render_output_folder_rules(tmp_path, capsys):
     assert (foreign / "front.png").read_bytes() == b"my photo"
     assert run_cli("render", ply, "--cameras", cams, "--out", foreign, "--overwrite") == 0
     assert png_names(foreign) == ["front.png", "side.png"]
+    # one --overwrite does not make the folder the command's: the next run asks again, and
+    # the demo does not take a render folder for its own either
+    capsys.readouterr()
+    assert run_cli("render", ply, "--cameras", cams, "--out", foreign) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert run_cli("demo", *TINY_DEMO_ARGS, "--out", out) == 2
+
+
+def test_render_views_by_comma_or_space(tmp_path, capsys):
+    ply, cams, _ = write_scene(tmp_path)
+    assert run_cli("render", ply, "--cameras", cams, "--out", tmp_path / "a", "--views", "0,1") == 0
+    assert len(png_names(tmp_path / "a")) == 2
+    assert run_cli("render", ply, "--cameras", cams, "--out", tmp_path / "b", "--views", "1") == 0
+    assert len(png_names(tmp_path / "b")) == 1
+    capsys.readouterr()
+    assert run_cli("render", ply, "--cameras", cams, "--out", tmp_path / "c", "--views", "0,7") == 2
+    err = capsys.readouterr().err
+    assert err.startswith("extrinsplat render: error:") and "no camera named or numbered 7" in err
 
 
 def test_render_cameras_sharing_a_stem_keep_both_views(tmp_path, capsys):

@@ -30,6 +30,7 @@ import numpy as np
 # The largest image side accepted (pixels): larger sizes in a camera file are damage, and the
 # rasterizer would try to allocate them.
 MAX_IMAGE_SIDE = 1 << 16
+MAX_PIXELS = 1 << 28  # 16384 x 16384
 
 
 @dataclass(frozen=True, eq=False)
@@ -54,6 +55,8 @@ class Camera:
             raise ValueError(f"Camera {self.name!r}: width and height must be whole pixels, got {self.width}x{self.height}")
         if not (0 < int(self.width) <= MAX_IMAGE_SIDE and 0 < int(self.height) <= MAX_IMAGE_SIDE):
             raise ValueError(f"Camera {self.name!r}: width and height must be in 1..{MAX_IMAGE_SIDE} pixels, got {self.width}x{self.height}")
+        if int(self.width) * int(self.height) > MAX_PIXELS:
+            raise ValueError(f"Camera {self.name!r}: {self.width}x{self.height} is more than {MAX_PIXELS:,} pixels")
         if K[0, 0] <= 0 or K[1, 1] <= 0:
             raise ValueError(f"Camera {self.name!r}: focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
         object.__setattr__(self, "viewmat", viewmat)

@@ -49,6 +49,9 @@ def cmd_info(args) -> int:
     return 0
 
 
+RENDER_MARKER = ".extrinsplat-render"  # marks a folder `render` made (the demo has its own)
+
+
 def cmd_render(args) -> int:
     from .cameras import load_cameras, scale_cameras
     from .demo import prepare_out_dir
@@ -61,13 +64,13 @@ def cmd_render(args) -> int:
     if args.scale != 1.0:
         cams = scale_cameras(cams, args.scale)
     if args.views:
-        wanted = set(args.views)
+        wanted = {v for arg in args.views for v in arg.split(",") if v}  # "0 5" or "0,5", as query takes
+        unknown = wanted - {c.name for c in cams} - {str(i) for i in range(len(cams))}
+        if unknown:
+            raise ValueError(f"{args.cameras}: no camera named or numbered {', '.join(sorted(unknown))}")
         cams = [c for i, c in enumerate(cams) if c.name in wanted or str(i) in wanted]
-        if not cams:
-            print(f"no camera named or numbered {sorted(wanted)} in {args.cameras}", file=sys.stderr)
-            return 2
     out = Path(args.out)
-    prepare_out_dir(out, args.overwrite)
+    prepare_out_dir(out, args.overwrite, RENDER_MARKER)
     background = (1.0, 1.0, 1.0) if args.white else (0.0, 0.0, 0.0)
     for cam, name in zip(cams, _unique_names(cams)):
         t = time.perf_counter()

@@ -70,14 +70,19 @@ class DemoResult:
     summary: dict
 
 
-def prepare_out_dir(out_dir: Path, overwrite: bool) -> None:
-    """Create `out_dir`; refuse a non-empty folder the demo did not make unless overwrite."""
+def prepare_out_dir(out_dir: Path, overwrite: bool, marker: str = MARKER) -> None:
+    """Create `out_dir`; refuse a non-empty folder this command did not make (it holds no
+    `marker`) unless overwrite. Only a folder made here gets the marker: one written into
+    with overwrite stays the user's, and the next run asks again."""
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"{out_dir}: exists and is not a folder; choose another --out")
-    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / MARKER).exists() and not overwrite:
-        raise FileExistsError(f"{out_dir}: folder exists and is not empty; choose another --out or pass --overwrite")
+    ours = (out_dir / marker).exists()
+    if out_dir.exists() and any(out_dir.iterdir()) and not ours:
+        if not overwrite:
+            raise FileExistsError(f"{out_dir}: folder exists and is not empty; choose another --out or pass --overwrite")
+        return
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / MARKER).touch()
+    (out_dir / marker).touch()
 
 
 class Stages:
