@@ -313,3 +313,25 @@ def test_no_command_is_an_argparse_error(capsys):
     with pytest.raises(SystemExit) as exc:
         main([])
     assert exc.value.code == 2
+
+
+def test_library_hints_are_given_as_options():
+    from extrinsplat.cli import _in_cli_words
+
+    assert _in_cli_words("x.json: file exists; pass overwrite=True to replace it") == "x.json: file exists; pass --overwrite to replace it"
+    assert "(pass --allow-missing to use empty labels" in _in_cli_words("... (pass allow_missing=True to use empty labels for them)")
+
+
+def test_negative_seed_is_an_option_error(capsys):
+    with pytest.raises(SystemExit):
+        run_cli("demo", "--seed", "-5")
+    assert "--seed: must be 0 or more" in capsys.readouterr().err
+
+
+def test_output_cut_short_by_the_reader_is_not_an_error():
+    """`extrinsplat ... | head -1`: the closed pipe ends the command quietly."""
+    code = ("import sys, extrinsplat.cli as c\n"
+            "c.cmd_info = lambda args: [print('x' * 100) for _ in range(100000)] and 0\n"
+            "sys.exit(c.main(['info', 'any.ply']))")  # fmt: skip
+    proc = subprocess.run(f"{sys.executable} -c \"{code}\" | head -n 1", shell=True, capture_output=True, text=True, timeout=120)
+    assert proc.stdout == "x" * 100 + "\n" and "Broken pipe" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr

@@ -170,7 +170,12 @@ def test_eval_lerf(built, capsys, tmp_path):
     assert run_cli("eval", "lerf", out, "--labels", labels, "--protocol", "langsplat_2d", "--json", tmp_path / "r.json") == 0
     assert json.loads((tmp_path / "r.json").read_text())["protocol"] == "langsplat_2d"
     assert run_cli("eval", "lerf", out, "--labels", labels, "--json", tmp_path / "r.json") == 2
-    _one_error_line(capsys, "r.json: file exists")
+    _one_error_line(capsys, "r.json: file exists; pass --overwrite")
+    # checked before anything is evaluated: the missing labels are not reached
+    assert run_cli("eval", "lerf", out, "--labels", tmp_path / "none", "--json", tmp_path / "r.json") == 2
+    _one_error_line(capsys, "r.json: file exists; pass --overwrite")
+    assert run_cli("eval", "lerf", out, "--labels", labels, "--threshold", "2") == 2
+    _one_error_line(capsys, "threshold must be in [0, 1]")
     assert run_cli("eval", "lerf", out, "--labels", tmp_path) == 2
     _one_error_line(capsys, "no label files matching")
 
@@ -210,6 +215,10 @@ def test_bad_input_is_one_line_with_exit_code_2(built, capsys, tmp_path):
         (["build", root / "output", "--out", tmp_path / "o", "--iteration", "3", "--masks", "m", "--hypotheses", "h"], "no iteration 3"),
         (["query", tmp_path, "mug"], "no index.npz"),
         (["edit", out, "mug", "--ids", tmp_path / "i.npy", "--remove", "--out", tmp_path / "e.ply"], "give a query text or --ids"),
+        (["edit", out, "mug", "--recolor", "5,-3,2", "--out", tmp_path / "e.ply"], "must be 3 numbers in [0, 1]"),
+        (["edit", out, "mug", "--remove", "--out", tmp_path / "no" / "dir" / "e.ply"], "e.ply: cannot write: the folder"),
+        (["build", root / "output", "--out", tmp_path / "o", "--tau-h", "nan", "--masks", root / "source" / "object_mask",
+          "--hypotheses", root / "nouns.json", "--quiet"], "tau_h must be in [0, 1]"),
     ]
     for argv, needle in cases:
         assert run_cli(*argv) == 2, argv

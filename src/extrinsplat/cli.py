@@ -10,6 +10,7 @@ import argparse
 import io
 import json
 import math
+import os
 import re
 import sys
 import time
@@ -87,6 +88,13 @@ def _unique_names(cams) -> list[str]:
     names = [c.name or "view" for c in cams]
     repeated = {n for n in names if names.count(n) > 1}
     return [f"{i:04d}_{n}" if n in repeated else n for i, n in enumerate(names)]
+
+
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or more, got {value}")
+    return value
 
 
 def _positive_int(text: str) -> int:
@@ -364,6 +372,12 @@ def _read_ids(path: Path, n: int):
 # -- eval ------------------------------------------------------------------------------------------
 
 
+def _check_report_target(args) -> None:
+    """Before the evaluation runs: an existing --json is replaced only with --overwrite."""
+    if args.json and Path(args.json).exists() and not args.overwrite:
+        raise FileExistsError(f"{args.json}: file exists; pass --overwrite to replace it")
+
+
 def _write_report(args, default_name: str, report: dict) -> None:
     """The evaluation report as JSON: to --json (never overwritten without --overwrite), or
     else to OUT_DIR/default_name (replaced: it belongs to the run)."""
@@ -380,6 +394,7 @@ def cmd_eval_lerf(args) -> int:
     from .index import query
     from .pipeline import open_built
 
+    _check_report_target(args)
     built = open_built(args.out_dir)
     annotations = lerf.load_lerf_annotations(args.labels)
     scene = built.scene
@@ -423,6 +438,7 @@ def cmd_eval_scannet(args) -> int:
     from .evaluation import scannet
     from .pipeline import open_built
 
+    _check_report_target(args)
     built = open_built(args.out_dir)
     gt = scannet.load_scannet_labels(args.labels)
     if len(gt) != built.index.n_gaussians:
@@ -451,7 +467,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="run the method on a built-in synthetic scene (no network, no models)")
     demo.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
-    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--seed", type=_non_negative_int, default=0)
     demo.add_argument("--views", type=_positive_int, default=24)
     demo.add_argument("--gaussians-per-object", type=_positive_int, default=3000)
     demo.add_argument("--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)")
@@ -559,14 +575,28 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:  # the reader went away (| head): stop quietly, as other tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
     except (OSError, ValueError, KeyError, VLMError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"extrinsplat {args.command}: error: {message}", file=sys.stderr)
+        message = str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+        print(f"extrinsplat {args.command}: error: {_in_cli_words(message)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"extrinsplat {args.command}: interrupted" + ("; run the same command again to resume" if args.command == "build" else ""),
               file=sys.stderr)  # fmt: skip
         return 130
+
+
+# The library's hints name its keyword arguments; on the command line they are these options.
+_CLI_WORDS = {"pass overwrite=True": "pass --overwrite", "pass allow_missing=True": "pass --allow-missing",
+              "allow_missing=True": "--allow-missing", "pass merges_path=": "pass --clip-merges"}  # fmt: skip
+
+
+def _in_cli_words(message: str) -> str:
+    for python, option in _CLI_WORDS.items():
+        message = message.replace(python, option)
+    return message
 
 
 if __name__ == "__main__":

@@ -311,8 +311,8 @@ def _tinted_sh(sh: np.ndarray, rgb: np.ndarray, s: float) -> np.ndarray:
 
 def _rgb(rgb, name: str) -> np.ndarray:
     rgb = np.asarray(rgb, dtype=np.float64)
-    if rgb.shape != (3,) or not np.isfinite(rgb).all():
-        raise ValueError(f"{name} must be 3 finite numbers (RGB in [0, 1]), got {rgb!r}")
+    if rgb.shape != (3,) or not ((rgb >= 0.0) & (rgb <= 1.0)).all():  # NaN fails too
+        raise ValueError(f"{name} must be 3 numbers in [0, 1] (RGB), got {rgb.tolist()!r}")
     return rgb
 
 

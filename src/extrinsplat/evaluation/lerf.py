@@ -272,6 +272,8 @@ def summarize_pairs(pairs: Sequence[PairScore], protocol: str = "opengaussian", 
     """Scene figures from per-pair IoUs (pure: no rendering). Empty input gives NaN figures."""
     _check_protocol(protocol)
     threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
+    if not 0.0 <= threshold <= 1.0:  # an opacity or a normalised relevancy; NaN fails too
+        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
     frames: dict[str, list[float]] = {}
     for p in pairs:
         frames.setdefault(p.frame, []).append(p.iou)
@@ -306,6 +308,8 @@ def evaluate_lerf(
     LangSplat's [-1, 1] scale) for "langsplat_2d"."""
     _check_protocol(protocol)
     threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
+    if not 0.0 <= threshold <= 1.0:  # an opacity or a normalised relevancy; NaN fails too
+        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
     selections: dict[str, np.ndarray] = {}
     pairs = []
     for ann in annotations:
