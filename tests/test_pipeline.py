@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import json
 import threading
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -417,3 +418,33 @@ def test_scene_without_gaussians_is_refused(tmp_path):
     scene = Scene(s.gaussians.subset(np.zeros(0, np.int64)), list(s.cameras), images=lambda v: np.zeros((12, 16, 3), np.uint8))
     with pytest.raises(PipelineError, match="holds no Gaussians"):
         build_scene_index(scene, tmp_path / "out", masks=[np.zeros((1, 12, 16), np.int32)] * 2, hypotheses={}, quiet=True)
+
+
+def test_only_the_views_used_need_label_files(scene_root, tmp_path):
+    import shutil
+
+    root, _ = scene_root
+    masks = tmp_path / "masks"
+    shutil.copytree(root / "source" / "object_mask", masks)
+    names = sorted(p.stem for p in (masks / "level0").iterdir())
+    for level in masks.iterdir():  # the odd views have no label files
+        for name in names[1::2]:
+            (level / f"{name}.png").unlink()
+    logged = []
+    result = build_scene_index(root / "output", tmp_path / "out", masks=masks, vlm=FakeVLM(), views=2,
+                               quiet=True, log=logged.append)  # no allow_missing needed  # fmt: skip
+    assert len(result.groups) > 0 and not any("no label file" in line for line in logged)
+    with pytest.raises(PipelineError, match=r"no label file for 3 of the 6 views used: .*allow_missing=True"):
+        build_scene_index(root / "output", tmp_path / "out2", masks=masks, vlm=FakeVLM(), quiet=True)
+    (masks / "level1" / f"{names[0]}.png").unlink()  # one level missing in a used view: logged, not warned
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        build_scene_index(root / "output", tmp_path / "out3", masks=masks, vlm=FakeVLM(), views=2,
+                          quiet=True, allow_missing=True, log=logged.append)  # fmt: skip
+    assert any(line.startswith("masks: view") and "those levels are empty" in line for line in logged)
+
+
+def test_allow_missing_does_not_index_a_vlm_that_answered_nothing(scene_root, tmp_path):
+    root, _ = scene_root
+    with pytest.raises(PipelineError, match="the VLM answered for none of the"):
+        _build(root, tmp_path / "out", hypotheses=None, vlm=FakeVLM(budget=0), allow_missing=True)

@@ -33,6 +33,7 @@ import resource
 import shutil
 import sys
 import time
+import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -426,19 +427,33 @@ class _ResizedLabels(Sequence):
         return np.stack([cv2.resize(lv, (cam.width, cam.height), interpolation=cv2.INTER_NEAREST) for lv in labels])
 
 
-def _label_folder_source(folder, cameras, original_cameras, allow_missing: bool):
-    """LabelSource of a folder for `cameras`; files at the unscaled cameras' size are resized."""
+def _label_folder_source(folder, cameras, original_cameras, allow_missing: bool, used, log):
+    """LabelSource of a folder for `cameras`; files at the unscaled cameras' size are resized.
+    Only the views used (indices) need label files, unless allow_missing; the loader's
+    warnings go to the build's log."""
     from .masks.io import LabelFormatError, load_label_folders
 
-    try:
-        return load_label_folders(folder, cameras, allow_missing=allow_missing)
-    except LabelFormatError as first:
-        if original_cameras is None or "label image is" not in str(first):
-            raise
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         try:
-            return _ResizedLabels(load_label_folders(folder, original_cameras, allow_missing=allow_missing), cameras)
-        except LabelFormatError:
-            raise first from None
+            source = load_label_folders(folder, cameras, allow_missing=True)
+        except LabelFormatError as first:
+            if original_cameras is None or "label image is" not in str(first):
+                raise
+            try:
+                source = _ResizedLabels(load_label_folders(folder, original_cameras, allow_missing=True), cameras)
+            except LabelFormatError:
+                raise first from None
+    inner = source.source if isinstance(source, _ResizedLabels) else source
+    names = {cameras[v].name for v in used}
+    missing = [name for name in inner.missing if name in names]
+    if missing and not allow_missing:
+        shown = ", ".join(missing[:10]) + (" ..." if len(missing) > 10 else "")
+        raise PipelineError(f"{folder}: no label file for {len(missing)} of the {len(names)} views used: {shown} "
+                            "(pass allow_missing=True to use empty labels for them)")  # fmt: skip
+    for warning in caught:
+        log(f"masks: {warning.message}")
+    return source
 
 
 def _label_files_stat(source) -> list:
@@ -476,7 +491,10 @@ def _masks_stage(run: _Run, scene: Scene, scene_key: str, masks, sam, sam_settin
         raise PipelineError("no masks: give a label folder (--masks) or SAM ONNX files (--sam-encoder, --sam-decoder)")
     t0 = time.perf_counter()
     if masks is not None and _is_path_like(masks):
-        source = _label_folder_source(masks, cams, _original_cameras(scene), allow_missing)
+        from .grouping import resolve_views
+
+        used = resolve_views(views, len(cams))
+        source = _label_folder_source(masks, cams, _original_cameras(scene), allow_missing, used, run.log)
         key = run.key("masks", folder=[str(Path(p).resolve()) for p in ([masks] if isinstance(masks, (str, os.PathLike)) else masks)],
                       files=_label_files_stat(source), cameras=scene_key)  # fmt: skip
         run.add("I/O", time.perf_counter() - t0)
@@ -904,9 +922,15 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
     run.add("VLM", time.perf_counter() - t0)
     if failures:
         _write_json(run.path("hypotheses_failures.json"), [f.__dict__ for f in failures])
+        first = failures[0]
+        if not hyps:  # allow_missing indexes some objects without nouns, not all of them
+            run.forget("hypotheses")
+            raise PipelineError(
+                f"hypotheses: the VLM answered for none of the {len(objects)} objects (first: {first.object_id}: "
+                f"{first.error}); check the server and the model, then run again"
+            )
         if not allow_missing:
             run.forget("hypotheses")
-            first = failures[0]
             raise PipelineError(
                 f"hypotheses: {len(failures)} of {len(objects)} objects failed (first: {first.object_id}: {first.error}); "
                 f"the answers so far are cached in {run.out / 'vlm_cache'}: run again to ask only for the rest, "
