@@ -448,3 +448,37 @@ def test_allow_missing_does_not_index_a_vlm_that_answered_nothing(scene_root, tm
     root, _ = scene_root
     with pytest.raises(PipelineError, match="the VLM answered for none of the"):
         _build(root, tmp_path / "out", hypotheses=None, vlm=FakeVLM(budget=0), allow_missing=True)
+
+
+def test_a_build_folder_holds_one_scene(scene_root, tmp_path):
+    import shutil
+
+    root, _ = scene_root
+    out = tmp_path / "out"
+    _build(root, out)
+    (out / "queries" / "mug").mkdir(parents=True)
+    (out / "eval_lerf_opengaussian.json").write_text("{}")
+    other = tmp_path / "other_output"
+    shutil.copytree(root / "output", other)  # the same content elsewhere: another scene folder
+    args = dict(masks=root / "source" / "object_mask", hypotheses=root / "nouns.json", quiet=True)
+    with pytest.raises(PipelineError, match=r"holds the build of another scene .*overwrite=True"):
+        build_scene_index(other, out, **args)
+    build_scene_index(other, out, overwrite=True, **args)
+    assert not (out / "queries").exists() and not (out / "eval_lerf_opengaussian.json").exists()
+    assert json.loads((out / "scene.json").read_text())["path"] == str(other.resolve())
+    shutil.rmtree(other)  # moved away after the build
+    with pytest.raises(PipelineError, match=r"scene.json: records the scene at .*other_output, which is no longer there"):
+        reopen_scene(out)
+
+
+def test_iteration_only_for_inria_output_folders(scene_root, tmp_path):
+    root, _ = scene_root
+    with pytest.raises(PipelineError, match="not both"):
+        load_scene(root / "output", 7000, ply=root / "output" / "point_cloud" / "iteration_7000" / "point_cloud.ply")
+    folder = tmp_path / "plain"
+    folder.mkdir()
+    (folder / "cameras.json").write_bytes((root / "output" / "cameras.json").read_bytes())
+    (folder / "splat.ply").write_bytes((root / "output" / "point_cloud" / "iteration_30000" / "point_cloud.ply").read_bytes())
+    assert len(load_scene(folder).gaussians) > 0
+    with pytest.raises(PipelineError, match="an iteration applies to INRIA output folders only"):
+        load_scene(folder, 7000)

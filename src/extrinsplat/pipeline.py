@@ -226,6 +226,8 @@ def load_scene(path, iteration: int | None = None, *, ply=None, images=None, sca
     images_dir = Path(images) if images is not None else None
     if images_dir is not None and not images_dir.is_dir():
         raise PipelineError(f"{images_dir}: no such images folder")
+    if iteration is not None and ply is not None:
+        raise PipelineError(f"give a PLY or an iteration, not both (ply={ply}, iteration={iteration})")
     if (folder / "point_cloud").is_dir() and (folder / "cameras.json").is_file():
         kind, cams_path = "inria", folder / "cameras.json"
         ply_path = Path(ply) if ply else _latest_iteration(folder, iteration)
@@ -246,6 +248,8 @@ def load_scene(path, iteration: int | None = None, *, ply=None, images=None, sca
             f"{folder}: not a scene folder: looked for point_cloud/ with cameras.json (INRIA output), transforms.json "
             "(nerfstudio), a COLMAP model in sparse/0, sparse/ or the folder itself, and cameras.json with a PLY"
         )
+    if iteration is not None and not (kind == "inria" and (folder / "point_cloud").is_dir()):
+        raise PipelineError(f"{folder}: a {kind} folder without point_cloud/iteration_<n>: an iteration applies to INRIA output folders only")
     if not ply_path.is_file():
         raise PipelineError(f"{ply_path}: no such PLY file")
     cams = load_cameras(cams_path, images_dir=images_dir)
@@ -270,6 +274,8 @@ def reopen_scene(out_dir) -> Scene:
         raise PipelineError(f"{path}: damaged: {', '.join(f'{k}={src.get(k)!r}' for k in wrong)}")
     if src.get("path") and not Path(src["path"]).is_absolute():
         src["path"] = str(out_dir / src["path"])
+    if not Path(src["path"]).exists():
+        raise PipelineError(f"{path}: records the scene at {src['path']}, which is no longer there: move it back, or build again")
     return load_scene(src["path"], src.get("iteration"), ply=src.get("ply"), images=src.get("images"), scale=src.get("scale"))
 
 
@@ -722,6 +728,7 @@ def build_scene_index(
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     scene_key = scene.fingerprint()
+    _check_same_scene(run, scene, overwrite)
     _record_scene(run, scene, scene_key)
     run.add("I/O", time.perf_counter() - t0)
     cams, g = scene.cameras, scene.gaussians
@@ -809,6 +816,26 @@ def build_scene_index(
     result = BuildResult(run.out, index, groups, hyps, failures, dict(run.seconds), dict(run.status), peak_rss_mb())
     _report(run, result, total)
     return result
+
+
+def _check_same_scene(run: _Run, scene: Scene, overwrite: bool) -> None:
+    """A build folder holds one scene: another one replaces it only with overwrite, and then the
+    query and eval results of the old one go with it."""
+    recorded = run.out / "scene.json"
+    if not recorded.is_file():
+        return
+    old = _read_json_object(recorded).get("path")
+    new = scene.source.get("path") or "scene"
+    same = old == new or (old and new and Path(old).resolve() == Path(new).resolve())
+    if same:
+        return
+    if not overwrite:
+        raise PipelineError(f"{run.out}: holds the build of another scene ({old}); choose another output folder, "
+                            "or pass overwrite=True to replace it")  # fmt: skip
+    run.log(f"{run.out}: replacing the build of {old}")
+    for stale in [run.out / "queries", *run.out.glob("eval_*.json")]:
+        if stale.exists() and Path(stale.name).parts[0] not in run.manifest.get("foreign", ()):
+            shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
 
 
 def _record_scene(run: _Run, scene: Scene, scene_key: str) -> None:
