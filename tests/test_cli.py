@@ -21,7 +21,8 @@ from extrinsplat.gaussians import Gaussians, save_ply
 
 TINY_DEMO_ARGS = ["--views", "2", "--gaussians-per-object", "60", "--size", "40x30"]
 GAP = 4  # viz.side_by_side / stack_rows default gap
-DEMO_FILES = sorted([MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet"])
+DEMO_FILES = sorted([MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet",
+                     "scene", "scene.json"])  # fmt: skip
 
 
 
@@ -47,6 +48,11 @@ def test_demo_rerun_into_its_own_folder(tmp_path, capsys):
     assert run_cli("demo", *TINY_DEMO_ARGS, "--out", out) == 0  # the marker allows it
     assert json.loads((out / "summary.json").read_text())["views"] == 2
     assert sorted(p.name for p in out.iterdir()) == DEMO_FILES  # no temp files
+    # the folder is a build folder too: query and edit work on it
+    capsys.readouterr()
+    assert run_cli("query", out, "mug", "--no-render") == 0
+    assert "L0_" in capsys.readouterr().out
+    assert run_cli("edit", out, "mug", "--remove", "--out", tmp_path / "no_mug.ply") == 0
 
 
 def test_demo_into_empty_existing_folder(tmp_path, capsys):

@@ -38,7 +38,8 @@ def test_demo_files(demo_run):
     out, rc, stdout, _ = demo_run
     assert rc == 0
     names = {p.name for p in out.iterdir()}
-    assert names == {MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet"}
+    assert names == {MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet",
+                     "scene", "scene.json"}  # fmt: skip
     objects = summary_objects(out)
     assert {p.name for p in (out / "contact_sheet").iterdir()} == {f"{o}.png" for o in objects}
     page = (out / "index.html").read_text()

@@ -240,6 +240,7 @@ def run_demo(
     encoder = stages.run("encoder load", MiniLMEncoder)
     index = stages.run("encoding", build_index, groups, hypotheses, encoder, gaussians=g, allow_missing=True)
     stages.run("io", index.save, out_dir / "index.npz", overwrite=True)
+    stages.run("io", write_scene, out_dir, g, cams)
 
     answers = stages.run("queries", query, index, [q[0] for q in QUERIES], encoder)
     queries = []
@@ -257,6 +258,20 @@ def run_demo(
     write_atomically(out_dir / "summary.json", lambda f: f.write(payload), overwrite=True)
     _print_summary(summary, out_dir, log)
     return DemoResult(out_dir, summary)
+
+
+def write_scene(out_dir: Path, g, cams) -> None:
+    """scene/point_cloud.ply, scene/cameras.json and scene.json, as a build records a scene made
+    in memory, so that `extrinsplat query` and `edit` work on the demo's folder too."""
+    from .cameras import save_gs_cameras_json
+    from .gaussians import save_ply
+
+    folder = out_dir / "scene"
+    folder.mkdir(exist_ok=True)
+    save_ply(folder / "point_cloud.ply", g, overwrite=True)
+    save_gs_cameras_json(folder / "cameras.json", cams, overwrite=True)
+    record = json.dumps(dict(path="scene", iteration=None, ply=None, images=None, scale=None)).encode()
+    write_atomically(out_dir / "scene.json", lambda f: f.write(record), overwrite=True)
 
 
 def _pictures(out_dir: Path, scene, photos, masks, answers) -> None:
