@@ -240,3 +240,12 @@ def test_preview_without_photo_is_colours_on_black():
     pic = preview_image(labels)
     assert pic.shape == (4, 4, 3)
     assert (pic[2:] == 0).all() and (pic[:2].max(-1) > 0.3).all()
+
+
+def test_scene_folder_with_levels_inside_object_mask(tmp_path):
+    """data/kitchen/object_mask/level0, level1 given as data/kitchen (the quickstart's layout)."""
+    for level, seed in ((0, 1), (1, 2)):
+        write_png(tmp_path / "object_mask" / f"level{level}" / "v.png", ids(seed).astype(np.uint8))
+    source = load_label_folders(tmp_path, cams(["v"]))
+    assert source.n_levels == 2
+    np.testing.assert_array_equal(source[0][1], ids(2))

@@ -139,7 +139,8 @@ def _label_files(folder: Path) -> dict[str, Path]:
 
 def level_folders(levels) -> list[Path]:
     """The folder of each level: a list is taken as given; one folder is one level when it holds
-    label files, else its `object_mask` subfolder, else its `level<k>` subfolders in order of k."""
+    label files, else its `object_mask` subfolder is read by these rules, else its `level<k>`
+    subfolders are the levels in order of k."""
     if isinstance(levels, (str, os.PathLike)):
         folder = Path(levels)
         if not folder.is_dir():
@@ -147,7 +148,7 @@ def level_folders(levels) -> list[Path]:
         if _label_files(folder):
             return [folder]
         if (folder / "object_mask").is_dir():
-            return [folder / "object_mask"]
+            return level_folders(folder / "object_mask")  # its files, or its level<k>/
         subs = [p for p in folder.iterdir() if p.is_dir() and re.fullmatch(r"level\d+", p.name)]
         if not subs:
             raise LabelFormatError(f"{folder}: no .png/.npy label files, no object_mask/ and no level<k>/ subfolders")
