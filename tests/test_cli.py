@@ -331,7 +331,8 @@ def test_library_hints_are_given_as_options():
 def test_negative_seed_is_an_option_error(capsys):
     with pytest.raises(SystemExit):
         run_cli("demo", "--seed", "-5")
-    assert "--seed: must be 0 or more" in capsys.readouterr().err
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["extrinsplat demo: error: argument --seed: must be 0 or more, got -5 (see extrinsplat demo --help)"]
 
 
 def test_output_cut_short_by_the_reader_is_not_an_error():

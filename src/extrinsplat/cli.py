@@ -461,8 +461,16 @@ def _add_selection_options(p) -> None:
     p.add_argument("--best-if-none", action="store_true", help="when nothing passes η, take the single best object")
 
 
+class _Parser(argparse.ArgumentParser):
+    """Option errors as one line, like every other error (subcommands' parsers are of this class
+    too): "extrinsplat build: error: ... (see extrinsplat build --help)"."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="extrinsplat", description="Text-searchable 3D Gaussian Splatting scenes.")
+    parser = _Parser(prog="extrinsplat", description="Text-searchable 3D Gaussian Splatting scenes.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     demo = sub.add_parser("demo", help="run the method on a built-in synthetic scene (no network, no models)")
