@@ -207,11 +207,12 @@ def test_pooled_output_preferred(tmp_path, pooled_name):
 
 
 def test_files_that_do_not_fit(tmp_path):
+    with pytest.raises(EncoderError, match="nothing.onnx: CLIP text ONNX file not found"):  # the model is named first
+        ClipTextEncoder(tmp_path / "nothing.onnx")
+    (tmp_path / "bare.onnx").write_bytes(b"junk")
     with pytest.raises(EncoderError, match="no CLIP BPE file given"):
-        ClipTextEncoder(tmp_path / "nothing.onnx")
+        ClipTextEncoder(tmp_path / "bare.onnx")
     (tmp_path / "merges.txt").write_text("#version\nt e\n")
-    with pytest.raises(EncoderError, match="nothing.onnx: CLIP text ONNX file not found"):
-        ClipTextEncoder(tmp_path / "nothing.onnx")
     (tmp_path / "junk.onnx").write_bytes(b"junk")
     with pytest.raises(EncoderError, match="junk.onnx: not a loadable ONNX model"):
         ClipTextEncoder(tmp_path / "junk.onnx")

@@ -231,6 +231,8 @@ class ClipTextEncoder:
         batch_size: int = 64,
     ):
         self.model_path = Path(model_path)
+        if not self.model_path.is_file():  # before the BPE file, which is looked for beside it
+            raise EncoderError(f"{self.model_path}: CLIP text ONNX file not found")
         self.tokenizer = ClipBPE.from_file(self._find_merges(merges_path), vocab_path)
         self._session = _session(self.model_path, "CLIP text")
         self._ids_input, self._mask_input, self._ids_type = self._read_inputs()
