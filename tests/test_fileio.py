@@ -137,6 +137,14 @@ def test_overwrite_keeps_the_permissions_of_the_file_it_replaces(tmp_path):
     assert path.read_bytes() == b"new" and path.stat().st_mode & 0o777 == 0o600
 
 
+def test_a_folder_is_never_a_target(tmp_path):
+    (tmp_path / "adir").mkdir()
+    for overwrite in (False, True):
+        with pytest.raises(IsADirectoryError, match="adir: is a folder, not a file"):
+            write_atomically(tmp_path / "adir", lambda f: f.write(b"x"), overwrite=overwrite)
+    assert (tmp_path / "adir").is_dir() and listing(tmp_path) == ["adir"]
+
+
 def test_missing_folder_names_the_target(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"out\.bin: cannot write: the folder .*nowhere does not exist"):
         write_atomically(tmp_path / "nowhere" / "out.bin", lambda f: f.write(b"x"))

@@ -21,6 +21,8 @@ def write_atomically(path: str | os.PathLike, write: Callable[[BinaryIO], None],
 
     Raises FileExistsError if `path` exists (or appears meanwhile) and `overwrite` is False."""
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a folder, not a file")
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: file exists; pass overwrite=True to replace it")
     tmp = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
