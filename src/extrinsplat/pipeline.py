@@ -826,9 +826,8 @@ def _check_same_scene(run: _Run, scene: Scene, overwrite: bool) -> None:
         return
     old = _read_json_object(recorded).get("path")
     new = scene.source.get("path") or "scene"
-    same = old == new or (old and new and Path(old).resolve() == Path(new).resolve())
-    if same:
-        return
+    if not isinstance(old, str) or old == new or Path(old).resolve() == Path(new).resolve():
+        return  # the same scene (or a record that names none: nothing to compare)
     if not overwrite:
         raise PipelineError(f"{run.out}: holds the build of another scene ({old}); choose another output folder, "
                             "or pass overwrite=True to replace it")  # fmt: skip
