@@ -376,12 +376,17 @@ def test_overwrite_protection(tmp_path):
 def test_unrepresentable_values_are_refused(tmp_path, change, problem):
     with pytest.raises(ValueError, match=problem):
         random_gaussians(3, 0).replace(**change)
-    # values changed in place after construction are caught when saving
+    # the arrays of Gaussians are read-only; values changed through the caller's own array
+    # (shared when it already was contiguous float32) are caught when saving
     g = random_gaussians(3, 0)
     name, value = next(iter(change.items()))
-    getattr(g, name)[...] = value
+    with pytest.raises(ValueError, match="read-only"):
+        getattr(g, name)[...] = value
+    source = {f: np.array(getattr(g, f)) for f in ("means", "quats", "scales", "opacities", "sh")}
+    shared = Gaussians(**source)
+    source[name][...] = value
     with pytest.raises(ValueError, match=problem):
-        save_ply(tmp_path / "bad.ply", g)
+        save_ply(tmp_path / "bad.ply", shared)
     assert os.listdir(tmp_path) == []
 
 

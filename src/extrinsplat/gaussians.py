@@ -35,7 +35,11 @@ class Gaussians:
 
     def __post_init__(self) -> None:
         for name in ("means", "quats", "scales", "opacities", "sh"):
-            object.__setattr__(self, name, np.ascontiguousarray(getattr(self, name), dtype=np.float32))
+            # read-only views: values are checked once, here, and caches (the GPU's uploaded
+            # copy) may key on the arrays; edits make new Gaussians (replace, subset, edit.*)
+            array = np.ascontiguousarray(getattr(self, name), dtype=np.float32).view()
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
         n = self.means.shape[0] if self.means.ndim == 2 else -1
         expected = {
             "means": (n, 3),
