@@ -14,6 +14,7 @@ import logging
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -135,6 +136,13 @@ def results(backend: str) -> dict[str, np.ndarray]:
         out.update({f"{name}/order": order, f"{name}/tile_start": tile_start, f"{name}/entries": entries})
     r = raster.render(*cases()["culled"][:2], backend="auto")
     out["auto/backend"] = np.array([r.backend])
+    # from two threads at once: the same images as one at a time (the GPU path's buffers are
+    # shared by all callers, so its calls take turns)
+    jobs = [cases()[name][:2] for name in ("mixed", "stack_many_labels")]
+    alone = [raster.render(g, cam, backend=backend).rgb for g, cam in jobs]
+    with ThreadPoolExecutor(2) as pool:
+        together = list(pool.map(lambda job: raster.render(*job, backend=backend).rgb, jobs * 2))
+    out["threads/same"] = np.array([np.array_equal(rgb, alone[i % 2]) for i, rgb in enumerate(together)])
     out["scan/input"] = np.random.default_rng(0).integers(0, 1000, 3000)  # several chunks
     if backend == "cpu":
         out["scan/output"] = np.concatenate([[0], np.cumsum(out["scan/input"])])
@@ -229,6 +237,10 @@ def test_cases_cover_what_they_claim(cpu):
     n_slots = len(np.unique(cases()["stack_many_labels"][2][:, :16, :16]))
     assert n_slots > 128  # more slots in a tile than one shared-memory pass holds
     assert cpu["empty/weights"].shape[0] == 0 and not cpu["culled/visible"].any()
+
+
+def test_calls_from_two_threads_at_once(gpu, cpu):
+    assert gpu["threads/same"].all() and cpu["threads/same"].all()
 
 
 def test_auto_picks_cuda_when_usable(gpu):

@@ -25,8 +25,10 @@ contract (frozen dataclass); an object whose arrays were changed in place must b
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
+import threading
 import weakref
 
 import numpy as np
@@ -106,6 +108,18 @@ class DeviceBuffers:
 
 buffers = DeviceBuffers()
 _scene: dict = {}  # the last uploaded Gaussians: {"ref": weakref, "key": ..., "arrays": ...}
+# The buffers and the uploaded scene are shared by every caller: one GPU call at a time (calls
+# from two threads at once overwrote each other's buffers; the GPU runs one after the other anyway)
+_gpu_lock = threading.Lock()
+
+
+def _one_at_a_time(function):
+    @functools.wraps(function)
+    def serialised(*args, **kwargs):
+        with _gpu_lock:
+            return function(*args, **kwargs)
+
+    return serialised
 
 
 def _blocks(n: int) -> int:
@@ -245,6 +259,7 @@ def _params(settings: RasterSettings):
     return cuda.to_device(np.array(_kernel_params(settings), np.float32))
 
 
+@_one_at_a_time
 def render(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, background=(0.0, 0.0, 0.0)):
     """(rgb (H,W,3), alpha (H,W), depth (H,W), n_evaluated) on the GPU; see api.render.
 
@@ -264,6 +279,7 @@ def render(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, backgrou
     return rgb.copy_to_host(), alpha.copy_to_host(), depth.copy_to_host(), int(evaluated.copy_to_host().sum())
 
 
+@_one_at_a_time
 def contributions(g: Gaussians, cam: Camera, labels: np.ndarray, level_offsets: np.ndarray, settings: RasterSettings = INRIA):
     """(weights CSR (N, level_offsets[-1]) float32, total (N,) float64, centre_labels (L,N)
     int32) on the GPU, for checked labels (L,H,W) int32; see api.contributions."""
