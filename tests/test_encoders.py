@@ -135,3 +135,18 @@ def test_bad_input_and_files(tmp_path, encoder):
     (tmp_path / "tokenizer.json").write_text("{}")
     with pytest.raises(EncoderError, match="tokenizer.json: not a HuggingFace tokenizer.json"):
         MiniLMEncoder(tokenizer_path=tmp_path / "tokenizer.json")
+
+
+def test_threads_encoding_at_once_load_the_model_once(monkeypatch, encoder):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from extrinsplat.semantics import encoders
+
+    made = []
+    real = encoders._session
+    monkeypatch.setattr(encoders, "_session", lambda *a, **k: made.append(1) or real(*a, **k))
+    fresh = MiniLMEncoder()
+    with ThreadPoolExecutor(4) as pool:
+        vectors = list(pool.map(lambda text: fresh.encode([text]), ["mug", "cup", "table", "chair"]))
+    assert len(made) == 1
+    np.testing.assert_array_equal(np.concatenate(vectors), encoder.encode(["mug", "cup", "table", "chair"]))

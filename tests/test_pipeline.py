@@ -482,3 +482,22 @@ def test_iteration_only_for_inria_output_folders(scene_root, tmp_path):
     assert len(load_scene(folder).gaussians) > 0
     with pytest.raises(PipelineError, match="an iteration applies to INRIA output folders only"):
         load_scene(folder, 7000)
+
+
+def test_a_scene_that_is_not_the_indexed_one_is_refused_every_time(scene_root, tmp_path):
+    import shutil
+
+    from extrinsplat.index import SceneMismatchError
+
+    root, truth = scene_root
+    output = tmp_path / "output"
+    shutil.copytree(root / "output", output)
+    out = tmp_path / "out"
+    build_scene_index(output, out, masks=root / "source" / "object_mask", hypotheses=root / "nouns.json", quiet=True)
+    ply = output / "point_cloud" / "iteration_30000" / "point_cloud.ply"
+    ply.unlink()
+    save_ply(ply, truth.gaussians.subset(np.arange(len(truth.gaussians) - 1)))  # retrained meanwhile
+    built = open_built(out)
+    for _ in range(2):  # a second look (a rerun notebook cell) must not get the wrong scene
+        with pytest.raises(SceneMismatchError):
+            built.scene

@@ -1043,8 +1043,9 @@ class BuiltIndex:
     @property
     def scene(self) -> Scene:
         if self._scene is None:
-            self._scene = reopen_scene(self.out_dir)
-            self.index.check_scene(self._scene.gaussians)
+            scene = reopen_scene(self.out_dir)
+            self.index.check_scene(scene.gaussians)  # kept only once it is known to be the indexed one
+            self._scene = scene
         return self._scene
 
 

@@ -14,6 +14,7 @@ cosine of a query and a noun) and `encode(texts) -> (n, dim) float32`, rows L2-n
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 from typing import Protocol, Sequence, runtime_checkable
 
@@ -162,8 +163,13 @@ class MiniLMEncoder:
         self.tokenizer.enable_padding(pad_id=0, pad_token="[PAD]")
         self.batch_size = int(batch_size)
         self._session = None
+        self._loading = threading.Lock()  # threads encoding at once load the model once
 
     def _load(self):
+        with self._loading:
+            return self._session or self._load_session()
+
+    def _load_session(self):
         if self._session is None:
             session = _session(self.model_path, "MiniLM")
             names = {i.name for i in session.get_inputs()}
