@@ -132,6 +132,14 @@ def test_fast_exp_accuracy_and_endpoints():
     rel = np.abs(got / np.exp(x.astype(np.float64)) - 1)
     assert rel.max() < 6e-7, rel.max()
     assert _exp2_neg_all(np.array([0.0, -0.0], np.float32), t_lo).tolist() == [1.0, 1.0]  # exp(0) exactly
+    # both ends of the polynomial held: 2^-tiny is 1 (as libm's float32 exp), and 2^t never
+    # steps down across an integer t (2^(n + 1-) = 2^(n+1) 2^0-)
+    tiny = -np.logspace(-30, -8, 50).astype(np.float32)
+    assert (_exp2_neg_all(tiny, t_lo) == 1.0).all()
+    for n in (-1.0, -2.0, -5.0):
+        around = np.array([np.nextafter(np.float32(n), np.float32(0)), np.float32(n)], np.float32)
+        above, at = _exp2_neg_all(around, t_lo)
+        assert above >= at == np.float32(2.0**n)
     # below the clamp: the value at the clamp, never a denormal or garbage from the exponent bits
     below = _exp2_neg_all(np.array([t_lo - 1, -200.0, -np.inf], np.float32), t_lo)
     np.testing.assert_array_equal(below, _exp2_neg_all(np.array([t_lo] * 3, np.float32), t_lo))
@@ -189,6 +197,18 @@ def test_render_single_gaussian_edge_cases(mean, scale, opacity):
     g = one_gaussian(mean, scale, opacity)
     r = assert_render_matches(g, camera())
     assert r.alpha.max() <= 0.99 + 1e-6
+
+
+def test_opacity_exactly_at_the_alpha_threshold_is_kept_by_the_fast_exp():
+    """A Gaussian of opacity 1/255 so wide that its exponent is 0 or a hair below it at every
+    pixel: libm's exp gives 1 there and keeps it; so must the polynomial (it gave 1 - 2^-24)."""
+    cam = Camera(np.eye(4), [[32, 0, 16], [0, 32, 16], [0, 0, 1]], 32, 32)
+    g = Gaussians([[0.01, 0.0, 1.0]], [[1, 0, 0, 0]], [[1e4] * 3], [float(np.float32(1 / 255))], np.zeros((1, 1, 3)))
+    fast = raster.render(g, cam).alpha
+    exact = raster.render(g, cam, raster.INRIA.with_(exact_exp=True)).alpha
+    _, expected, _ = ref.render_reference(g, cam)
+    assert (fast > 0).all() and (exact > 0).all() and (expected > 0).all()
+    np.testing.assert_array_equal(fast, exact)
 
 
 def test_alpha_clamp_and_transmittance_termination():

@@ -41,10 +41,12 @@ LOG2E = np.float32(1.0 / math.log(2.0))
 # Kernels may fuse a * b + c into one FMA instruction (13 % faster, measured); no other
 # fast-math liberty is taken, so comparisons and NaN/inf behave as written.
 FMA = {"contract"}
-# 2^f ~ 1 + P1 f + ... + P5 f^5 on [0, 1): a relative-error minimax fit with the constant term
-# held at 1 (so that 2^0 = 1 exactly); evaluated in float32, relative error < 1.7e-7.
+# 2^f ~ 1 + P1 f + ... + P5 f^5 on [0, 1): a relative-error minimax fit with both ends held,
+# 2^0 = 1 and 2^1 = 2 exactly (in float32 too), so that 2^t is continuous across integers and
+# 2^-tiny is 1 as libm's is (the free fit gave 0.99999988 there, which dropped Gaussians of
+# opacity exactly 1/255); evaluated in float32, relative error < 2.1e-7.
 P1, P2, P3, P4, P5 = (
-    np.float32(c) for c in (0.6931512951850891, 0.24016444385051727, 0.05579991266131401, 0.009017030708491802, 0.0018671300495043397)
+    np.float32(c) for c in (0.6931517124176025, 0.240159273147583, 0.05581867694854736, 0.008990994654595852, 0.001879318617284298)
 )  # fmt: skip
 
 
