@@ -211,6 +211,24 @@ def test_opacity_exactly_at_the_alpha_threshold_is_kept_by_the_fast_exp():
     np.testing.assert_array_equal(fast, exact)
 
 
+def test_depth_ties_in_float32_keep_index_order_in_the_reference_too():
+    """Depths equal in float32 but not in float64 (5 + 2^-21 and 5): the kernels sort on the
+    float32 depth with ties in index order, and the reference does the same."""
+    view = np.eye(4)
+    view[2, 3] = 4.0
+    cam = Camera(view, [[16, 0, 8], [0, 16, 8], [0, 0, 1]], 16, 16)
+    means = [[0, 0, np.nextafter(np.float32(1), np.float32(2))], [0, 0, 1.0]]  # the first a hair behind
+    sh = (np.array([[[1, 0, 0]], [[0, 1, 0]]]) - 0.5) / ref.SH_C0
+    g = Gaussians(means, [[1, 0, 0, 0]] * 2, [[0.2] * 3] * 2, [1.0, 1.0], sh)
+    settings = raster.INRIA.with_(exact_exp=True)
+    assert raster.project(g, cam, settings).depths.tolist() == [5.0, 5.0]
+    rgb = raster.render(g, cam, settings).rgb
+    np.testing.assert_allclose(rgb, ref.render_reference(g, cam, settings)[0], atol=1e-6)
+    assert rgb[8, 8, 0] > rgb[8, 8, 1]  # the first (red) in front
+    weights = ref.contributions_reference(g, cam, np.ones((16, 16), int))[0].sum(1)
+    np.testing.assert_allclose(raster.contributions(g, cam, np.ones((16, 16), np.int32), settings).total, weights, rtol=1e-6)
+
+
 def test_alpha_clamp_and_transmittance_termination():
     # Large opaque layers: alpha is clamped to 0.99 where the front layer peaks. In float32,
     # 0.01 * (1 - 0.99) < 1e-4, so the second layer stops the pixel without being composited.

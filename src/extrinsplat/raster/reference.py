@@ -100,7 +100,9 @@ def forward_weights(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA)
     live = np.ones((h, w), bool)
     cols, rows = np.meshgrid(np.arange(w, dtype=np.float32) + 0.5, np.arange(h, dtype=np.float32) + 0.5)
     order = np.flatnonzero(pr["visible"])
-    order = order[np.argsort(pr["depths"][order], kind="stable")]
+    # front to back by the depth the kernels sort on, float32 (ties in index order, as theirs):
+    # depths equal in float32 but not in float64 would otherwise swap places
+    order = order[np.argsort(pr["depths"][order].astype(np.float32), kind="stable")]
     t_min = np.float32(settings.t_min)
     entries = []
     for i in order:
