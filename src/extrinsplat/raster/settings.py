@@ -29,7 +29,10 @@ class RasterSettings:
     t_stop_inclusive  stop when T (1 - alpha) <= t_min instead (gsplat)
     tile_size         square tile edge in pixels
     exact_exp         use libm exp in compositing (slow, scalar) instead of the vectorised
-                      polynomial (relative error < 6e-7); for bit-level comparisons
+                      polynomial (relative error < 2.1e-7), to compare with renderers that
+                      call exp; the exponent stays float32 with fused multiply-adds, as on a
+                      GPU, so for footprints like needles (thousands of pixels long, under one
+                      wide) it may round above 0 at single pixels, which are then skipped
     """
 
     near: float = 0.2
