@@ -519,7 +519,8 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--tau-alpha", type=float, default=0.1, help="neutral points: opacity threshold (default 0.1)")
     build.add_argument("--neutral", choices=("both", "entropy", "opacity", "off"), default="both")
     build.add_argument("--key-views", type=_positive_int, default=3, help="key views per object (default 3)")
-    build.add_argument("--allow-missing", action="store_true", help="index objects without nouns (failed VLM answers) instead of stopping")
+    build.add_argument("--allow-missing", action="store_true", help="give views without label files empty labels, and index objects without nouns (failed VLM answers), "
+                       "instead of stopping (a VLM that answered for no object still stops the build)")
     build.add_argument("--overwrite", action="store_true", help="write into a non-empty folder that holds no earlier build (its own entries are never replaced)")
     build.add_argument("--quiet", action="store_true", help="no progress bars and no report")
     build.set_defaults(func=cmd_build)
