@@ -55,7 +55,8 @@ def test_selection_ids_accepts_indices_and_masks(scene):
 
 @pytest.mark.parametrize(
     "bad, message",
-    [([-1], "must be in"), ([10**9], "must be in"), ([0.5], "integers"), (np.zeros(3, bool), "mask must have shape")],
+    [([-1], "must be in"), ([10**9], "must be in"), ([0.5], "integers"), (np.zeros(3, bool), "mask must have shape"),
+     (np.zeros((1, 2), int), "1-D array"), (np.zeros((0, 2), int), "1-D array")],
 )
 def test_selection_ids_rejects_bad_input(scene, bad, message):
     with pytest.raises(ValueError, match=message):
@@ -210,6 +211,18 @@ def test_empty_selection_edits_change_nothing(scene):
     for out in (edit.rotate(g, [], np.eye(3)), edit.scale(g, [], 2.0), edit.translate(g, [], (1, 0, 0)), edit.tint(g, [], (1, 0, 0), 0.5)):
         np.testing.assert_array_equal(out.means, g.means)
         np.testing.assert_array_equal(out.sh, g.sh)
+    # arguments are checked whether or not anything is selected
+    for call in (lambda: edit.rotate(g, [], np.eye(3), center=[np.nan, 0, 0]), lambda: edit.scale(g, [], 2.0, center=[1, 2])):
+        with pytest.raises(ValueError, match="center must be 3 finite numbers"):
+            call()
+
+
+def test_argument_errors_name_the_argument(scene):
+    g, cam = scene.gaussians, scene.cameras[0]
+    with pytest.raises(ValueError, match="dim must be in"):
+        edit.highlight_render(g, cam, [0], dim=2.0)
+    with pytest.raises(ValueError, match="factor must be one positive finite number"):
+        edit.scale(g, [0], [1, 2, 3])
 
 
 # ---------------------------------------------------------------------------------- colour

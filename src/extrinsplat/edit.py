@@ -41,10 +41,10 @@ def selection_ids(g: Gaussians, ids) -> np.ndarray:
         if ids.shape != (n,):
             raise ValueError(f"selection mask must have shape ({n},), got {ids.shape}")
         return np.flatnonzero(ids).astype(np.int64)
-    if ids.size == 0:
-        return np.zeros(0, np.int64)
     if ids.ndim != 1:
         raise ValueError(f"selection ids must be a 1-D array, got shape {ids.shape}")
+    if ids.size == 0:
+        return np.zeros(0, np.int64)
     if not np.issubdtype(ids.dtype, np.integer):
         raise ValueError(f"selection ids must be integers, got {ids.dtype}")
     ids = ids.astype(np.int64)
@@ -108,9 +108,10 @@ def rotate(g: Gaussians, ids, rotation, center=None) -> Gaussians:
     the colour seen along direction R d is the colour seen before along d."""
     ids = selection_ids(g, ids)
     rot = rotation_matrix(rotation)
+    given = None if center is None else _vector3(center, "center")  # checked even for no selection
     if ids.size == 0:
         return _copy(g)
-    c = selection_center(g, ids) if center is None else _vector3(center, "center")
+    c = selection_center(g, ids) if given is None else given
     means = g.means.astype(np.float64)
     means[ids] = (means[ids] - c) @ rot.T + c
     quats = g.quats.copy()
@@ -125,12 +126,16 @@ def scale(g: Gaussians, ids, factor: float, center=None) -> Gaussians:
     selection_center): means c + f (x - c) and scales f s. Colours are unchanged (a uniform
     scaling keeps every direction)."""
     ids = selection_ids(g, ids)
-    factor = float(factor)
+    try:
+        factor = float(factor)
+    except (TypeError, ValueError):
+        raise ValueError(f"scale: factor must be one positive finite number (a uniform scale), got {factor!r}") from None
     if not (np.isfinite(factor) and factor > 0):
         raise ValueError(f"scale: factor must be a positive finite number, got {factor!r}")
+    given = None if center is None else _vector3(center, "center")  # checked even for no selection
     if ids.size == 0:
         return _copy(g)
-    c = selection_center(g, ids) if center is None else _vector3(center, "center")
+    c = selection_center(g, ids) if given is None else given
     means = g.means.astype(np.float64)
     means[ids] = c + factor * (means[ids] - c)
     scales = g.scales.astype(np.float64)
@@ -316,10 +321,10 @@ def _rgb(rgb, name: str) -> np.ndarray:
     return rgb
 
 
-def _strength(s) -> float:
+def _strength(s, name: str = "strength") -> float:
     s = float(s)
     if not 0.0 <= s <= 1.0:
-        raise ValueError(f"strength must be in [0, 1], got {s!r}")
+        raise ValueError(f"{name} must be in [0, 1], got {s!r}")
     return s
 
 
@@ -359,7 +364,7 @@ def highlight_render(
     the whole scene, so occlusion is that of the scene; `alone` and `alpha` render the
     selection only (what the LERF protocols threshold)."""
     ids = selection_ids(g, ids)
-    dim = _strength(dim)
+    dim = _strength(dim, "dim")
     others = np.ones(len(g), bool)
     others[ids] = False
     sh = g.sh.copy()
