@@ -99,7 +99,7 @@ def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     h = np.array([grouping._entropy(inside[i], n_valid[i]) for i in range(m)])
     neutral = np.array([grouping._is_neutral(h[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
     expect_h = binary_entropy(np.where(n_valid > 0, inside / np.maximum(n_valid, 1), 0.0))
-    np.testing.assert_allclose(h, expect_h, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(h, expect_h)  # bit for bit: one definition of H
     np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))
 
 
@@ -407,3 +407,29 @@ def test_parallel_compaction_matches_the_serial_one(n, widest_gap, leading):
     np.testing.assert_array_equal(starts[1], starts[0])
     for serial, parallel in zip(*pools):
         np.testing.assert_array_equal(parallel, serial)
+
+
+def _one_gaussian(opacity, scale=0.15):
+    return Gaussians(means=np.zeros((1, 3), np.float32), quats=np.float32([[1, 0, 0, 0]]),
+                     scales=np.full((1, 3), scale, np.float32), opacities=np.float32([opacity]), sh=np.zeros((1, 1, 3), np.float32))  # fmt: skip
+
+
+def test_thresholds_equal_to_realised_values_decide_as_the_reference():
+    """tau_h equal to a realised entropy (p = 19/81, where NumPy's log2 and libm's differ in the
+    last bit) and tau_alpha a NumPy float64 equal to a float32 opacity: the same decisions."""
+    from extrinsplat.synthetic import orbit_cameras
+
+    n_views, n_inside, w = 81, 19, 32
+    cams = orbit_cameras((0, 0, 0), 2.0, 0.5, n_views, width=w, height=w)
+    masks = np.ones((n_views, 1, w, w), np.int32)
+    masks[n_inside:, 0, 14:18, 14:18] = 0  # a hole under the centre in 62 views
+    g = _one_gaussian(0.05)
+    tau_h = float(binary_entropy(np.array([n_inside / n_views]))[0])
+    for mode in ("entropy", "both"):
+        ref = group_objects_reference(g, cams, masks, tau_h=tau_h, tau_alpha=0.1, neutral=mode)[0][2]
+        assert ref.tolist() == group_objects(g, cams, masks, tau_h=tau_h, tau_alpha=0.1, neutral=mode).gaussians(0).tolist()
+    g = _one_gaussian(0.1, scale=0.05)
+    for tau_alpha in (np.linspace(0, 0.2, 3)[1], 0.1, np.float32(0.1)):  # np.float64(0.1), a float, a float32
+        ref = group_objects_reference(g, cams[:1], masks[:1], tau_alpha=tau_alpha, neutral="opacity")[0][2]
+        fast = group_objects(g, cams[:1], masks[:1], tau_alpha=tau_alpha, neutral="opacity").gaussians(0)
+        assert ref.tolist() == fast.tolist() == []  # opacity float32(0.1) <= 0.1 in float32: neutral

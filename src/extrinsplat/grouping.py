@@ -723,12 +723,26 @@ def _decide_over_views(view_ids, view_totals, view_centre_in, present, block_sta
 # Decisions
 
 
+@numba.njit(cache=True, inline="always")
+def _binary_entropy_one(p):
+    """H(p) in bits: the one definition, compiled, which the grouping's passes inline and
+    binary_entropy runs (NumPy's own log2 may differ from it in the last bit, and a decision
+    at tau_h equal to a realised entropy would then differ from the reference's)."""
+    return -(p * np.log2(p) + (1.0 - p) * np.log2(1.0 - p)) if 0.0 < p < 1.0 else 0.0
+
+
+@numba.njit(cache=True)
+def _binary_entropy_all(p, out):
+    for i in range(p.shape[0]):
+        out[i] = _binary_entropy_one(p[i])
+
+
 def binary_entropy(p: np.ndarray) -> np.ndarray:
     """H(p) = -p log2 p - (1 - p) log2 (1 - p) in bits, 0 at p = 0 and p = 1."""
     p = np.asarray(p, np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        h = -(p * np.log2(p) + (1 - p) * np.log2(1 - p))
-    return np.where((p > 0) & (p < 1), h, 0.0)
+    out = np.empty(p.size, np.float64)
+    _binary_entropy_all(np.ascontiguousarray(p).reshape(-1), out)
+    return out.reshape(p.shape)
 
 
 def neutral_mask(entropy: np.ndarray, opacity: np.ndarray, tau_h: float, tau_alpha: float, mode: str) -> np.ndarray:
@@ -737,9 +751,10 @@ def neutral_mask(entropy: np.ndarray, opacity: np.ndarray, tau_h: float, tau_alp
         return np.zeros(entropy.shape, bool)
     if mode == "entropy":
         return entropy > tau_h
+    faint = np.asarray(opacity) <= np.float32(tau_alpha)  # in the opacities' float32, as the compiled pass
     if mode == "opacity":
-        return opacity <= tau_alpha
-    return (entropy > tau_h) & (opacity <= tau_alpha)
+        return faint
+    return (entropy > tau_h) & faint
 
 
 NEUTRAL_CODES = {mode: code for code, mode in enumerate(NEUTRAL_MODES)}
@@ -748,8 +763,7 @@ NEUTRAL_CODES = {mode: code for code, mode in enumerate(NEUTRAL_MODES)}
 @numba.njit(cache=True, inline="always")
 def _entropy(inside, n_valid):
     """binary_entropy of one candidate's centre labels: p = inside / n_valid (0 without a valid view)."""
-    p = inside / n_valid if n_valid > 0 else 0.0
-    return -(p * np.log2(p) + (1.0 - p) * np.log2(1.0 - p)) if 0.0 < p < 1.0 else 0.0
+    return _binary_entropy_one(inside / n_valid if n_valid > 0 else 0.0)
 
 
 @numba.njit(cache=True, inline="always")
