@@ -833,7 +833,7 @@ def _check_same_scene(run: _Run, scene: Scene, overwrite: bool) -> None:
                             "or pass overwrite=True to replace it")  # fmt: skip
     run.log(f"{run.out}: replacing the build of {old}")
     for stale in [run.out / "queries", *run.out.glob("eval_*.json")]:
-        if stale.exists() and Path(stale.name).parts[0] not in run.manifest.get("foreign", ()):
+        if stale.exists() and stale.name not in run.manifest.get("foreign", ()):
             shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
 
 
