@@ -27,6 +27,8 @@ from extrinsplat.semantics.vlm import VLMCache, VLMError
 # (answer as real VLMs write them, the nouns expected)
 ANSWERS = [
     ("teacup/cup/mug/tableware/container", ["teacup", "cup", "mug", "tableware", "container"]),
+    ("1. teacup, 2. cup, 3. mug", ["teacup", "cup", "mug"]),  # numbered items on one line
+    ("茶杯，杯子、马克杯／茶具", ["茶杯", "杯子", "马克杯", "茶具"]),  # full-width separators
     ("Teddy bear / Stuffed animal / Toy / Plush / Doll.", ["teddy bear", "stuffed animal", "toy", "plush", "doll"]),
     ("Here are five nouns: Cup/Mug/Tea cup/Vessel/Dishware", ["cup", "mug", "tea cup", "vessel", "dishware"]),
     ("Sure! Here are five nouns describing the object outlined in green:\n\n1. **Bicycle** - a two-wheeled vehicle\n"
@@ -65,6 +67,9 @@ ANSWERS = [
 
 NO_NOUNS = [
     "",
+    "None of the above",
+    "Unclear",
+    "Okay",
     "   \n\n  ",
     "I'm sorry, but I cannot see any object outlined in green in these images.",
     "Sorry, I can't tell.",

@@ -59,12 +59,12 @@ _THINK = re.compile(r"<think>.*?(</think>|\Z)", re.S | re.I)  # reasoning models
 _FENCE = re.compile(r"^\s*(```|~~~)[\w+-]*\s*$")
 _LIST_MARKER = re.compile(r"^\s*(?:\(?\d{1,2}[.):]|\(?[a-e][.)]|[-*•·–+>])\s+")
 _ITEM_DESCRIPTION = re.compile(r"\s*(?::|\s[-–—]\s).*$")  # "1. cup: a vessel" / "cup - a vessel"
-_SEPARATORS = re.compile(r"\s*(?:/|,|;|\||\t|\\)\s*")
+_SEPARATORS = re.compile(r"\s*(?:/|,|;|\||\t|\\|，|、|／|；|｜)\s*")  # full-width ones too
 _PARENS = re.compile(r"\([^)]*\)|\[[^\]]*\]")
 _EDGE = " \t.!?:;\"'`*_“”‘’«»()[]{}<>#=~"
 _LEADING_WORDS = re.compile(r"^(?:and|or|a|an|the)\s+")
 _STOP = {"noun", "nouns", "none", "n/a", "na", "unknown", "etc", "object outlined", "green outline",
-         "outline", "i", "sorry", "answer", "nothing"}
+         "outline", "i", "sorry", "answer", "nothing", "none of the above", "unclear", "okay", "ok", "unsure"}
 # Words of a sentence ("sorry, I can't tell", "not sure", "hope this helps"), not of a noun phrase.
 _SENTENCE_WORDS = {"i", "i'm", "im", "can't", "cannot", "not", "sorry", "unable", "is", "are", "was",
                    "it", "it's", "this", "these", "that", "here", "see", "seems", "appears", "you",
@@ -72,6 +72,7 @@ _SENTENCE_WORDS = {"i", "i'm", "im", "can't", "cannot", "not", "sorry", "unable"
 
 
 def _clean_noun(token: str) -> str | None:
+    token = _LIST_MARKER.sub("", token)  # "1. teacup, 2. cup": numbered items on one line
     token = _PARENS.sub(" ", token.replace("**", "").replace("__", ""))
     token = token.strip(_EDGE).lower().replace("_", " ")
     token = " ".join(token.split())
