@@ -656,3 +656,58 @@ def test_a_fatal_error_stops_the_run_instead_of_failing_every_object():
         assert len(server.requests) < 20
     finally:
         server.close()
+
+
+# --- hostile servers and damaged keys ----------------------------------------------------------
+
+
+def test_a_key_with_control_characters_is_refused_without_showing_it(server):
+    for bad in (KEY + "\r\nX-Injected: 1", "sk two words"):
+        with pytest.raises(ValueError, match="spaces or control characters") as info:
+            client_for(server, api_key=bad)
+        assert KEY not in str(info.value) and "two words" not in str(info.value)
+    # a pasted trailing newline is only whitespace around it: taken away
+    assert client_for(server, api_key=KEY + "\n").describe([np.zeros((4, 4, 3), np.uint8)], "p") == ANSWER
+
+
+def test_redirects_are_not_followed_and_say_where_to(server):
+    server.script = [("status", 307, {"Location": "http://elsewhere.invalid/v1/chat"}, "moved")]
+    with pytest.raises(VLMError, match="redirects to 'http://elsewhere.invalid/v1/chat'; give that URL") as info:
+        client_for(server).describe([np.zeros((4, 4, 3), np.uint8)], "p")
+    assert info.value.fatal and len(server.requests) == 1
+
+
+def test_an_endless_answer_is_cut_at_the_size_limit(server, monkeypatch):
+    import extrinsplat.semantics.vlm as vlm_module
+
+    monkeypatch.setattr(vlm_module, "MAX_RESPONSE_BYTES", 1000)
+    server.script = [("garbage", b"x" * 5000)]
+    with pytest.raises(VLMError, match="longer than") as info:
+        client_for(server).describe([np.zeros((4, 4, 3), np.uint8)], "p")
+    assert info.value.fatal
+
+
+def test_over_deep_json_answers_are_clear_errors(server):
+    server.script = [("garbage", b"[" * 100000 + b"]" * 100000)]
+    with pytest.raises(VLMError, match="not JSON"):
+        client_for(server).describe([np.zeros((4, 4, 3), np.uint8)], "p")
+
+
+def test_retry_after_dates_without_a_zone_are_gmt(monkeypatch):
+    monkeypatch.setenv("TZ", "America/New_York")  # local time 5 hours off GMT: not what the date means
+    time.tzset()
+    now = 1_700_000_000.0
+    stamp = time.gmtime(now + 30)
+    asctime = time.strftime("%a %b %d %H:%M:%S %Y", stamp)  # the third HTTP date form: no zone, GMT
+    try:
+        assert _retry_after_seconds(asctime, now=now) == pytest.approx(30.0)
+        assert _retry_after_seconds(email.utils.formatdate(now + 30).replace("+0000", "-0000"), now=now) == pytest.approx(30.0)
+    finally:
+        monkeypatch.undo()
+        time.tzset()
+
+
+def test_retry_policy_values_are_checked():
+    for bad in (dict(max_retries=-1), dict(max_retries=1.5), dict(backoff_base_s=float("nan")), dict(max_retry_after_s=-1)):
+        with pytest.raises(ValueError):
+            RetryPolicy(**bad)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import abc
 import base64
+import datetime
 import email.utils
 import hashlib
 import io
@@ -190,6 +191,8 @@ def _retry_after_seconds(value: str | None, now: float | None = None) -> float |
         return None
     if when is None:
         return None
+    if when.tzinfo is None:  # asctime and "-0000" dates: HTTP dates are GMT, not local time
+        when = when.replace(tzinfo=datetime.timezone.utc)
     return max(0.0, when.timestamp() - (time.time() if now is None else now))
 
 
@@ -198,7 +201,7 @@ def _server_message(response: requests.Response, limit: int = 300) -> str:
     {"error": "..."} (Ollama), {"message"} or {"detail"}, else the body, shortened."""
     try:
         body = response.json()
-    except ValueError:
+    except (ValueError, RecursionError):
         body = None
     if isinstance(body, dict):
         error = body.get("error")
@@ -240,6 +243,13 @@ class RetryPolicy:
     backoff_max_s: float = 30.0
     max_retry_after_s: float = 120.0
 
+    def __post_init__(self) -> None:
+        if not (isinstance(self.max_retries, int) and self.max_retries >= 0):
+            raise ValueError(f"max_retries must be an integer >= 0, got {self.max_retries!r}")
+        for name in ("backoff_base_s", "backoff_max_s", "max_retry_after_s"):
+            if not float(getattr(self, name)) >= 0.0:  # NaN fails too
+                raise ValueError(f"{name} must be >= 0 seconds, got {getattr(self, name)!r}")
+
     def delay(self, attempt: int, retry_after_s: float | None, rng: random.Random) -> float:
         d = min(self.backoff_max_s, self.backoff_base_s * 2.0**attempt)
         d = d / 2.0 + rng.uniform(0.0, d / 2.0)
@@ -252,6 +262,22 @@ _RETRYABLE_EXCEPTIONS = (
     requests.exceptions.ChunkedEncodingError,
     requests.exceptions.ContentDecodingError,
 )
+
+
+# The most a response body may hold (an answer of five nouns is a few hundred bytes).
+MAX_RESPONSE_BYTES = 16 << 20
+
+
+def _checked_key(key: str | None) -> str | None:
+    """The key without surrounding whitespace (a pasted newline); a ValueError that does not
+    show it when it holds spaces or control characters inside (requests would put the whole
+    header, key included, into its error)."""
+    if key is None:
+        return None
+    key = key.strip()
+    if any(c.isspace() or ord(c) < 32 or ord(c) == 127 for c in key):
+        raise ValueError("the API key holds spaces or control characters; check how it was set (EXTRINSPLAT_VLM_API_KEY)")
+    return key or None
 
 
 class HTTPVLM(abc.ABC):
@@ -286,7 +312,7 @@ class HTTPVLM(abc.ABC):
         self.base_url = (base_url or os.environ.get(ENV_URL) or self.default_url).rstrip("/")
         if urlsplit(self.base_url).scheme not in ("http", "https"):
             raise ValueError(f"base URL must start with http:// or https://, got {self.base_url!r}")
-        self._api_key = api_key if api_key is not None else api_key_from_env(self.base_url)
+        self._api_key = _checked_key(api_key if api_key is not None else api_key_from_env(self.base_url))
         self.timeout = (float(connect_timeout_s), float(read_timeout_s))
         self.retry = retry or RetryPolicy()
         self.temperature = temperature
@@ -339,7 +365,7 @@ class HTTPVLM(abc.ABC):
         response = self._post(payload)
         try:
             body = response.json()
-        except ValueError:
+        except (ValueError, RecursionError):
             raise self._error(f"answered HTTP {response.status_code} with a body that is not JSON: "
                               f"{_server_message(response, 120)}", response.status_code) from None
         try:
@@ -378,14 +404,27 @@ class HTTPVLM(abc.ABC):
         for attempt in range(attempts):
             retry_after = None
             try:
-                response = self._session().post(url, data=data, headers=headers, timeout=self.timeout)
+                # no redirects: a POST would turn into a GET, and a header key follow to the new host
+                response = self._session().post(url, data=data, headers=headers, timeout=self.timeout,
+                                                allow_redirects=False, stream=True)  # fmt: skip
+                _read_body(response, time.monotonic() + sum(self.timeout))
+            except requests.exceptions.SSLError as exc:  # TLS to a plain-HTTP server, a bad certificate
+                raise self._error(f"TLS failed ({exc}); check http:// or https:// in the base URL", fatal=True) from None
             except _RETRYABLE_EXCEPTIONS as exc:
-                problem = f"{type(exc).__name__} ({'read timeout' if isinstance(exc, requests.ReadTimeout) else 'no answer'})"
+                reason = "read timeout" if isinstance(exc, requests.ReadTimeout) else f"no answer: {exc}"
+                problem = f"{type(exc).__name__} ({reason})"
                 status = None
+            except _BodyTooLong as exc:
+                raise self._error(str(exc), fatal=True) from None
+            except requests.RequestException as exc:  # a bad header or URL: every request would fail so
+                raise self._error(f"the request could not be made ({type(exc).__name__}: {exc})", fatal=True) from None
             else:
                 status = response.status_code
                 if 200 <= status < 300:
                     return response
+                if 300 <= status < 400:
+                    raise self._error(f"HTTP {status}: the server redirects to {response.headers.get('Location')!r}; "
+                                      "give that URL as the base URL", status, fatal=True)  # fmt: skip
                 message = _server_message(response)
                 if not (status in (408, 429) or status >= 500):
                     # Gemini answers a bad key with 400 INVALID_ARGUMENT "API key not valid"
@@ -404,6 +443,27 @@ class HTTPVLM(abc.ABC):
                                     f"{attempt + 1}/{attempts - 1} in {delay:.2f} s"))
             self._sleep(delay)
         raise self._error(f"gave up after {attempts} attempts; last: {problem}", status)
+
+
+class _BodyTooLong(Exception):
+    pass
+
+
+def _read_body(response: requests.Response, deadline: float) -> None:
+    """Read a streamed response's body into it (response.content, .json() then work), at most
+    MAX_RESPONSE_BYTES and until `deadline` (time.monotonic()): the timeouts bound each read, not
+    a server that trickles bytes."""
+    chunks, size = [], 0
+    for chunk in response.iter_content(1 << 16):
+        chunks.append(chunk)
+        size += len(chunk)
+        if size > MAX_RESPONSE_BYTES:
+            response.close()
+            raise _BodyTooLong(f"the answer is longer than {MAX_RESPONSE_BYTES >> 20} MB; not a VLM answer")
+        if time.monotonic() > deadline:
+            response.close()
+            raise requests.ReadTimeout("the answer took longer than the connect and read timeouts together")
+    response._content = b"".join(chunks)
 
 
 def _b64(data: bytes) -> str:
