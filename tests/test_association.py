@@ -237,3 +237,12 @@ def test_view_that_sees_none_of_the_objects_so_far():
 
     row, kind = _match_masks(np.zeros((0, 3)), np.zeros(0), np.array([5.0, 7.0, 9.0]), 0.5, 0.8)
     assert row.tolist() == [-1, -1, -1] and (kind == _NEW).all()
+
+
+def test_no_views_is_named_as_such():
+    scene = sy.make_scene(n_objects=1, gaussians_per_object=50, n_views=2, width=16, height=12, seed=0)
+    masks = [sy.render_label_images(scene, c) for c in scene.cameras]
+    with pytest.raises(ValueError, match="no views to associate"):
+        associate_masks(scene.gaussians, scene.cameras, masks, views=[])
+    with pytest.raises(ValueError, match="order must be 'proximity' or None, got 'nearest'"):
+        associate_masks(scene.gaussians, scene.cameras, masks, order="nearest")

@@ -62,6 +62,12 @@ def test_grabcut_bad_input():
         grabcut_segment(img, init_mask=np.ones((5, 5)))
     with pytest.raises(ValueError, match="RGB"):
         grabcut_segment(img[..., 0], box=(30, 20, 90, 80))
+    # photos of other types would all read as white: refused
+    with pytest.raises(ValueError, match="uint8, or float in"):
+        grabcut_segment(img.astype(np.uint16) * 257, box=(30, 20, 90, 80))
+    with pytest.raises(ValueError, match=r"values in \[0, 1\]"):
+        grabcut_segment(img.astype(np.float32), box=(30, 20, 90, 80))
+
 
 
 @functools.lru_cache(maxsize=1)
@@ -165,6 +171,16 @@ def test_select_by_prompt_bad_input():
         load_view_image(cams[0], np.zeros((50, 50, 3), np.uint8))
     with pytest.raises(ValueError, match="empty mask"):
         select_by_prompt(scene.gaussians, cams, images, 0, box=(0, 0, 10, 10), segmenter=lambda im, **kw: np.zeros(im.shape[:2], bool))
+    for bad_view, message in ((99, "out of range for 12 cameras"), (3.7, "camera index or name"), (cams[0], "camera index or name")):
+        with pytest.raises(ValueError, match=message):
+            select_by_prompt(scene.gaussians, cams, images, bad_view, box=(0, 0, 10, 10))
+    turned = [xs.Camera(np.diag([-1.0, 1.0, -1.0, 1.0]) @ c.viewmat, c.K, c.width, c.height, c.name) for c in cams]
+    with pytest.raises(ValueError, match="holds no Gaussian of the scene"):  # a camera looking away from it
+        select_by_prompt(scene.gaussians, turned, images, 0, box=(0, 0, 60, 60), rounds=0,
+                         segmenter=lambda im, **kw: np.ones(im.shape[:2], bool))  # fmt: skip
+    # a segmenter's NaN score ranks last, not first
+    two = lambda im, **kw: (np.stack([np.zeros(im.shape[:2], bool), np.ones(im.shape[:2], bool)]), np.array([np.nan, 0.5]))  # noqa: E731
+    assert select_by_prompt(scene.gaussians, cams, images, 0, box=(0, 0, 10, 10), rounds=0, segmenter=two).gaussians.size > 0
 
 
 # -- real data ----------------------------------------------------------------------------
@@ -207,6 +223,11 @@ def test_box_around_the_doll_selects_the_doll(shared_data):
     assert min(inside) > 0.7 and np.mean(inside) > 0.8, inside
     assert min(cover) > 0.4 and np.mean(cover) > 0.55, cover
     assert sel.history[-1].jaccard > 0.95
+    # GrabCut's k-means draws from OpenCV's global generator: reseeded, the same photo and box
+    # give the same mask every time (on this photo it differed in about 50 pixels a call)
+    photo = load_view_image(cams[names.index(PROMPT[0])])
+    first = grabcut_segment(photo, box=PROMPT[1])
+    assert all(np.array_equal(grabcut_segment(photo, box=PROMPT[1]), first) for _ in range(3))
 
 
 def draw_figure(root: Path, out: Path) -> Path:

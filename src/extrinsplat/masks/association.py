@@ -699,12 +699,12 @@ def associate_masks(
     cams = list(cams)
     get = mask_getter(masks, cams)
     views = [int(v) for v in resolve_views(views, len(cams))]
-    if order == "proximity" and views:
-        views = [views[k] for k in proximity_order([cams[v] for v in views])]
-    elif order is not None:
+    if order not in ("proximity", None):
         raise ValueError(f"order must be 'proximity' or None, got {order!r}")
     if not views:
         raise ValueError("no views to associate")
+    if order == "proximity":
+        views = [views[k] for k in proximity_order([cams[v] for v in views])]
     assoc = None
     for v in views:
         labels = view_labels(get, v, cams[v], None if assoc is None else assoc.n_levels)

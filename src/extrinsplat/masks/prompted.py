@@ -59,13 +59,19 @@ SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
 
 
 def _as_uint8_rgb(image) -> np.ndarray:
-    """(H, W, 3) uint8 from uint8 or float [0, 1] RGB."""
+    """(H, W, 3) uint8 from uint8 or float [0, 1] RGB; other types, or floats beyond [0, 1]
+    (0-255 values in a float array), are refused: they would all read as white."""
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"image must be (H, W, 3) RGB, got shape {image.shape}")
-    if image.dtype != np.uint8:
-        image = np.clip(np.nan_to_num(image.astype(np.float32)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return np.ascontiguousarray(image)
+    if image.dtype == np.uint8:
+        return np.ascontiguousarray(image)
+    if not np.issubdtype(image.dtype, np.floating):
+        raise ValueError(f"image must be uint8, or float in [0, 1]; got {image.dtype} (convert it to 8 bits first)")
+    finite = image[np.isfinite(image)]
+    if finite.size and (finite.min() < -1e-3 or finite.max() > 1.0 + 1e-3):
+        raise ValueError(f"a float image must hold values in [0, 1], got [{finite.min():g}, {finite.max():g}]")
+    return np.clip(np.nan_to_num(image.astype(np.float32)) * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 def _box_pixels(box, width: int, height: int) -> tuple[int, int, int, int]:
@@ -151,6 +157,7 @@ def grabcut_segment(
     if is_fg.all() or not is_fg.any():  # nothing to separate
         return is_fg
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global generator: the same call, the same mask
     if box is not None and init_mask is None and len(points) == 0:
         x0, y0, x1, y1 = _box_pixels(box, w, h)
         cv2.grabCut(bgr, mask, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
@@ -183,8 +190,8 @@ def _segment(segmenter, image, **prompt) -> np.ndarray:
     if isinstance(out, tuple):
         masks, scores = out
         masks = np.asarray(masks)
-        if masks.ndim == 3:
-            masks = masks[int(np.argmax(np.asarray(scores).ravel()))]
+        if masks.ndim == 3:  # the best score; NaN scores rank last
+            masks = masks[int(np.argmax(np.nan_to_num(np.asarray(scores, np.float64).ravel(), nan=-np.inf)))]
         out = masks
     out = np.asarray(out)
     h, w = np.asarray(image).shape[:2]
@@ -389,6 +396,9 @@ def select_by_prompt(
     if not masks[view].any():
         raise ValueError(f"the prompt gives an empty mask in view {view} ({cam.name!r})")
     ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings)
+    if len(ids) == 0:
+        raise ValueError(f"the prompt's mask in view {view} ({cam.name!r}) holds no Gaussian of the scene: "
+                         "does this camera see the scene, and is it the photo's camera?")  # fmt: skip
     history = [PromptRound(0, len(ids), float("nan"), {view: int(masks[view].sum())}, time.perf_counter() - start)]
     for r in range(1, rounds + 1):
         if not others or len(ids) == 0:
@@ -422,4 +432,8 @@ def _view_index(cams: Sequence[Camera], view) -> int:
         if view not in names:
             raise ValueError(f"no camera named {view!r}")
         return names.index(view)
+    if not isinstance(view, (int, np.integer)) or isinstance(view, bool):
+        raise ValueError(f"view must be a camera index or name, got {type(view).__name__} {view!r}")
+    if not -len(cams) <= view < len(cams):
+        raise ValueError(f"view {view} is out of range for {len(cams)} cameras")
     return range(len(cams))[int(view)]

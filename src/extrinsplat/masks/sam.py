@@ -405,7 +405,7 @@ class SamOnnx:
         elif len(iou) == 4:  # SAM: token 0 is the single-mask output
             low, iou = low[:1], iou[:1]
         elif len(iou) > 1:  # SAM 2's multimask export: the best of three
-            best = int(np.argmax(iou))
+            best = int(np.argmax(np.nan_to_num(np.asarray(iou, np.float64), nan=-np.inf)))  # NaN ranks last
             low, iou = low[best : best + 1], iou[best : best + 1]
         order = np.argsort(-iou, kind="stable")
         low, iou = low[order], iou[order]
