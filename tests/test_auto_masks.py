@@ -220,6 +220,11 @@ def test_settings_are_checked():
         AutoMaskSettings(box_nms_thresh=1.5)
     with pytest.raises(ValueError, match="points_per_side"):
         AutoMaskSettings(points_per_side=0)
+    for bad, name in ((dict(points_per_side=2.5), "points_per_side"), (dict(points_per_batch=2.5), "points_per_batch"),
+                      (dict(pred_iou_thresh=float("nan")), "pred_iou_thresh"), (dict(stability_score_thresh=-0.1), "stability_score_thresh"),
+                      (dict(stability_score_offset=float("nan")), "stability_score_offset"), (dict(mask_threshold=float("inf")), "mask_threshold")):  # fmt: skip
+        with pytest.raises(ValueError, match=name):
+            AutoMaskSettings(**bad)
     assert isinstance(candidate_from_mask(np.ones((2, 2), bool), 1, 1), MaskCandidate)
 
 

@@ -63,12 +63,19 @@ class AutoMaskSettings:
     mask_threshold: float = 0.0  # logit threshold of a mask
 
     def __post_init__(self):
+        for name in ("points_per_side", "points_per_batch", "min_region_area", "min_label_area"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+                raise ValueError(f"{name} must be a whole number, got {value!r}")
         if self.points_per_side < 1 or self.points_per_batch < 1:
             raise ValueError("points_per_side and points_per_batch must be >= 1")
-        if not 0.0 <= self.box_nms_thresh <= 1.0:
-            raise ValueError(f"box_nms_thresh must be in [0, 1], got {self.box_nms_thresh}")
-        if self.min_region_area < 0 or self.min_label_area < 0 or self.stability_score_offset < 0:
+        for name in ("pred_iou_thresh", "stability_score_thresh", "box_nms_thresh"):  # NaN fails too
+            if not 0.0 <= float(getattr(self, name)) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.min_region_area < 0 or self.min_label_area < 0 or not self.stability_score_offset >= 0:
             raise ValueError("min_region_area, min_label_area and stability_score_offset must be >= 0")
+        if not np.isfinite(self.mask_threshold):
+            raise ValueError(f"mask_threshold must be a finite logit, got {self.mask_threshold}")
 
 
 @dataclass(frozen=True)
