@@ -246,3 +246,17 @@ def test_no_views_is_named_as_such():
         associate_masks(scene.gaussians, scene.cameras, masks, views=[])
     with pytest.raises(ValueError, match="order must be 'proximity' or None, got 'nearest'"):
         associate_masks(scene.gaussians, scene.cameras, masks, order="nearest")
+
+
+def test_huge_local_ids_associate_as_small_ones():
+    """Ids shifted by 2e9 (any numbering is allowed): the same objects and label images, without
+    tables of the largest id's size."""
+    scene = sy.make_scene(n_objects=3, gaussians_per_object=300, n_views=6, width=64, height=48, seed=4)
+    masks = [sy.render_label_images(scene, c) for c in scene.cameras]
+    shifted = [np.where(m > 0, m.astype(np.int64) + 2 * 10**9, 0) for m in masks]
+    small = associate_masks(scene.gaussians, scene.cameras, masks)
+    huge = associate_masks(scene.gaussians, scene.cameras, shifted)
+    assert small.n_objects.tolist() == huge.n_objects.tolist()
+    for v in range(len(scene.cameras)):
+        np.testing.assert_array_equal(small[v], huge[v])
+    assert max(t.size for view in huge.luts for t in view) <= (1 << 16) + 1

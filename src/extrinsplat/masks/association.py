@@ -697,7 +697,7 @@ def associate_masks(
               `views` (see proximity_order); None: in the order given
     One contributions pass per view. Returns AssociatedMasks (a lazy sequence over all cameras)."""
     cams = list(cams)
-    get = mask_getter(masks, cams)
+    get = _with_small_ids(mask_getter(masks, cams))
     views = [int(v) for v in resolve_views(views, len(cams))]
     if order not in ("proximity", None):
         raise ValueError(f"order must be 'proximity' or None, got {order!r}")
@@ -713,6 +713,28 @@ def associate_masks(
             assoc = Associator(len(g), labels.shape[0], tau_iou, tau_contain, tau_merge, min_area)
         assoc.add_view(v, c, labels)
     return assoc.result(get, len(cams))
+
+
+# Local ids above this are renumbered before the association, whose tables grow with the
+# largest id (ids of 1e8 took 28 s and 2e9 asked for 15 GB).
+MAX_LOCAL_ID = 1 << 16
+
+
+def _with_small_ids(get):
+    """The mask getter, with each level of a view whose ids pass MAX_LOCAL_ID renumbered by rank
+    (0 stays 0, the order of the ids is kept, so the association comes out the same); applied
+    again whenever the result reads the view."""
+
+    def small(v):
+        labels = np.asarray(get(v))
+        if not np.issubdtype(labels.dtype, np.integer) or labels.size == 0 or int(labels.max()) <= MAX_LOCAL_ID:
+            return labels
+        levels = labels[None] if labels.ndim == 2 else labels
+        ranks = [np.unique(np.concatenate([[0], lv.ravel()]), return_inverse=True)[1][1:].reshape(lv.shape) for lv in levels]
+        out = np.stack(ranks).astype(np.int32)
+        return out[0] if labels.ndim == 2 else out
+
+    return small
 
 
 # -- quality ------------------------------------------------------------------------------
