@@ -261,16 +261,13 @@ def run_demo(
 
 
 def write_scene(out_dir: Path, g, cams) -> None:
-    """scene/point_cloud.ply, scene/cameras.json and scene.json, as a build records a scene made
-    in memory, so that `extrinsplat query` and `edit` work on the demo's folder too."""
-    from .cameras import save_gs_cameras_json
-    from .gaussians import save_ply
+    """scene/ and scene.json, as a build records a scene made in memory, so that `extrinsplat
+    query` and `edit` work on the demo's folder too."""
+    from .pipeline import IN_FOLDER_SCENE, save_scene_files
 
-    folder = out_dir / "scene"
-    folder.mkdir(exist_ok=True)
-    save_ply(folder / "point_cloud.ply", g, overwrite=True)
-    save_gs_cameras_json(folder / "cameras.json", cams, overwrite=True)
-    record = json.dumps(dict(path="scene", iteration=None, ply=None, images=None, scale=None)).encode()
+    (out_dir / "scene").mkdir(exist_ok=True)
+    save_scene_files(out_dir / "scene", g, cams, overwrite=True)
+    record = json.dumps(IN_FOLDER_SCENE).encode()
     write_atomically(out_dir / "scene.json", lambda f: f.write(record), overwrite=True)
 
 

@@ -270,10 +270,7 @@ class LerfResult:
 
 def summarize_pairs(pairs: Sequence[PairScore], protocol: str = "opengaussian", threshold: float | None = None) -> LerfResult:
     """Scene figures from per-pair IoUs (pure: no rendering). Empty input gives NaN figures."""
-    _check_protocol(protocol)
-    threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
-    if not 0.0 <= threshold <= 1.0:  # an opacity or a normalised relevancy; NaN fails too
-        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+    threshold = _checked_threshold(protocol, threshold)
     frames: dict[str, list[float]] = {}
     for p in pairs:
         frames.setdefault(p.frame, []).append(p.iou)
@@ -306,10 +303,7 @@ def evaluate_lerf(
     not the annotation's is rescaled to it when the aspect ratios agree within 1 %.
     threshold: default 0.7 (opacity) for "opengaussian" and "per_frame_mean", 0.4 (on
     LangSplat's [-1, 1] scale) for "langsplat_2d"."""
-    _check_protocol(protocol)
-    threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
-    if not 0.0 <= threshold <= 1.0:  # an opacity or a normalised relevancy; NaN fails too
-        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+    threshold = _checked_threshold(protocol, threshold)
     selections: dict[str, np.ndarray] = {}
     pairs = []
     for ann in annotations:
@@ -342,6 +336,16 @@ def cameras_for_frames(cameras: Sequence[Camera], annotations: Sequence[FrameAnn
 def _check_protocol(protocol: str) -> None:
     if protocol not in PROTOCOLS:
         raise ValueError(f"unknown LERF protocol {protocol!r}; choose one of {', '.join(PROTOCOLS)}")
+
+
+def _checked_threshold(protocol: str, threshold: float | None) -> float:
+    """The mask threshold of a protocol (its default for None), in [0, 1]: an opacity, or a
+    relevance clipped to [0, 1] (NaN fails too)."""
+    _check_protocol(protocol)
+    threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
+    if not 0.0 <= threshold <= 1.0:
+        raise ValueError(f"threshold must be in [0, 1], got {threshold}")
+    return threshold
 
 
 def _camera_for(cameras_by_frame: Mapping[str, Camera], ann: FrameAnnotation) -> Camera:
