@@ -58,9 +58,15 @@ def label_file_shape(path: str | os.PathLike) -> tuple[int, ...]:
             kind, shape = img.format, (img.height, img.width)
     except Exception as error:
         raise LabelFormatError(f"{path}: not a readable PNG ({error})") from None
-    if kind != "PNG":
-        raise LabelFormatError(f"{path}: a {kind} file, not a PNG: label images must be lossless (PNG or .npy)")
+    _check_png(path, kind)
     return shape
+
+
+def _check_png(path: Path, kind: str | None) -> None:
+    """A label file named .png must be a PNG (PIL's format): a lossy one turns ids into others."""
+    if kind != "PNG":
+        raise LabelFormatError(f"{path}: a {kind} file, not a PNG: label images must be lossless (PNG or .npy), "
+                               "or compression turns ids into others")  # fmt: skip
 
 
 def read_label_image(path: str | os.PathLike) -> np.ndarray:
@@ -98,9 +104,7 @@ def _read_png(path: Path) -> np.ndarray:
                 return np.asarray(img)
     except Exception as error:
         raise LabelFormatError(f"{path}: not a readable image ({error})") from None
-    if kind != "PNG":
-        raise LabelFormatError(f"{path}: a {kind} file, not a PNG: label images must be lossless (PNG or .npy), "
-                               "or compression turns ids into others")  # fmt: skip
+    _check_png(path, kind)
     data = np.fromfile(path, np.uint8)
     image = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)  # keeps 16-bit values
     if image is None:
