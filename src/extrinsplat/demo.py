@@ -263,11 +263,11 @@ def run_demo(
 def write_scene(out_dir: Path, g, cams) -> None:
     """scene/ and scene.json, as a build records a scene made in memory, so that `extrinsplat
     query` and `edit` work on the demo's folder too."""
-    from .pipeline import IN_FOLDER_SCENE, save_scene_files
+    from .pipeline import _IN_FOLDER_SCENE, _save_scene_files
 
     (out_dir / "scene").mkdir(exist_ok=True)
-    save_scene_files(out_dir / "scene", g, cams, overwrite=True)
-    record = json.dumps(IN_FOLDER_SCENE).encode()
+    _save_scene_files(out_dir / "scene", g, cams, overwrite=True)
+    record = json.dumps(_IN_FOLDER_SCENE).encode()
     write_atomically(out_dir / "scene.json", lambda f: f.write(record), overwrite=True)
 
 

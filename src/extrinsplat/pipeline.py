@@ -843,17 +843,17 @@ def _record_scene(run: _Run, scene: Scene, scene_key: str) -> None:
     source = dict(scene.source)
     if not source:
         if not run.done("scene", run.key("scene", scene=scene_key)):
-            save_scene_files(run.clear("scene"), scene.gaussians, scene.cameras)
+            _save_scene_files(run.clear("scene"), scene.gaussians, scene.cameras)
             run.finish("scene", run.key("scene", scene=scene_key), ["scene/point_cloud.ply", "scene/cameras.json"])
-        source = dict(IN_FOLDER_SCENE)
+        source = dict(_IN_FOLDER_SCENE)
     _write_json(run.path("scene.json"), source)
 
 
-# scene.json of a scene written into the output folder (scene/), as save_scene_files writes it
-IN_FOLDER_SCENE = dict(path="scene", iteration=None, ply=None, images=None, scale=None)
+# scene.json of a scene written into the output folder (scene/), as _save_scene_files writes it
+_IN_FOLDER_SCENE = dict(path="scene", iteration=None, ply=None, images=None, scale=None)
 
 
-def save_scene_files(folder: Path, gaussians: Gaussians, cameras, overwrite: bool = False) -> None:
+def _save_scene_files(folder: Path, gaussians: Gaussians, cameras, overwrite: bool = False) -> None:
     """folder/point_cloud.ply and folder/cameras.json: a scene made in memory, as load_scene
     reads a folder back."""
     save_ply(folder / "point_cloud.ply", gaussians, overwrite=overwrite)
