@@ -196,9 +196,43 @@ def test_room():
     lo, hi = g.means.min(axis=0), g.means.max(axis=0)
     assert room.extent == pytest.approx(np.max(hi - lo), rel=0.01)
     assert len(room.cameras) == 30
-    for cam in room.cameras:  # inside the walls, looking in
+    objects = g.means[room.labels[0] > 0]
+    o_lo, o_hi = objects.min(axis=0), objects.max(axis=0)
+    for cam in room.cameras:  # in the free band between the objects and the walls, looking in
+        x, y, _ = cam.center
         assert np.all((cam.center > lo) & (cam.center < hi))
+        assert min(x - lo[0], hi[0] - x, y - lo[1], hi[1] - y) == pytest.approx(0.4, abs=0.02)
+        assert not (o_lo[0] < x < o_hi[0] and o_lo[1] < y < o_hi[1])
         assert fraction_in_view(cam, g.means) > 0.15
+    gaps = np.linalg.norm(np.diff([c.center[:2] for c in room.cameras], axis=0), axis=1)
+    assert gaps.max() < 1.5 * np.median(gaps)  # evenly spaced along the band (corners cut short)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(n_objects=0), "n_objects"),
+        (dict(gaussians_per_object=2.5e3), "gaussians_per_object"),
+        (dict(n_views=-1), "n_views"),
+        (dict(width=0), "width"),
+        (dict(floor_gaussians=-10), "floor_gaussians"),
+        (dict(boundary_fraction=1.0), "boundary_fraction"),
+        (dict(object_size=-1.0), "object_size"),
+        (dict(fov_x_deg=180), "fov_x_deg"),
+        (dict(kinds=[]), "kinds"),
+        (dict(levels=4), "levels"),
+    ],
+)
+def test_scene_arguments_are_checked_first(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_scene(**kwargs)
+
+
+def test_room_arguments_are_checked_first():
+    with pytest.raises(ValueError, match="n_objects"):
+        make_room(n_objects=0)
+    with pytest.raises(ValueError, match="splat_size"):
+        make_room(splat_size=0.0)
 
 
 # -- label images -------------------------------------------------------------------------
@@ -250,7 +284,45 @@ def test_all_views_lazily_and_reproducibly(small):
     assert not all(np.array_equal(a, b) for a, b in zip(forwards, other))
 
 
+def test_degrading_needs_a_seed_per_view(small):
+    with pytest.raises(ValueError, match="rng"):
+        render_label_images(small, small.cameras[0], degrade=Degradations(drop_prob=0.5))
+
+
+def test_label_images_slice(small):
+    views = render_all_label_images(small)
+    assert [v.shape for v in views[1:3]] == [views[1].shape, views[2].shape]
+    assert np.array_equal(views[::3][1], views[3])
+
+
 # -- degradations on hand-made label images -----------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs", [dict(drop_prob=1.5), dict(merge_prob=-1.0), dict(boundary_jitter_px=-2), dict(levels=(-1,))]
+)
+def test_degradations_are_checked(kwargs):
+    with pytest.raises(ValueError):
+        Degradations(**kwargs)
+
+
+def test_degraded_level_beyond_the_images():
+    with pytest.raises(ValueError, match="level"):
+        degrade_label_images(blocks(), Degradations(drop_prob=0.5, levels=(2,)), MAX_IDS, 0)
+
+
+def test_dropped_views():
+    img = blocks()
+    assert not degrade_label_images(img, Degradations(drop_view_prob=1.0), MAX_IDS, 0).any()
+    kept = [degrade_label_images(img, Degradations(drop_view_prob=0.5), MAX_IDS, seed).any() for seed in range(40)]
+    assert 5 < sum(kept) < 35
+    for seed in range(10):  # a view is either intact or empty
+        out = degrade_label_images(img, Degradations(drop_view_prob=0.5), MAX_IDS, seed)
+        assert np.array_equal(out, img) or not out.any()
+    only_first = degrade_label_images(img, Degradations(drop_view_prob=1.0, levels=(0,)), MAX_IDS, 0)
+    assert not only_first[0].any() and np.array_equal(only_first[1], img[1])
+
+
 
 
 def blocks() -> np.ndarray:

@@ -741,13 +741,29 @@ class SyntheticScene:
 
 def _finish(objects, names, samples: _Samples, levels: int, sh_degree: int, rng):
     """Shuffle the samples (a trained splat has no order) and make Gaussians, labels, names, parents."""
-    if not 1 <= levels <= 3:
-        raise ValueError(f"levels must be 1, 2 or 3, got {levels}")
-    if sh_degree not in (0, 1, 2, 3):
-        raise ValueError(f"sh_degree must be 0..3, got {sh_degree}")
     samples = samples.take(rng.permutation(len(samples)))
     labels, level_names, parents = _level_tables(objects, names, samples, levels)
     return _gaussians(samples, sh_degree, rng), labels, level_names, parents, samples.boundary
+
+
+def _check_counts(**counts) -> None:
+    """Each keyword is (value, smallest allowed): an integer of at least that, or ValueError."""
+    for name, (value, smallest) in counts.items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < smallest:
+            raise ValueError(f"{name} must be an integer >= {smallest}, got {value!r}")
+
+
+def _check_common(width, height, levels, sh_degree, boundary_fraction, fov_x_deg) -> None:
+    """The checks make_scene and make_room share, made before any sampling."""
+    _check_counts(width=(width, 1), height=(height, 1))
+    if levels not in (1, 2, 3):
+        raise ValueError(f"levels must be 1, 2 or 3, got {levels!r}")
+    if sh_degree not in (0, 1, 2, 3):
+        raise ValueError(f"sh_degree must be 0..3, got {sh_degree!r}")
+    if not 0 <= boundary_fraction < 1:
+        raise ValueError(f"boundary_fraction must lie in [0, 1), got {boundary_fraction!r}")
+    if not 0 < fov_x_deg < 180:
+        raise ValueError(f"fov_x_deg must lie in (0, 180) degrees, got {fov_x_deg!r}")
 
 
 def _bounding_sphere(points: np.ndarray) -> tuple[np.ndarray, float]:
@@ -786,6 +802,14 @@ def make_scene(
     Cameras: three rings (15, 35, 55 degrees above the horizon) far enough that the bounding
     sphere of the objects fits in every view (the floor may reach out of it). Same seed, same scene.
     """
+    _check_counts(n_objects=(n_objects, 1), gaussians_per_object=(gaussians_per_object, 1), n_views=(n_views, 0))
+    if floor_gaussians is not None:
+        _check_counts(floor_gaussians=(floor_gaussians, 0))
+    _check_common(width, height, levels, sh_degree, boundary_fraction, fov_x_deg)
+    if object_size is not None and not (np.isfinite(object_size) and object_size > 0):
+        raise ValueError(f"object_size must be a positive number of metres or None, got {object_size!r}")
+    if kinds is not None and len(kinds) == 0:
+        raise ValueError("kinds is empty: give at least one object kind (see KINDS) or None")
     rng = np.random.default_rng(seed)
     pool = list(KINDS if kinds is None else kinds)
     kinds = [pool[i % len(pool)] for i in range(n_objects)]
@@ -872,10 +896,15 @@ def make_room(
     kinds, `n_gaussians` in all, spread by surface area (uniform density).
 
     Scales are set so that the median splat size (largest sigma) is `splat_size` x extent.
-    Labels have 3 levels by default (objects, parts, sub-parts). Cameras stand on a circle in a
-    1.5 m free band along the walls, 0.4 m from the nearest wall, at heights 1.4, 1.8 and 2.2 m,
-    looking at the room centre.
+    Labels have 3 levels by default (objects, parts, sub-parts). The objects stand in a
+    rectangle with a 1.5 m free band between it and the walls; the cameras stand in that band,
+    evenly spaced along the rectangle 0.4 m from the walls, at heights 1.4, 1.8 and 2.2 m in
+    turn, looking at the room centre.
     """
+    _check_counts(n_gaussians=(n_gaussians, 1), n_objects=(n_objects, 1), n_views=(n_views, 0))
+    _check_common(width, height, levels, sh_degree, boundary_fraction, fov_x_deg)
+    if not (np.isfinite(splat_size) and splat_size > 0) or not (np.isfinite(wall_height) and wall_height > 0):
+        raise ValueError(f"splat_size and wall_height must be positive, got {splat_size!r} and {wall_height!r}")
     rng = np.random.default_rng(seed)
     kinds = list(rng.choice(KINDS, size=n_objects))
     objects, half = _arrange(_build_objects(kinds, rng, None), rng, aspect=4 / 3)
@@ -896,10 +925,23 @@ def make_room(
     extent = float(max(2 * hx, 2 * hy, wall_height))
     g = g.replace(scales=g.scales * (splat_size * extent / np.median(g.scales.max(axis=1))))
     centre = np.array([0.0, 0.0, 0.5])
-    cameras = orbit_cameras(
-        centre, min(hx, hy) - 0.4, [1.4, 1.8, 2.2], n_views, width=width, height=height, fov_x_deg=fov_x_deg
-    )
+    eyes = _along_rectangle(hx - 0.4, hy - 0.4, [1.4, 1.8, 2.2], n_views)
+    cameras = [
+        Camera.look_at(eye, centre, width=width, height=height, fov_x_deg=fov_x_deg, name=f"view_{i:03d}")
+        for i, eye in enumerate(eyes)
+    ]
     return SyntheticScene(g, labels, names, parents, cameras, boundary, extent, centre)
+
+
+def _along_rectangle(ax: float, ay: float, heights, n: int) -> np.ndarray:
+    """n points (n, 3) evenly spaced by arc length along the rectangle [-ax, ax] x [-ay, ay],
+    counter-clockwise from (ax, 0) as azimuth 0 is; point i at height heights[i % len(heights)]."""
+    corners = np.array([[ax, 0], [ax, ay], [-ax, ay], [-ax, -ay], [ax, -ay], [ax, 0]], dtype=float)
+    ends = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(corners, axis=0), axis=1))])
+    s = ends[-1] * np.arange(n) / max(n, 1)
+    xy = np.stack([np.interp(s, ends, corners[:, 0]), np.interp(s, ends, corners[:, 1])], axis=1)
+    z = np.asarray(heights, dtype=float)[np.arange(n) % len(heights)]
+    return np.column_stack([xy, z])
 
 
 # -- label images -------------------------------------------------------------------------
@@ -917,8 +959,10 @@ class Degradations:
     merge_prob          probability per view that a label takes over the nearest other label
                         (by centroid) in that view
     switch_prob         probability per view that two labels swap ids
+    drop_view_prob      probability that a view has no masks at all (every degraded level 0), as when
+                        the mask generator failed on that image; drawn once per view
     levels              the levels to degrade (None = all)
-    Applied in this order: jitter, drop, split, merge, switch.
+    Applied in this order: jitter, drop, split, merge, switch, then the dropped view.
     """
 
     boundary_jitter_px: int = 0
@@ -926,7 +970,19 @@ class Degradations:
     split_prob: float = 0.0
     merge_prob: float = 0.0
     switch_prob: float = 0.0
+    drop_view_prob: float = 0.0
     levels: tuple | None = None
+
+    def __post_init__(self):
+        _check_counts(boundary_jitter_px=(self.boundary_jitter_px, 0))
+        for name in ("drop_prob", "split_prob", "merge_prob", "switch_prob", "drop_view_prob"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                raise ValueError(f"Degradations.{name} must be a probability in [0, 1], got {value!r}")
+        if self.levels is not None:
+            object.__setattr__(self, "levels", tuple(self.levels))
+            for level in self.levels:
+                _check_counts(levels=(level, 0))
 
 
 def render_label_images(
@@ -934,8 +990,9 @@ def render_label_images(
 ) -> np.ndarray:
     """Label images (L, H, W) int32 of one view, rendered from the true labels: each pixel gets
     the label whose Gaussians have the largest weight T*alpha there, or 0 when that weight is
-    below `coverage`. `degrade` adds mask errors drawn from `rng` (a Generator or a seed;
-    default seed 0). scene.labels stays the truth."""
+    below `coverage`. `degrade` adds mask errors drawn from `rng` (a Generator or a seed), which
+    is then required: one default seed for every view would degrade all views alike (see
+    render_all_label_images, which seeds view i with (seed, i)). scene.labels stays the truth."""
     result = render_labels(scene.gaussians, cam, scene.labels)
     labels = np.where(result.weights >= coverage, result.labels, 0).astype(np.int32)
     if degrade is None:
@@ -943,14 +1000,21 @@ def render_label_images(
     return degrade_label_images(labels, degrade, scene.labels.max(axis=1), rng)
 
 
-def degrade_label_images(labels: np.ndarray, degrade: Degradations, max_ids, rng=None) -> np.ndarray:
+def degrade_label_images(labels: np.ndarray, degrade: Degradations, max_ids, rng) -> np.ndarray:
     """A degraded copy of label images (L, H, W); max_ids (L,) = the largest id of each level
-    in the scene (split-off halves are numbered above it); rng: a Generator or a seed (default
-    0). See Degradations."""
-    rng = np.random.default_rng(0 if rng is None else rng)
+    in the scene (split-off halves are numbered above it); rng: a Generator or a seed, one per
+    view. See Degradations."""
+    if rng is None:
+        raise ValueError("degrading label images needs rng (a Generator or a seed, one per view)")
+    rng = np.random.default_rng(rng)
+    levels = range(labels.shape[0]) if degrade.levels is None else degrade.levels
+    if any(level >= labels.shape[0] for level in levels):
+        raise ValueError(f"Degradations.levels {tuple(levels)} names a level beyond the {labels.shape[0]} given")
     out = labels.copy()
-    for level in range(labels.shape[0]) if degrade.levels is None else degrade.levels:
+    for level in levels:
         out[level] = _degrade_level(out[level], degrade, rng, int(max_ids[level]))
+    if degrade.drop_view_prob > 0 and rng.random() < degrade.drop_view_prob:
+        out[list(levels)] = 0
     return out
 
 
@@ -1026,7 +1090,9 @@ class LabelImages(Sequence):
     def __len__(self) -> int:
         return len(self.scene.cameras)
 
-    def __getitem__(self, i: int) -> np.ndarray:
+    def __getitem__(self, i: int | slice) -> np.ndarray | list[np.ndarray]:
+        if isinstance(i, slice):
+            return [self[j] for j in range(len(self))[i]]
         i = range(len(self))[i]
         rng = np.random.default_rng([self.seed, i])
         return render_label_images(self.scene, self.scene.cameras[i], self.coverage, self.degrade, rng)
