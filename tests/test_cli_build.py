@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 
@@ -178,6 +179,16 @@ def test_eval_lerf(built, capsys, tmp_path):
     _one_error_line(capsys, "threshold must be in [0, 1]")
     assert run_cli("eval", "lerf", out, "--labels", tmp_path) == 2
     _one_error_line(capsys, "no label files matching")
+    for target, message in [(tmp_path, "is a folder, not a file"), (tmp_path / "no" / "r.json", "does not exist")]:
+        assert run_cli("eval", "lerf", out, "--labels", tmp_path / "none", "--json", target, "--overwrite") == 2
+        _one_error_line(capsys, message)  # before the labels are read
+    assert run_cli("eval", "lerf", out, "--labels", labels, "--eta", "5") == 2
+    _one_error_line(capsys, "--eta must be a cosine in [-1, 1], got 5.0")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "frame_00000.json").write_text(json.dumps({"info": {"name": "view_000.png", "width": 64, "height": 48}, "objects": []}))
+    assert run_cli("eval", "lerf", out, "--labels", empty) == 2
+    _one_error_line(capsys, "name no (frame, category) pair")
 
 
 def _write_scannet_labels(path, truth) -> None:
@@ -200,6 +211,17 @@ def test_eval_scannet(built, capsys, tmp_path):
     plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(tmp_path / "small.ply"))
     assert run_cli("eval", "scannet", out, "--labels", tmp_path / "small.ply") == 2
     _one_error_line(capsys, "5 labelled points but the scene has")
+    _write_scannet_labels(tmp_path / "none.labels.ply", dataclasses.replace(truth, labels=truth.labels * 0))
+    assert run_cli("eval", "scannet", out, "--labels", tmp_path / "none.labels.ply") == 2
+    _one_error_line(capsys, "nothing to score")
+
+
+def test_report_json_is_strict(tmp_path):
+    from extrinsplat.cli import _json_ready
+
+    report = {"mIoU": float("nan"), "per": [np.float32("nan"), 1.5], "n": 3, "inner": {"x": float("inf")}}
+    plain = json.loads(json.dumps(report, default=float))
+    assert _json_ready(plain) == {"mIoU": None, "per": [None, 1.5], "n": 3, "inner": {"x": None}}
 
 
 def test_bad_input_is_one_line_with_exit_code_2(built, capsys, tmp_path):

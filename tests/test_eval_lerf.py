@@ -133,9 +133,62 @@ def test_labelme_layout_and_union(tmp_path):
     assert lerf.load_lerf_annotations(tmp_path)[0].name == "frame_00007"
 
 
+def test_labelme_rectangles_and_circles(tmp_path):
+    doc = {
+        "imagePath": "frame_00003.jpg", "imageWidth": 16, "imageHeight": 12,
+        "shapes": [
+            {"label": "box", "shape_type": "rectangle", "points": [[2, 2], [11, 7]]},
+            {"label": "ball", "shape_type": "circle", "points": [[8.4, 9.2], [10.4, 9.2]]},
+            {"label": "plate", "shape_type": "polygon", "points": [[0, 0], [1, 0], [1, 1]]},
+        ],
+    }  # fmt: skip
+    path = tmp_path / "frame_00003.json"
+    path.write_text(json.dumps(doc))
+    ann = lerf.load_lerf_annotation(path)
+    assert ann.masks["box"].sum() == 10 * 6 and ann.masks["box"][2:8, 2:12].all()  # edges filled, as polygons
+    rows, cols = np.nonzero(ann.masks["ball"])
+    assert ann.masks["ball"].sum() == 13  # a disc of radius 2 around pixel (9, 8)
+    assert np.all((rows - 9) ** 2 + (cols - 8) ** 2 <= 4)
+    doc["shapes"].append({"label": "edge", "shape_type": "line", "points": [[0, 0], [5, 5]]})
+    path.write_text(json.dumps(doc))
+    with pytest.raises(lerf.AnnotationFormatError, match="'line' is not an area") as info:
+        lerf.load_lerf_annotation(path)
+    assert str(path) in str(info.value)
+
+
+def _label_file(path, name="frame_00053.jpg"):
+    info = {"name": name, "width": 4, "height": 4}
+    path.write_text(json.dumps({"info": info, "objects": [{"category": "a", "segmentation": [[0, 0], [2, 0], [2, 2]]}]}))
+
+
+def test_one_label_file_per_frame(tmp_path):
+    _label_file(tmp_path / "frame_00053.json")
+    _label_file(tmp_path / "frame_00053_old.json")
+    with pytest.raises(lerf.AnnotationFormatError, match="both are labels of frame 'frame_00053'"):
+        lerf.load_lerf_annotations(tmp_path)
+
+
+def test_every_evaluated_frame_of_a_known_scene(tmp_path):
+    folder = tmp_path / "waldo_kitchen"
+    folder.mkdir()
+    frames = lerf.LERF_OVS_FRAMES["waldo_kitchen"]
+    for name in frames[1:]:
+        _label_file(folder / f"{name}.json", f"{name}.jpg")
+    with pytest.raises(lerf.AnnotationFormatError, match="frame_00053 has no label file"):
+        lerf.load_lerf_annotations(folder)
+    assert len(lerf.load_lerf_annotations(folder, scene=None)) == len(frames) - 1
+    with pytest.raises(lerf.AnnotationFormatError, match="LERF-OVS ramen evaluates 7 frames"):
+        lerf.load_lerf_annotations(folder, scene="ramen")
+    with pytest.raises(ValueError, match="unknown LERF-OVS scene"):
+        lerf.load_lerf_annotations(folder, scene="garden")
+    _label_file(folder / "frame_00053.json")
+    assert [a.name for a in lerf.load_lerf_annotations(folder)] == list(frames)
+
+
 @pytest.mark.parametrize(
     "content, message",
     [
+        ('{"info": {"name": "f.jpg", "width": 65536, "height": 65536}, "objects": []}', "beyond 268,435,456 pixels"),
         ("{not json", "not a readable JSON"),
         ("[1, 2]", "expected a JSON object"),
         ('{"info": {"name": "f.jpg", "width": 4}, "objects": []}', "missing or malformed"),

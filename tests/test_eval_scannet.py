@@ -28,6 +28,7 @@ def test_remap_nyu40():
     np.testing.assert_array_equal(scannet.remap_nyu40([3, 36], 19), [3, 19])
     with pytest.raises(ValueError, match="integer"):
         scannet.remap_nyu40([1.0, 2.0])
+    np.testing.assert_array_equal(scannet.remap_nyu40(np.array([4_000_000_000, 1], np.uint32), 10), [0, 1])  # no table that big
 
 
 def test_metrics_by_hand():
@@ -135,6 +136,11 @@ def test_load_scannet_labels(tmp_path):
         scannet.load_scannet_labels(bare)
     with pytest.raises(scannet.ScanNetFormatError, match="no such file"):
         scannet.load_scannet_labels(tmp_path / "missing.ply")
+    for bad in (41, 60000):
+        vertex["label"][1] = bad
+        plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(path))
+        with pytest.raises(scannet.ScanNetFormatError, match=f"labels.ply: 1 labels are not NYU40 ids 0..40 .the first: {bad}"):
+            scannet.load_scannet_labels(path)
     junk = tmp_path / "junk.ply"
     junk.write_bytes(b"not a ply")
     with pytest.raises(scannet.ScanNetFormatError, match="junk.ply"):

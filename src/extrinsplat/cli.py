@@ -372,10 +372,32 @@ def _read_ids(path: Path, n: int):
 # -- eval ------------------------------------------------------------------------------------------
 
 
-def _check_report_target(args) -> None:
-    """Before the evaluation runs: an existing --json is replaced only with --overwrite."""
-    if args.json and Path(args.json).exists() and not args.overwrite:
-        raise FileExistsError(f"{args.json}: file exists; pass --overwrite to replace it")
+def _check_eval_args(args) -> None:
+    """Before the evaluation runs: --eta is a cosine, and --json can be written (an existing
+    file is replaced only with --overwrite)."""
+    if args.eta is not None and not -1.0 <= args.eta <= 1.0:
+        raise ValueError(f"--eta must be a cosine in [-1, 1], got {args.eta}")
+    if not args.json:
+        return
+    target = Path(args.json)
+    if target.is_dir():
+        raise IsADirectoryError(f"--json {target}: is a folder, not a file")
+    if not target.parent.is_dir():
+        raise FileNotFoundError(f"--json {target}: the folder {target.parent} does not exist")
+    if target.exists() and not args.overwrite:
+        raise FileExistsError(f"{target}: file exists; pass --overwrite to replace it")
+
+
+def _json_ready(value):
+    """value with every non-finite float (NaN: nothing to score) as None, so that the report
+    is strict JSON (null) that every parser reads."""
+    if isinstance(value, dict):
+        return {k: _json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _write_report(args, default_name: str, report: dict) -> None:
@@ -384,7 +406,8 @@ def _write_report(args, default_name: str, report: dict) -> None:
     from .fileio import write_atomically
 
     path = Path(args.json) if args.json else Path(args.out_dir) / default_name
-    data = json.dumps(report, indent=1, default=float).encode()
+    plain = json.loads(json.dumps(report, default=float))  # NumPy scalars as Python ones (NaN kept)
+    data = json.dumps(_json_ready(plain), indent=1, allow_nan=False).encode()
     write_atomically(path, lambda f: f.write(data), overwrite=args.overwrite or not args.json)
     print(f"wrote {path}")
 
@@ -394,9 +417,11 @@ def cmd_eval_lerf(args) -> int:
     from .index import query
     from .pipeline import open_built
 
-    _check_report_target(args)
+    _check_eval_args(args)
     built = open_built(args.out_dir)
     annotations = lerf.load_lerf_annotations(args.labels)
+    if not any(a.masks for a in annotations):
+        raise ValueError(f"{args.labels}: the label files name no (frame, category) pair to evaluate")
     scene = built.scene
     cams = lerf.cameras_for_frames(scene.cameras, annotations)
 
@@ -438,7 +463,7 @@ def cmd_eval_scannet(args) -> int:
     from .evaluation import scannet
     from .pipeline import open_built
 
-    _check_report_target(args)
+    _check_eval_args(args)
     built = open_built(args.out_dir)
     gt = scannet.load_scannet_labels(args.labels)
     if len(gt) != built.index.n_gaussians:
@@ -447,6 +472,8 @@ def cmd_eval_scannet(args) -> int:
     names = scannet.class_names(args.classes)
     pred = selection_labels(built.index, built.encoder, names, args.eta)
     result = scannet.evaluate_scannet(pred, gt, built.scene.gaussians, n_classes=args.classes)
+    if not result.present:
+        raise ValueError(f"{args.labels}: no evaluated Gaussian has a class of the {args.classes}-class subset; nothing to score")
     print(f"ScanNet {args.classes} classes: {result.n_evaluated:,} Gaussians evaluated, {result.n_ignored:,} ignored (opacity < 0.1)")
     for name in result.present:
         print(f"  {name:<16} IoU {result.class_iou[name]:.3f}  Acc {result.class_acc[name]:.3f}")

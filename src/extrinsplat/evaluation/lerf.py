@@ -33,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cameras import MAX_IMAGE_SIDE, Camera
+from ..cameras import MAX_IMAGE_SIDE, MAX_PIXELS, Camera
 from ..gaussians import Gaussians
 from ..raster import INRIA, RasterSettings, render
 
@@ -108,11 +108,36 @@ def polygon_to_mask(points, height: int, width: int) -> np.ndarray:
     return mask.astype(bool)
 
 
+def _labelme_polygon(shape: dict) -> list:
+    """The polygon points of one labelme shape: a polygon as given, a rectangle's two corners
+    as its four; a circle (centre, a point on the edge) stays (centre, edge) for _circle_mask."""
+    kind = shape.get("shape_type") or "polygon"
+    points = shape["points"]
+    if kind == "rectangle":
+        (x0, y0), (x1, y1) = points
+        return [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]
+    if kind in ("polygon", "circle"):
+        return points
+    raise ValueError(f"labelme shape_type {kind!r} is not an area (polygon, rectangle or circle)")
+
+
+def _circle_mask(points, height: int, width: int) -> np.ndarray:
+    """(height, width) bool disc of a labelme circle (centre, a point on its edge), drawn by
+    cv2.circle with the centre truncated as polygon points are and the radius rounded."""
+    (cx, cy), (ex, ey) = np.asarray(points, dtype=np.float64)
+    radius = math.hypot(ex - cx, ey - cy)
+    if not all(math.isfinite(v) for v in (cx, cy, radius)) or max(abs(cx), abs(cy), radius) > MAX_POLYGON_COORDINATE:
+        raise ValueError(f"circle {np.asarray(points).tolist()} is not finite or lies far beyond any image")
+    mask = np.zeros((height, width), np.uint8)
+    cv2.circle(mask, (int(cx), int(cy)), int(round(radius)), 1, thickness=-1)
+    return mask.astype(bool)
+
+
 def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
     """One label file: LangSplat's layout ({"info": {name, width, height}, "objects":
     [{category, segmentation: [[x, y], ...]}, ...]}) or labelme's ({"imagePath", "imageWidth",
-    "imageHeight", "shapes": [{label, points}, ...]}). Raises AnnotationFormatError naming the
-    file and the problem."""
+    "imageHeight", "shapes": [{label, points, shape_type}, ...]}, with polygon, rectangle and
+    circle shapes). Raises AnnotationFormatError naming the file and the problem."""
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -127,21 +152,23 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
     try:
         if "objects" in data:
             image, width, height = data["info"]["name"], data["info"]["width"], data["info"]["height"]
-            shapes = [(o["category"], o["segmentation"]) for o in data["objects"]]
+            shapes = [(o["category"], o["segmentation"], False) for o in data["objects"]]
         elif "shapes" in data:
             image, width, height = data.get("imagePath") or path.name, data["imageWidth"], data["imageHeight"]
-            shapes = [(s["label"], s["points"]) for s in data["shapes"]]
+            shapes = [(s["label"], _labelme_polygon(s), s.get("shape_type") == "circle") for s in data["shapes"]]
         else:
             raise AnnotationFormatError(f"{path}: neither LangSplat ('info', 'objects') nor labelme ('shapes') layout")
     except (KeyError, TypeError) as e:
         raise AnnotationFormatError(f"{path}: missing or malformed field {e}") from None
+    except ValueError as e:  # a labelme shape that is not an area, or a malformed one
+        raise AnnotationFormatError(f"{path}: {e}") from None
     width, height = _size(path, width, height)
     masks: dict[str, np.ndarray] = {}
-    for k, (category, points) in enumerate(shapes):
+    for k, (category, points, circle) in enumerate(shapes):
         if not isinstance(category, str) or not category:
             raise AnnotationFormatError(f"{path}: object {k} has no category name")
         try:
-            polygon = polygon_to_mask(points, height, width)
+            polygon = _circle_mask(points, height, width) if circle else polygon_to_mask(points, height, width)
         except (ValueError, TypeError) as e:
             raise AnnotationFormatError(f"{path}: object {k} ({category!r}): {e}") from None
         masks[category] = masks[category] | polygon if category in masks else polygon
@@ -152,17 +179,41 @@ def _size(path: Path, width, height) -> tuple[int, int]:
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and float(v).is_integer()
                and 0 < v <= MAX_IMAGE_SIDE for v in (width, height)):  # fmt: skip
         raise AnnotationFormatError(f"{path}: image size must be whole numbers in 1..{MAX_IMAGE_SIDE}, got {width!r} x {height!r}")
+    if int(width) * int(height) > MAX_PIXELS:
+        raise AnnotationFormatError(f"{path}: image size {int(width)} x {int(height)} is beyond {MAX_PIXELS:,} pixels")
     return int(width), int(height)
 
 
-def load_lerf_annotations(folder: str | os.PathLike, pattern: str = "frame_*.json") -> list[FrameAnnotation]:
-    """Every label file of a scene folder, sorted by frame name. Raises AnnotationFormatError
-    when the folder holds none."""
+def load_lerf_annotations(
+    folder: str | os.PathLike, pattern: str = "frame_*.json", scene: str | None = "auto"
+) -> list[FrameAnnotation]:
+    """Every label file of a scene folder, sorted by frame name.
+
+    scene  the LERF-OVS scene whose evaluated frames (LERF_OVS_FRAMES) must all be there;
+           "auto" (default): the folder's name where it is one of them; None: no check.
+    Raises AnnotationFormatError when the folder holds no label file, when two files give the
+    same frame, or when an evaluated frame of the scene has no label file."""
     folder = Path(folder)
     paths = sorted(folder.glob(pattern))
     if not paths:
         raise AnnotationFormatError(f"{folder}: no label files matching {pattern!r}")
-    return sorted((load_lerf_annotation(p) for p in paths), key=lambda a: a.name)
+    annotations = sorted((load_lerf_annotation(p) for p in paths), key=lambda a: a.name)
+    for a, b in zip(annotations, annotations[1:]):
+        if a.name == b.name:
+            raise AnnotationFormatError(f"{a.source} and {b.source}: both are labels of frame {a.name!r}")
+    if scene == "auto":
+        scene = folder.resolve().name if folder.resolve().name in LERF_OVS_FRAMES else None
+    if scene is not None:
+        if scene not in LERF_OVS_FRAMES:
+            raise ValueError(f"unknown LERF-OVS scene {scene!r}; known: {', '.join(LERF_OVS_FRAMES)}")
+        missing = sorted(set(LERF_OVS_FRAMES[scene]) - {a.name for a in annotations})
+        if missing:
+            raise AnnotationFormatError(
+                f"{folder}: LERF-OVS {scene} evaluates {len(LERF_OVS_FRAMES[scene])} frames, but "
+                f"{', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no label file "
+                "(pass scene=None to evaluate the frames there are)"
+            )
+    return annotations
 
 
 # ---------------------------------------------------------------------------- mask scores

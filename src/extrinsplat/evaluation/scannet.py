@@ -80,12 +80,12 @@ def remap_nyu40(nyu40_labels, n_classes: int = 19) -> np.ndarray:
     labels = np.asarray(nyu40_labels)
     if labels.ndim != 1 or not np.issubdtype(labels.dtype, np.integer):
         raise ValueError(f"NYU40 labels must be a 1-D integer array, got {labels.dtype} of shape {labels.shape}")
-    table = np.zeros(max(41, int(labels.max(initial=0)) + 1), np.int64)
-    for k, nyu in enumerate(_subset(n_classes)):
-        table[nyu] = k + 1
     if labels.size and labels.min() < 0:
         raise ValueError("NYU40 labels must be >= 0")
-    return table[labels]
+    table = np.zeros(41, np.int64)
+    for k, nyu in enumerate(_subset(n_classes)):
+        table[nyu] = k + 1
+    return np.where(labels <= 40, table[np.minimum(labels, 40)], 0)
 
 
 def load_scannet_labels(path: str | os.PathLike) -> np.ndarray:
@@ -105,6 +105,9 @@ def load_scannet_labels(path: str | os.PathLike) -> np.ndarray:
     labels = np.asarray(vertex["label"])
     if not np.issubdtype(labels.dtype, np.integer):
         raise ScanNetFormatError(f"{path}: 'label' must be integers, got {labels.dtype}")
+    bad = (labels < 0) | (labels > 40)
+    if bad.any():
+        raise ScanNetFormatError(f"{path}: {int(bad.sum()):,} labels are not NYU40 ids 0..40 (the first: {labels[bad][0]})")
     return labels.astype(np.int64)
 
 
