@@ -10,7 +10,10 @@ its label:
     boundary IoU  the same over the faint boundary Gaussians only (opacity <= 0.1, the halo and
                   seams of each object, where the neutral-point rule acts)
 
-Means are over the objects that have a truth (labels made up by a split have none). The tables:
+Means are over the objects that have a truth (labels made up by a split have none); a truth
+with no Gaussian in the set compared (no boundary Gaussians, none visible) and no group
+member there is left out of that mean rather than scored 1. Truths that no mask ever showed
+get no group: each row says how many truths of each level were grouped. The tables:
 mask quality (clean and each degradation), the neutral-point ablation (off / entropy / opacity
 / both), the (tau_h, tau_alpha) grid, and sparse masks (every 2nd ... 32nd view).
 
@@ -38,7 +41,10 @@ DEGRADATIONS = {
     "splits 20 %": Degradations(split_prob=0.2),
     "merges 20 %": Degradations(merge_prob=0.2),
     "id switches 10 %": Degradations(switch_prob=0.1),
-    "all of the above": Degradations(boundary_jitter_px=2, drop_prob=0.3, split_prob=0.2, merge_prob=0.2, switch_prob=0.1),
+    "dropped views 20 %": Degradations(drop_view_prob=0.2),
+    "all of the above": Degradations(
+        boundary_jitter_px=2, drop_prob=0.3, split_prob=0.2, merge_prob=0.2, switch_prob=0.1, drop_view_prob=0.2
+    ),
 }
 NEUTRAL = ("off", "entropy", "opacity", "both")
 TAU_H = (0.5, 0.7, 0.8, 0.9, 0.95)
@@ -51,12 +57,14 @@ def scene_for_benchmark(seed: int = 0):
 
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """|a & b| / |a | b| of two bool masks; NaN when both are empty (nothing to score)."""
     union = np.count_nonzero(a | b)
-    return np.count_nonzero(a & b) / union if union else 1.0
+    return np.count_nonzero(a & b) / union if union else np.nan
 
 
 def scores(scene, groups) -> dict[int, dict[str, float]]:
-    """Per level: mean IoU, visible IoU and boundary IoU over the objects with a truth."""
+    """Per level: mean IoU, visible IoU and boundary IoU over the objects with a truth (each
+    mean over the objects where it is defined), and how many of the level's truths got a group."""
     seen, boundary = groups.diagnostics["seen"], scene.boundary
     out = {}
     for level in range(scene.n_levels):
@@ -67,18 +75,27 @@ def scores(scene, groups) -> dict[int, dict[str, float]]:
             found = np.zeros(len(truth), bool)
             found[groups.gaussians(o)] = True
             per.append((iou(found, truth), iou(found[seen], truth[seen]), iou(found[boundary], truth[boundary])))
-        m = np.mean(per, axis=0) if per else (np.nan,) * 3
-        out[level] = dict(iou=m[0], visible=m[1], boundary=m[2], objects=len(rows))
+        m = _nanmean_columns(np.array(per, dtype=float).reshape(-1, 3))
+        out[level] = dict(iou=m[0], visible=m[1], boundary=m[2], objects=len(rows), truths=len(scene.names[level]))
     return out
+
+
+def _nanmean_columns(values: np.ndarray) -> np.ndarray:
+    """Column means (3,) of values (n, 3) over their non-NaN entries; NaN for a column with none."""
+    counts = np.count_nonzero(~np.isnan(values), axis=0)
+    sums = np.nansum(values, axis=0)
+    return np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
 
 
 def table(title: str, rows: dict[str, dict], note: str = "") -> str:
     levels = sorted(next(iter(rows.values())))
-    head = "| | " + " | ".join(f"{LEVEL_NAMES[lv]} IoU / visible / boundary" for lv in levels) + " |"
-    lines = [f"### {title}", "", note, "", head, "|---" * (len(levels) + 1) + "|"] if note else [f"### {title}", "", head, "|---" * (len(levels) + 1) + "|"]
+    head = "| | " + " | ".join(f"{LEVEL_NAMES[lv]} IoU / visible / boundary" for lv in levels) + " | truths grouped |"
+    rule = "|---" * (len(levels) + 2) + "|"
+    lines = [f"### {title}", "", note, "", head, rule] if note else [f"### {title}", "", head, rule]
     for name, s in rows.items():
         cells = [f"{s[lv]['iou']:.3f} / {s[lv]['visible']:.3f} / {s[lv]['boundary']:.3f}" for lv in levels]
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        grouped = ", ".join(f"{s[lv]['objects']}/{s[lv]['truths']}" for lv in levels)
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {grouped} |")
     return "\n".join(lines) + "\n"
 
 
@@ -122,7 +139,11 @@ gaussians_per_object=2500, n_views=64, width=192, height=144, seed={seed}, level
 Masks are the true labels rendered into each view (a pixel takes the label with the largest
 T*alpha when that weight is at least 0.5), then degraded as named (`extrinsplat.synthetic.Degradations`,
 seeded). Each cell is IoU / visible IoU / boundary IoU, each a mean over the objects of that
-level that have a truth; default tau_h = 0.9, tau_alpha = 0.1, neutral = both.
+level that have a truth and a group; default tau_h = 0.9, tau_alpha = 0.1, neutral = both. A
+truth with no Gaussian in the set compared and no group member there (many sub-parts have no
+boundary Gaussians) is left out of that mean instead of scoring 1. Truths that no mask showed
+(bottom faces, parts hidden in every view) get no group and are in no mean: the last column
+gives, per level, how many truths got a group.
 
 The boundary Gaussians carry the label of the object surface they were copied from, so the
 truth counts them as members: removing them as neutral points costs boundary IoU by
