@@ -63,6 +63,21 @@ def test_clean_and_split():
     assert split_words(f"a{END}b") == ["a", END, "b"]
 
 
+def test_clean_text_as_openai():
+    # ftfy.fix_text first, as OpenAI's basic_clean: quotes uncurled, NFC, width folded, ligatures
+    assert clean_text("Don\u2019t") == "don't" and split_words(clean_text("Don\u2019t")) == ["don", "'t"]
+    assert clean_text("cafe\u0301") == "caf\u00e9"
+    assert clean_text("\uff54\uff45\uff41 \ufb01sh") == "tea fish"
+    # spaces are Unicode White_Space (the regex package's \s), not str.isspace
+    assert clean_text("a\u3000b\u2028c\u00a0d") == "a b c d"
+    assert split_words("a\x1cb") == ["a", "\x1c", "b"]
+
+
+def test_first_end_token_is_the_pooling_position():
+    ids, eot = small_bpe().tokenize([f"tea {END} cup"])
+    assert ids[0, :5].tolist() == [SOT, TEA, EOT, CUP, EOT] and eot.tolist() == [2]
+
+
 def test_small_merges_ids():
     bpe = small_bpe()
     assert bpe.encode("tea cup") == [TEA, CUP]
@@ -97,6 +112,11 @@ def test_merges_files(tmp_path):
     (hf / "vocab.json").write_text(json.dumps(vocab))
     bpe = ClipBPE.from_file(hf / "merges.txt")
     assert bpe.encode("tea cup") == [TEA + 1000, CUP + 1000] and bpe.end_id == EOT + 1000
+    # OpenAI's real file opens with '"bpe_simple_vocab_16e6.txt#version: 0.2': a header all the same
+    openai = '"bpe_simple_vocab_16e6.txt#version: 0.2\n' + "\n".join(f"{a} {b}" for a, b in MERGES) + "\n"
+    (tmp_path / "openai.txt.gz").write_bytes(gzip.compress(openai.encode()))
+    bpe = ClipBPE.from_file(tmp_path / "openai.txt.gz")
+    assert len(bpe.ranks) == len(MERGES) and bpe.encode("tea cup") == [TEA, CUP] and bpe.end_id == EOT
     (tmp_path / "bad.txt").write_text("#version\na b c\n")
     with pytest.raises(BPEFileError, match="bad.txt: line 2"):
         ClipBPE.from_file(tmp_path / "bad.txt")
@@ -185,6 +205,32 @@ def test_eot_pooling_of_last_hidden_state(tmp_path):
     assert got.dtype == np.float32 and got.shape == (4, WIDTH)
     np.testing.assert_allclose(got, expected, atol=1e-5)
     np.testing.assert_allclose(ClipTextEncoder(tmp_path / "cumulative.onnx", batch_size=3).encode(TEXTS), got, atol=1e-6)
+
+
+def test_pooling_at_the_first_end_token_with_the_mask_to_the_last(tmp_path):
+    encoder = ClipTextEncoder(_cumulative_model(tmp_path))
+    text = f"tea {END} cup"
+    ids, _ = small_bpe().tokenize([text])
+    np.testing.assert_allclose(encoder.encode([text]), _unit([TABLE[ids[0, :3]].sum(axis=0)]), atol=1e-5)
+    pooled = ClipTextEncoder(_pooled_model(tmp_path))  # the mask covers the text up to its last token
+    np.testing.assert_allclose(pooled.encode([text]), _unit([TABLE[ids[0, :5]].sum(axis=0) @ PROJECTION]), atol=1e-5)
+
+
+def test_default_name_tells_models_apart(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = ClipTextEncoder(_cumulative_model(tmp_path / "a"))
+    global TABLE
+    saved, TABLE = TABLE, TABLE[::-1].copy()  # another model saved under the same file name
+    try:
+        second = ClipTextEncoder(_cumulative_model(tmp_path / "b"))
+    finally:
+        TABLE = saved
+    assert first.name.startswith("clip-text:cumulative:") and first.name != second.name
+    assert ClipTextEncoder(tmp_path / "a" / "cumulative.onnx").name == first.name
+    for bad in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="batch_size"):
+            ClipTextEncoder(tmp_path / "a" / "cumulative.onnx", batch_size=bad)
 
 
 def test_openai_style_single_int32_input(tmp_path):

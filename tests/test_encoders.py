@@ -137,6 +137,41 @@ def test_bad_input_and_files(tmp_path, encoder):
         MiniLMEncoder(tokenizer_path=tmp_path / "tokenizer.json")
 
 
+def _mean_model(path, kind, length):
+    """A stand-in MiniLM: last_hidden_state[b, t, :] = input_ids[b, t] in all 384 channels."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper, numpy_helper
+
+    nodes = [
+        helper.make_node("Cast", ["input_ids"], ["idsf"], to=TensorProto.FLOAT),
+        helper.make_node("Unsqueeze", ["idsf", "axis"], ["ids3"]),
+        helper.make_node("Mul", ["ids3", "ones"], ["last_hidden_state"]),
+    ]
+    inputs = [helper.make_tensor_value_info(n, kind, ["batch", length]) for n in ("input_ids", "attention_mask")]
+    outputs = [helper.make_tensor_value_info("last_hidden_state", TensorProto.FLOAT, ["batch", length, 384])]
+    inits = [numpy_helper.from_array(np.array([2], np.int64), "axis"), numpy_helper.from_array(np.ones((1, 1, 384), np.float32), "ones")]
+    graph = helper.make_graph(nodes, "mean", inputs, outputs, initializer=inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.save(model, str(path))
+    return path
+
+
+def test_model_input_types_and_fixed_lengths(tmp_path):
+    from onnx import TensorProto
+
+    texts = ["a cup of tea", "lamp"]
+    dynamic = MiniLMEncoder(_mean_model(tmp_path / "dynamic.onnx", TensorProto.INT64, "tokens"))
+    fixed = MiniLMEncoder(_mean_model(tmp_path / "fixed.onnx", TensorProto.INT32, 16))
+    np.testing.assert_allclose(fixed.encode(texts), dynamic.encode(texts), rtol=1e-6)
+    floats = _mean_model(tmp_path / "floats.onnx", TensorProto.FLOAT, "tokens")
+    with pytest.raises(EncoderError, match="floats.onnx: input input_ids is tensor.float."):
+        MiniLMEncoder(floats).encode(["a"])
+    for bad in (0, -1, True):
+        with pytest.raises(ValueError, match="batch_size"):
+            MiniLMEncoder(batch_size=bad)
+
+
 def test_threads_encoding_at_once_load_the_model_once(monkeypatch, encoder):
     from concurrent.futures import ThreadPoolExecutor
 

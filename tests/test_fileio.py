@@ -179,6 +179,16 @@ def test_read_npz_refuses_objects_and_sizes_it_does_not_hold(tmp_path):
         fileio.read_npz(tmp_path / "text.npz")
 
 
+def test_read_npz_damaged_zip_directory(tmp_path):
+    np.savez(tmp_path / "ok.npz", a=np.arange(3))
+    data = bytearray((tmp_path / "ok.npz").read_bytes())
+    entry = data.find(b"PK\x01\x02")  # the central directory entry of member a
+    data[entry + 6 : entry + 8] = (109).to_bytes(2, "little")  # "version needed to extract" 10.9
+    (tmp_path / "bad.npz").write_bytes(bytes(data))
+    with pytest.raises(fileio.DamagedNpzError, match="damaged zip directory .NotImplementedError"):
+        fileio.read_npz(tmp_path / "bad.npz")
+
+
 # -- to_uint8 and save_png -------------------------------------------------------------------
 
 

@@ -175,6 +175,17 @@ def test_nested_chain_and_equal_groups():
         np.testing.assert_array_equal(decode_group(table, o, cache), groups.gaussians(o))
 
 
+def test_stored_zeros_and_repeats_are_no_extra_members():
+    # row 0 stores an explicit False at 7 and column 4 twice; row 1 is unsorted
+    members = sp.csr_matrix(
+        (np.array([True, False, True, True, True, True, True]), np.array([9, 7, 4, 4, 9, 2, 5]), np.array([0, 4, 7])), shape=(2, 12)
+    )  # fmt: skip
+    before = members.indices.copy()
+    table = encode_groups(members)
+    assert decode_group(table, 0).tolist() == [4, 9] and decode_group(table, 1).tolist() == [2, 5, 9]
+    np.testing.assert_array_equal(members.indices, before)  # the caller's matrix as it was
+
+
 # -------------------------------------------------------------------------------- file
 
 def _same(a, b):

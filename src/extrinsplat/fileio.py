@@ -101,6 +101,8 @@ def read_npz(path: str | os.PathLike) -> dict[str, np.ndarray]:
         zf = zipfile.ZipFile(path)
     except zipfile.BadZipFile as e:
         raise NotNpzError(f"not an .npz (zip) file: {e}") from None
+    except (NotImplementedError, EOFError) as e:  # a directory entry zipfile cannot take
+        raise DamagedNpzError(f"damaged zip directory ({type(e).__name__}: {e})") from None
     file_bytes = os.path.getsize(path)
     arrays: dict[str, np.ndarray] = {}
     with zf:

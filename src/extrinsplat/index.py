@@ -250,9 +250,11 @@ def _containing_parents(members: sp.csr_matrix) -> np.ndarray:
 
 
 def encode_groups(members: sp.csr_matrix, relative: bool = True) -> GroupTable:
-    """Code every row of an (O, N) boolean CSR matrix (sorted column ids per row)."""
-    members = sp.csr_matrix(members)
-    members.sort_indices()
+    """Code every row of an (O, N) boolean sparse matrix: its non-zero entries (stored zeros
+    are no members, repeated entries one). The caller's matrix is left as it was."""
+    members = sp.csr_matrix(members, dtype=bool, copy=True)
+    members.sum_duplicates()  # sorts each row's columns and merges repeats
+    members.eliminate_zeros()
     n_objects = members.shape[0]
     parents = _containing_parents(members) if relative else np.full(n_objects, -1, np.int32)
     fields = np.zeros((n_objects, 3), np.int64)

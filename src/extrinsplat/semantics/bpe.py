@@ -1,17 +1,20 @@
-"""CLIP's byte-level BPE tokenizer, as in OpenAI's `simple_tokenizer.py`, without extra packages.
+"""CLIP's byte-level BPE tokenizer, as in OpenAI's `simple_tokenizer.py` (of its packages, ftfy only).
 
-Text is cleaned (HTML entities unescaped, `ftfy.fix_text` when ftfy is installed, whitespace
-collapsed), lowercased, split into words by CLIP's pattern
+Text is cleaned (`ftfy.fix_text`, HTML entities unescaped, whitespace collapsed), lowercased,
+split into words by CLIP's pattern
     <|startoftext|> | <|endoftext|> | 's 't 're 've 'm 'll 'd | letters+ | one number char | other+
-(letters = Unicode category L*, numbers = N*, matched here by a small scanner instead of the
-`regex` package), each word's UTF-8 bytes are mapped to printable characters (`bytes_to_unicode`),
-the last one marked with `</w>`, and the BPE merges are applied by rank.
+(letters = Unicode category L*, numbers = N*, spaces = Unicode White_Space as the `regex`
+package's \\s, matched here by a small scanner instead of that package), each word's UTF-8
+bytes are mapped to printable characters (`bytes_to_unicode`), the last one marked with
+`</w>`, and the BPE merges are applied by rank.
 
 The vocabulary is the one CLIP builds from its merges file (`bpe_simple_vocab_16e6.txt.gz`):
 256 byte characters, the same with `</w>`, one token per merge, then <|startoftext|> and
-<|endoftext|>. With the real file (its first 48,894 merges) that gives 49,408 tokens,
-<|startoftext|> = 49406, <|endoftext|> = 49407. HuggingFace's `vocab.json` + `merges.txt` layout
-is read too (ids then come from vocab.json).
+<|endoftext|>. With the real file (its first 48,894 merges after its header line) that gives
+49,408 tokens, <|startoftext|> = 49406, <|endoftext|> = 49407. HuggingFace's `vocab.json` +
+`merges.txt` layout is read too (ids then come from vocab.json). Both references skip the first
+line of a merges file unread (OpenAI's begins '"bpe_simple_vocab_16e6.txt#version: 0.2', not '#'),
+and so does this reader.
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ END = "<|endoftext|>"
 CONTEXT_LENGTH = 77
 CLIP_MERGE_COUNT = 49152 - 256 - 2  # merges OpenAI's CLIP reads from its file
 CONTRACTIONS = ("'s", "'t", "'re", "'ve", "'m", "'ll", "'d")
+# Unicode's White_Space characters: what `\s` matches in the `regex` package CLIP uses (Python's
+# str.isspace and re's \s also take the separators U+001C..U+001F, which CLIP keeps as symbols)
+WHITE_SPACE = "\t\n\x0b\x0c\r \x85\xa0\u1680\u2000\u2001\u2002\u2003\u2004\u2005\u2006\u2007\u2008\u2009\u200a\u2028\u2029\u202f\u205f\u3000"
+_WHITE_SPACE_RUN = re.compile(f"[{WHITE_SPACE}]+")
 
 
 class BPEFileError(ValueError):
@@ -48,20 +55,16 @@ def bytes_to_unicode() -> dict[int, str]:
 
 
 def clean_text(text: str) -> str:
-    """CLIP's basic_clean + whitespace_clean + lowercase."""
-    try:
-        import ftfy
+    """CLIP's basic_clean (ftfy.fix_text, HTML unescaped twice) + whitespace_clean + lowercase."""
+    import ftfy
 
-        text = ftfy.fix_text(text)
-    except ImportError:
-        pass
-    text = html.unescape(html.unescape(text)).strip()
-    return re.sub(r"\s+", " ", text).strip().lower()
+    text = html.unescape(html.unescape(ftfy.fix_text(text))).strip(WHITE_SPACE)
+    return _WHITE_SPACE_RUN.sub(" ", text).strip(WHITE_SPACE).lower()
 
 
 def _kind(ch: str) -> str:
     """'s' space, 'L' letter, 'N' number, 'o' anything else (CLIP's pattern classes)."""
-    if ch.isspace():
+    if ch in WHITE_SPACE:
         return "s"
     category = unicodedata.category(ch)[0]
     return category if category in ("L", "N") else "o"
@@ -116,7 +119,7 @@ class ClipBPE:
         lines = _read_lines(merges_path)
         if vocab_path is None and (merges_path.parent / "vocab.json").exists() and merges_path.name == "merges.txt":
             vocab_path = merges_path.parent / "vocab.json"
-        body = lines[1:] if lines and lines[0].startswith("#") else lines
+        body = lines[1:]  # a header line, read by neither reference (see the module docstring)
         if vocab_path is None:
             body = body[:CLIP_MERGE_COUNT]
         merges = []
@@ -172,13 +175,14 @@ class ClipBPE:
 
     def tokenize(self, texts: list[str], context_length: int = CONTEXT_LENGTH) -> tuple[np.ndarray, np.ndarray]:
         """(n, context_length) int64 ids: start, tokens, end, zeros; long texts are cut and end
-        with <|endoftext|> (open_clip's truncate). Also the (n,) int64 positions of <|endoftext|>."""
+        with <|endoftext|> (open_clip's truncate). Also the (n,) int64 positions of the first
+        <|endoftext|>, where CLIP pools (its argmax over ids: a text may hold one of its own)."""
         ids = np.zeros((len(texts), context_length), np.int64)
         eot = np.zeros(len(texts), np.int64)
         for row, text in enumerate(texts):
             tokens = [self.start_id] + self.encode(text)[: context_length - 2] + [self.end_id]
             ids[row, : len(tokens)] = tokens
-            eot[row] = len(tokens) - 1
+            eot[row] = tokens.index(self.end_id)
         return ids, eot
 
 

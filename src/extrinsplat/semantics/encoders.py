@@ -13,6 +13,7 @@ cosine of a query and a noun) and `encode(texts) -> (n, dim) float32`, rows L2-n
 
 from __future__ import annotations
 
+import hashlib
 import os
 import threading
 from pathlib import Path
@@ -72,6 +73,21 @@ def _session(path: Path, what: str):
         return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
     except Exception as e:  # onnxruntime raises its own exception types
         raise EncoderError(f"{path}: not a loadable ONNX model ({type(e).__name__}: {str(e)[:200]})") from None
+
+
+def _checked_batch_size(batch_size) -> int:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+        raise ValueError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
+    return int(batch_size)
+
+
+def _model_fingerprint(path: Path) -> str:
+    """The first 12 hex digits of the file's SHA-256: two exports called model.onnx differ."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]
 
 
 def _batches(n: int, size: int):
@@ -161,7 +177,7 @@ class MiniLMEncoder:
         self.tokenizer = wordpiece_tokenizer(tokenizer_path, vocab_path)
         self.tokenizer.enable_truncation(MINILM_MAX_TOKENS)
         self.tokenizer.enable_padding(pad_id=0, pad_token="[PAD]")
-        self.batch_size = int(batch_size)
+        self.batch_size = _checked_batch_size(batch_size)
         self._session = None
         self._loading = threading.Lock()  # threads encoding at once load the model once
 
@@ -180,8 +196,26 @@ class MiniLMEncoder:
                     f"last_hidden_state, found inputs {sorted(names)} and outputs {outputs}"
                 )
             self._inputs = names
+            self._input_types = self._read_input_types(session)
             self._session = session
         return self._session
+
+    def _read_input_types(self, session) -> dict[str, type]:
+        """Each token input's integer type; a fixed token length pads every batch to it."""
+        types, lengths = {}, set()
+        for i in session.get_inputs():
+            if i.type not in ("tensor(int64)", "tensor(int32)") or len(i.shape) != 2:
+                raise EncoderError(f"{self.model_path}: input {i.name} is {i.type} of shape {i.shape}, expected (batch, tokens) integers")
+            types[i.name] = np.int32 if i.type == "tensor(int32)" else np.int64
+            if isinstance(i.shape[1], int):
+                lengths.add(i.shape[1])
+        if len(lengths) > 1:
+            raise EncoderError(f"{self.model_path}: the inputs fix different token lengths {sorted(lengths)}")
+        if lengths:
+            length = lengths.pop()
+            self.tokenizer.enable_truncation(min(MINILM_MAX_TOKENS, length))
+            self.tokenizer.enable_padding(pad_id=0, pad_token="[PAD]", length=length)
+        return types
 
     def token_ids(self, texts: Sequence[str]) -> list[list[int]]:
         """WordPiece ids with [CLS] and [SEP], unpadded, at most 256 per text."""
@@ -201,6 +235,7 @@ class MiniLMEncoder:
             feeds = {"input_ids": ids, "attention_mask": mask}
             if "token_type_ids" in self._inputs:
                 feeds["token_type_ids"] = np.zeros_like(ids)
+            feeds = {name: value.astype(self._input_types[name], copy=False) for name, value in feeds.items()}
             hidden = session.run(["last_hidden_state"], feeds)[0]
             if hidden.ndim != 3 or hidden.shape[:2] != ids.shape or hidden.shape[2] != self.dim:
                 raise EncoderError(f"{self.model_path}: last_hidden_state has shape {hidden.shape}, expected (B, T, {self.dim})")
@@ -243,8 +278,8 @@ class ClipTextEncoder:
         self._session = _session(self.model_path, "CLIP text")
         self._ids_input, self._mask_input, self._ids_type = self._read_inputs()
         self._output, self._pooled, self.dim = self._read_output()
-        self.name = name or f"clip-text:{self.model_path.stem}"
-        self.batch_size = int(batch_size)
+        self.name = name or f"clip-text:{self.model_path.stem}:{_model_fingerprint(self.model_path)}"
+        self.batch_size = _checked_batch_size(batch_size)
 
     def _find_merges(self, merges_path) -> Path:
         if merges_path is not None:
@@ -294,8 +329,9 @@ class ClipTextEncoder:
         name = name or self._output
         pooled = self._pooled if pooled is None else pooled
         feeds = {self._ids_input: ids.astype(self._ids_type)}
-        if self._mask_input:
-            mask = (np.arange(ids.shape[1])[None, :] <= eot[:, None]).astype(self._ids_type)
+        if self._mask_input:  # ones up to the last token, the closing <|endoftext|>
+            last = ids.shape[1] - 1 - np.argmax(ids[:, ::-1] == self.tokenizer.end_id, axis=1)
+            mask = (np.arange(ids.shape[1])[None, :] <= last[:, None]).astype(self._ids_type)
             feeds[self._mask_input] = mask
         out = self._session.run([name], feeds)[0]
         if pooled:
