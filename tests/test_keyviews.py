@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import io
 
+import cv2
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -67,7 +69,7 @@ def test_sizes():
     assert fitted_size(300, 200, None) == (300, 200)
 
 
-def test_outline_lies_on_the_mask_boundary_and_nothing_else_changes():
+def test_outline_lies_just_outside_the_mask_and_nothing_else_changes():
     image = grey(120, 160)
     mask = rectangle(120, 160, 30, 80, 40, 110)
     out = outlined_view(image, mask, max_side=None)
@@ -75,9 +77,9 @@ def test_outline_lies_on_the_mask_boundary_and_nothing_else_changes():
     green = green_pixels(out)
     t = outline_thickness(120, 160)
     d = distance_to_boundary(mask)
-    assert green.any()
-    assert d[green].max() <= t  # only near the edge
-    assert green[(d <= 1)].mean() > 0.95  # and all along it
+    assert green.any() and not (green & mask).any()  # never on the object
+    assert d[green].max() <= t * 2**0.5  # only near the edge (t px out, diagonally at corners)
+    assert green[~mask & (d <= t)].mean() > 0.95  # and all along it, t wide
     unchanged = ~green
     np.testing.assert_array_equal(out[unchanged], image[unchanged])
     np.testing.assert_array_equal(image, grey(120, 160))  # the input is not drawn on
@@ -87,7 +89,7 @@ def test_thickness_follows_the_argument():
     mask = rectangle(100, 100, 20, 80, 20, 80)
     thin = green_pixels(outlined_view(grey(100, 100), mask, max_side=None, thickness=1)).sum()
     thick = green_pixels(outlined_view(grey(100, 100), mask, max_side=None, thickness=7)).sum()
-    assert 4 * 58 <= thin <= 4 * 62
+    assert 4 * 60 <= thin <= 62 * 62 - 60 * 60  # one pixel around the 60 x 60 square
     assert thick > 5 * thin
 
 
@@ -101,8 +103,10 @@ def test_downscaled_view_keeps_the_outline_at_the_scaled_place_and_a_visible_wid
     scaled = rectangle(768, 1024, 154, 461, 256, 768)  # 0.512 times the full-size box
     d = distance_to_boundary(scaled)
     green = green_pixels(out)
-    assert d[green].max() <= outline_thickness(768, 1024) + 1
-    assert green[d <= 1].mean() > 0.9
+    covered = cv2.resize(mask.astype(np.float32), (1024, 768), interpolation=cv2.INTER_AREA) > 0
+    assert not (green & covered).any() and (covered ^ scaled).sum() < 0.01 * scaled.sum()
+    assert d[green].max() <= (outline_thickness(768, 1024) + 2) * 2**0.5
+    assert green[~covered & (distance_to_boundary(covered) <= outline_thickness(768, 1024))].mean() > 0.95
     # the width is set at the output size, not shrunk by the resize
     row = green[300, :]
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, row.astype(int), 0])))[::2]
@@ -118,7 +122,29 @@ def test_a_one_pixel_thin_object_is_not_lost_by_the_downscale():
     assert green[245:255, 60:440].any(axis=0).mean() > 0.95
 
 
+@pytest.mark.parametrize("side, max_side", [(990, None), (2000, 1024)])
+@pytest.mark.parametrize("bar", [1, 3, 6, 12])
+def test_thin_objects_are_never_painted_over(side, max_side, bar):
+    mask = np.zeros((side * 3 // 4, side), bool)
+    mask[100 : 100 + bar, 200:700] = True
+    image = grey(*mask.shape, value=200)
+    out = outlined_view(image, mask, max_side=max_side)
+    covered = cv2.resize(mask.astype(np.float32), out.shape[1::-1], interpolation=cv2.INTER_AREA) > 0
+    assert not green_pixels(out)[covered].any()
+    np.testing.assert_array_equal(out[covered], cv2.resize(image, out.shape[1::-1], interpolation=cv2.INTER_AREA)[covered])
+    assert green_pixels(out).sum() > 2 * 500 * out.shape[1] / side  # above and below the bar
+
+
+def test_a_mask_over_the_whole_image_keeps_an_outline_on_its_edge():
+    green = green_pixels(outlined_view(grey(60, 80), np.ones((60, 80), bool), max_side=None))
+    t = outline_thickness(60, 80)
+    assert green[:t].all() and green[:, -t:].all() and not green[t + 1 : -t - 1, t + 1 : -t - 1].any()
+
+
 def test_float_images_and_bad_inputs():
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="thickness"):
+            outlined_view(grey(20, 30), rectangle(20, 30, 5, 15, 5, 25), thickness=bad)
     mask = rectangle(20, 30, 5, 15, 5, 25)
     out = outlined_view(np.full((20, 30, 3), 0.5, np.float32), mask, max_side=None)
     assert out.dtype == np.uint8 and out[0, 0].tolist() == [128, 128, 128]
@@ -243,3 +269,16 @@ def test_key_view_images_encoded_subset_crops_and_errors():
         key_view_images(groups, images, wrong, objects=["L0_1"])
     with pytest.raises(ValueError, match=r"no image for view 2 \(c\)"):
         key_view_images(groups, images[:2], labels, objects=["L0_2"])
+
+
+def test_contact_sheet_file_names_stay_in_their_folder(tmp_path):
+    from extrinsplat.contact_sheet import SheetObject, write_contact_sheet
+
+    Image.fromarray(grey(20, 30)).save(tmp_path / "view.png")
+    ids = ["L0_1", "../../escaped", "a b", "/abs", ".hidden"]
+    objects = [SheetObject(oid, 0, 10, ("cup",), (tmp_path / "view.png",), ("view_000",)) for oid in ids]
+    page = write_contact_sheet(tmp_path / "out", objects)
+    written = sorted(p.name for p in (tmp_path / "out" / "contact_sheet").iterdir())
+    assert written == ["L0_1.png", "object+00001.png", "object+00002.png", "object+00003.png", "object+00004.png"]
+    assert not (tmp_path / "escaped.png").exists()
+    assert "object%2B00001.png" in page.read_text()

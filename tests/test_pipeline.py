@@ -375,6 +375,28 @@ def test_hand_edited_hypotheses_are_never_replaced(scene_root, tmp_path):
     assert json.loads((out / "hypotheses.json").read_text())["L0_1"][0] == "thing"
 
 
+def test_hand_edits_to_a_finished_stage_are_not_ignored(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "out"
+    _build(root, out)
+    (out / "hypotheses.json").write_text(json.dumps({**json.loads((out / "hypotheses.json").read_text()), "L0_1": ["mine"]}))
+    with pytest.raises(PipelineError, match=r"hypotheses.json: changed since the last build wrote it .*would be ignored.*--hypotheses"):
+        _build(root, out)  # the same command: its stage is done, but the index would not have the edits
+    result = _build(root, out, hypotheses=out / "hypotheses.json")
+    assert result.index.nouns[result.index.index_of("L0_1")] == ("mine",)
+
+
+def test_contact_sheet_lists_the_key_views_sent(scene_root, tmp_path):
+    import re
+
+    root, _ = scene_root
+    for n in (1, 2):
+        result = _build(root, tmp_path / f"out{n}", n_key_views=n, vlm=FakeVLM(), hypotheses=None)
+        page = (tmp_path / f"out{n}" / "index.html").read_text()
+        listed = re.search(r'<tr id="L0_1">.*?<small>(.*?)</small>', page).group(1).split(", ")
+        assert len(listed) == len(result.groups.key_views(result.groups.index_of("L0_1"), n)) == n
+
+
 def test_overwrite_never_replaces_what_the_folder_held(scene_root, tmp_path):
     root, _ = scene_root
     out = tmp_path / "user"

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import html
 import io
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,14 +87,22 @@ def write_contact_sheet(out_dir, objects: Sequence[SheetObject], title: str = "e
     sheet = out_dir / SHEET_DIR
     sheet.mkdir(parents=True, exist_ok=True)
     rows = []
-    for obj in objects:
+    for k, obj in enumerate(objects):
         views = [_read_rgb(Path(p)) for p in obj.views]
-        name = f"{obj.object_id}.png"
+        name = _file_name(obj.object_id, k)
         data = _png_bytes(object_strip(views, _caption(obj)))
         write_atomically(sheet / name, lambda f, d=data: f.write(d), overwrite=True)
         rows.append(_row(obj, f"{SHEET_DIR}/{quote(name)}"))
     page = _page(title, rows, len(objects))
     return write_atomically(out_dir / "index.html", lambda f: f.write(page.encode("utf-8")), overwrite=True)
+
+
+def _file_name(object_id: str, k: int) -> str:
+    """The object's PNG name in the sheet folder: its id where that is a plain file name
+    (letters, digits, _ . -, not starting with a dot), else object+<k>, which no plain id can
+    be (no path can escape the folder)."""
+    plain = re.fullmatch(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,100}", object_id) is not None
+    return f"{object_id}.png" if plain else f"object+{k:05d}.png"
 
 
 def _row(obj: SheetObject, src: str) -> str:

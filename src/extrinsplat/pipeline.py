@@ -391,17 +391,18 @@ class _Run:
         path.mkdir(parents=True)
         return path
 
-    def check_not_edited(self, name: str, given=None) -> Path:
-        """OUT/name, to be replaced: a PipelineError if it changed since a build last wrote it
-        (hand edits), unless it is the file `given` (the edits are what is being used). Folders
-        from builds that recorded nothing (older versions) are not checked."""
+    def check_not_edited(self, name: str, given=None, fate: str = "would be replaced") -> Path:
+        """OUT/name, to be replaced (or trusted as a finished stage's output, `fate` "would be
+        ignored"): a PipelineError if it changed since a build last wrote it (hand edits),
+        unless it is the file `given` (the edits are what is being used). Folders from builds
+        that recorded nothing (older versions) are not checked."""
         path = self.path(name)
         written = self.manifest.get("written")
         if written is None or not path.is_file() or (given is not None and path.resolve() == Path(given).resolve()):
             return path
         if written.get(name) != _file_sha(path):
             raise PipelineError(
-                f"{path}: changed since the last build wrote it (edited by hand?) and would be replaced: to use the "
+                f"{path}: changed since the last build wrote it (edited by hand?) and {fate}: to use the "
                 f"edits, give it back as the hypotheses (--hypotheses {path}); to replace it, move it away first"
             )
         return path
@@ -807,7 +808,7 @@ def build_scene_index(
         run.status["contact sheet"] = "skipped (done)"
     else:
         t0 = time.perf_counter()
-        _contact_sheet(run, groups, objects, view_files, hyps)
+        _contact_sheet(run, groups, objects, view_files, hyps, n_key_views)
         run.add("contact sheet", time.perf_counter() - t0)
         run.finish("contact_sheet", ckey, ["index.html"])
         run.status["contact sheet"] = f"{len(objects)} objects"
@@ -916,6 +917,7 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
             key = run.key("hypotheses", file=_file_sha(path), ids=list(groups.object_ids))
             hyps = None
         if run.done("hypotheses", key):
+            run.check_not_edited("hypotheses.json", given=None if isinstance(hypotheses, Mapping) else hypotheses, fate="would be ignored")
             run.status["hypotheses"] = "skipped (done)"
             return load_hypotheses(out_file), [], key
         t0 = time.perf_counter()
@@ -935,6 +937,7 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
     key = run.key("hypotheses", keyviews=kkey, model=vlm_name(vlm), url=getattr(vlm, "base_url", None), prompt=prompt,
                   allow_missing=allow_missing)  # fmt: skip
     if run.done("hypotheses", key):
+        run.check_not_edited("hypotheses.json", fate="would be ignored")
         run.status["hypotheses"] = "skipped (done)"
         return load_hypotheses(out_file), [], key
     run.check_not_edited("hypotheses.json")  # before asking: the answers would replace the edits
@@ -989,7 +992,7 @@ def _check_missing(hyps: dict, objects: list, allow_missing: bool, where: str) -
                             "add them (see contact_sheet / index.html for what they are) or pass --allow-missing")  # fmt: skip
 
 
-def _contact_sheet(run: _Run, groups, objects: list, view_files: dict, hyps: dict) -> None:
+def _contact_sheet(run: _Run, groups, objects: list, view_files: dict, hyps: dict, n_key_views: int) -> None:
     from .contact_sheet import SheetObject, write_contact_sheet
 
     run.clear("contact_sheet")
@@ -998,7 +1001,7 @@ def _contact_sheet(run: _Run, groups, objects: list, view_files: dict, hyps: dic
     rows = []
     for oid in objects:
         o = groups.index_of(oid)
-        names = tuple(groups.view_names[v] for v in groups.key_views(o, 3))
+        names = tuple(groups.view_names[v] for v in groups.key_views(o, n_key_views))
         rows.append(SheetObject(oid, int(groups.levels[o]), int(sizes[o]), tuple(hyps.get(oid, ())),
                                 tuple(run.out / "keyviews" / f for f in view_files.get(oid, [])), names))  # fmt: skip
     write_contact_sheet(run.out, rows)

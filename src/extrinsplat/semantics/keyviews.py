@@ -3,8 +3,9 @@ image with a bright green outline of the mask, optionally with a crop around sma
 downscaled so that the longest side fits what VLM servers accept.
 
 The outline is traced at full resolution and drawn after the downscale, so its thickness is
-set in output pixels (about 0.4 % of the longest side, at least 2 px) and a thin object is never
-lost to the resize.
+set in output pixels (about 0.4 % of the longest side, at least 2 px). It is drawn just outside
+the object, on no pixel the object covers even in part, so a thin object is never painted over
+nor lost to the resize (a mask that covers the whole image keeps its outline on its edge).
 """
 
 from __future__ import annotations
@@ -99,8 +100,11 @@ def outlined_view(
 ) -> np.ndarray:
     """`image` (H,W,3) uint8 (or float in [0,1]) with the outline of `mask` (H,W) bool drawn in
     `color`, cropped to `box` (y0, y1, x0, x1) if given, downscaled to fit `max_side`.
-    `thickness` is in output pixels (default :func:`outline_thickness` of the output)."""
+    `thickness` is in output pixels (default :func:`outline_thickness` of the output); the
+    outline lies outside the mask (see the module docstring)."""
     image, mask = _check_pair(image, mask)
+    if thickness is not None and (isinstance(thickness, bool) or not isinstance(thickness, (int, np.integer)) or thickness < 1):
+        raise ValueError(f"thickness must be a whole number of pixels >= 1, got {thickness!r}")
     if box is not None:
         y0, y1, x0, x1 = box
         image, mask = image[y0:y1, x0:x1], mask[y0:y1, x0:x1]
@@ -114,12 +118,33 @@ def outlined_view(
         scale = np.array([out_w / width, out_h / height])
         # pixel centres map as (p + 0.5) * s - 0.5
         contours = [np.rint((c.astype(np.float64) + 0.5) * scale - 0.5).astype(np.int32) for c in contours]
+        # any coverage rounds above 0 in uint8 up to a downscale of 22x per side
+        covered = cv2.resize(mask.astype(np.uint8) * 255, (out_w, out_h), interpolation=cv2.INTER_AREA) > 0
     else:
-        out = image.copy()
+        out, covered = image.copy(), mask
     out = np.ascontiguousarray(out)
-    cv2.drawContours(out, contours, -1, tuple(int(c) for c in color),
-                     thickness or outline_thickness(out_h, out_w), lineType=cv2.LINE_8)
+    out[_outline_pixels(contours, covered, thickness or outline_thickness(out_h, out_w))] = color
     return out
+
+
+def _outline_pixels(contours: list, covered: np.ndarray, thickness: int) -> np.ndarray:
+    """(H, W) bool: the pixels within `thickness` of the contours (a disc of that radius around
+    each contour pixel) that the object does not cover; where none is outside them, the band
+    of `thickness` pixels inside them. Computed in the contours' bounding box only."""
+    height, width = covered.shape
+    points = np.concatenate([c.reshape(-1, 2) for c in contours])
+    x0, y0 = np.maximum(points.min(axis=0) - thickness - 1, 0)
+    x1, y1 = np.minimum(points.max(axis=0) + thickness + 2, [width, height])
+    line = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(line, contours, -1, 1, 1, lineType=cv2.LINE_8, offset=(-int(x0), -int(y0)))
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * thickness + 1, 2 * thickness + 1))
+    near = cv2.dilate(line, disc).astype(bool)
+    pixels = np.zeros(covered.shape, bool)
+    pixels[y0:y1, x0:x1] = near & ~covered[y0:y1, x0:x1]
+    if not pixels.any():
+        inner = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * thickness - 1, 2 * thickness - 1))
+        pixels[y0:y1, x0:x1] = cv2.dilate(line, inner).astype(bool)
+    return pixels
 
 
 def object_views(
