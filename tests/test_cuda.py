@@ -101,8 +101,31 @@ def _culled_scene():
     return _join(part)
 
 
+def _needle_scene():
+    """A needle so long that its float32 conic rounds to a degenerate one (the projection then
+    keeps its whole tile rectangle), and a Gaussian whose radius passes int32."""
+    ang, qs = 2.55496381, np.sin(2.55496381 / 2)
+    needle = dict(means=np.array([[0.02, 0.0, -0.03]]), quats=np.array([[np.cos(ang / 2), 0, qs, 0]]),
+                  scales=np.array([[1621.55488369, 1e-4, 1e-4]]), opacities=np.array([0.6]), sh=np.full((1, 1, 3), 0.5))  # fmt: skip
+    huge = dict(means=np.array([[0.0, 0.3, 0.0]]), quats=np.array([[1.0, 0, 0, 0]]), scales=np.full((1, 3), 1e9),
+                opacities=np.array([0.2]), sh=np.full((1, 1, 3), 0.3))  # fmt: skip
+    return _join(needle, huge)
+
+
+def _faint_scene(cam):
+    """Opacity exactly 1/255 on large footprints: alpha reaches the 1/255 cut only at the centre,
+    where the exponent is a tiny negative number (2^-tiny must round below 1, as libm's exp)."""
+    rng = np.random.default_rng(2)
+    u, v = rng.uniform(2, cam.width - 2, 12), rng.uniform(2, cam.height - 2, 12)
+    means = np.stack([(u - cam.cx) / cam.fx * 5, np.zeros(12), -(v - cam.cy) / cam.fy * 5], axis=1)
+    scales = np.repeat(np.exp(rng.uniform(np.log(3), np.log(40), 12))[:, None], 3, 1) / cam.fx * 50
+    return Gaussians(means, np.tile([1.0, 0, 0, 0], (12, 1)), scales, np.full(12, np.float32(1 / 255)), np.full((12, 1, 3), 1.0))
+
+
 def cases():
     """name -> (Gaussians, Camera, labels (L,H,W), settings, background)."""
+    front = Camera.look_at([0, -5, 0], [0, 0, 0], width=32, height=24)
+    stripes = np.mgrid[0:24, 0:32][1][None] // 8
     mixed, cam, labels = _mixed_scene(), _camera(30, 20), _mixed_labels(30, 20)  # partial tiles
     return {
         "mixed": (mixed, cam, labels, raster.INRIA, (0.0, 0.0, 0.0)),
@@ -110,6 +133,9 @@ def cases():
         "stack_many_labels": (_stack_scene(), _camera(16, 16), _many_labels(16, 16), raster.INRIA, (1.0, 1.0, 1.0)),
         "empty": (_empty_scene(), _camera(16, 16), np.zeros((1, 16, 16), int), raster.INRIA, (0.0, 0.0, 0.0)),
         "culled": (_culled_scene(), _camera(20, 20), np.ones((2, 20, 20), int), raster.INRIA, (0.0, 0.0, 0.0)),
+        "needle_and_huge": (_needle_scene(), front, stripes, raster.INRIA, (0.0, 0.0, 0.0)),
+        "needle_and_huge_gsplat": (_needle_scene(), front, stripes, raster.GSPLAT, (0.0, 0.0, 0.0)),
+        "faint": (_faint_scene(front), front, stripes, raster.INRIA, (0.0, 0.0, 0.0)),
     }
 
 
@@ -237,6 +263,11 @@ def test_cases_cover_what_they_claim(cpu):
     n_slots = len(np.unique(cases()["stack_many_labels"][2][:, :16, :16]))
     assert n_slots > 128  # more slots in a tile than one shared-memory pass holds
     assert cpu["empty/weights"].shape[0] == 0 and not cpu["culled/visible"].any()
+    needle = raster.project(*cases()["needle_and_huge"][:2])
+    assert needle.alpha_ellipse[0, 1] == np.inf and needle.radii[1, 0] == 2**31 - 1  # degenerate; radius clamped
+    assert cpu["needle_and_huge/visible"].all() and cpu["needle_and_huge/alpha"].min() > 0.19
+    # the 1/255 Gaussians are binned, but no pixel centre sits exactly on a mean: no weight
+    assert raster.project(*cases()["faint"][:2]).visible.all() and not cpu["faint/total"].any()
 
 
 def test_calls_from_two_threads_at_once(gpu, cpu):

@@ -18,14 +18,13 @@ import numpy as np
 from numba import cuda
 from numba.core import config
 
-from .projection import SH_C0, SH_C1, SH_C2, SH_C3
+from .composite import LOG2E, P1, P2, P3, P4, P5
+from .projection import RADIUS_MAX, SH_C0, SH_C1, SH_C2, SH_C3
 
 F32 = np.float32
 HALF = np.float32(0.5)
 ONE = np.float32(1.0)
 ZERO = np.float32(0.0)
-SIXTEENTH = np.float32(1.0 / 16.0)
-E2, E3, E4, E5, E6 = (np.float32(1.0 / math.factorial(k)) for k in (2, 3, 4, 5, 6))
 INF = math.inf
 
 RENDER_BATCH = 256  # Gaussians per shared-memory batch in the render kernel (one per thread)
@@ -248,8 +247,8 @@ def project(
         y1 = min(grid_y, max(0, int((v - 0.5 + ry + 15) / 16)))
     if (x1 - x0) * (y1 - y0) == 0:
         return
-    radii[g, 0] = rx
-    radii[g, 1] = ry
+    radii[g, 0] = min(rx, RADIUS_MAX)
+    radii[g, 1] = min(ry, RADIUS_MAX)
     tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3] = x0, x1, y0, y1
     r2 = 2.0 * math.log(max(float(opacities[g]), 1e-30) / alpha_min)
     if r2 <= 0.0:
@@ -259,13 +258,14 @@ def project(
         # the rounding margin of projection._screen_shapes, on the stored float32 conic
         margin = 1.002 + 16.0 * 2.0**-24 * (abs(float(conics[g, 0])) + abs(float(conics[g, 2]))) * (sxx + syy)
         x_ext, y_ext = _ellipse_shape(conics, g, r2 * margin + 1e-3, ellipse)
-        c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
-        c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
-        q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
-        q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
-        lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
-        tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
-        tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
+        if x_ext < INF:  # else rounding made the conic degenerate: the rectangle stays whole
+            c0 = int(math.floor((u - 0.5 - x_ext) * 0.0625))
+            c1 = int(math.floor((u - 0.5 + x_ext) * 0.0625)) + 1
+            q0 = int(math.floor((v - 0.5 - y_ext) * 0.0625))
+            q1 = int(math.floor((v - 0.5 + y_ext) * 0.0625)) + 1
+            lo_x, lo_y = min(x1, max(x0, c0)), min(y1, max(y0, q0))
+            tile_rects[g, 0], tile_rects[g, 1] = lo_x, max(lo_x, min(x1, c1))
+            tile_rects[g, 2], tile_rects[g, 3] = lo_y, max(lo_y, min(y1, q1))
     dx, dy, dz = px - campos[0], py - campos[1], pz - campos[2]
     dn = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dn > 0:
@@ -434,28 +434,27 @@ def tile_starts(slots, n_chunks, n_tiles, tile_start):
 
 
 @cuda.jit(device=True, inline=True)
-def _exp_neg(x, lo):
-    """exp(x) for lo <= x <= 0, float32: exp(x/16)^16 by a degree-6 Taylor polynomial, relative
-    error < 3e-6 (the CPU kernels use a base-2 form, composite.exp2_neg, within 6e-7; the two
-    backends agree to those roundings)."""
-    y = max(x, lo) * SIXTEENTH
-    p = ONE + y * (ONE + y * (E2 + y * (E3 + y * (E4 + y * (E5 + y * E6)))))
-    p = p * p
-    p = p * p
-    p = p * p
-    return p * p
+def _exp2_neg(t, lo):
+    """composite.exp2_neg on the device: 2^t for lo <= t <= 0 (clamped to lo), float32, as
+    2^floor(t) (ldexp) times the CPU's polynomial of the fraction (2^0 = 1 and 2^1 = 2 exactly,
+    so 2^-tiny is 1 to rounding, as libm's exp)."""
+    t = max(t, lo)
+    n = math.floor(t)
+    f = t - F32(n)
+    f2 = f * f
+    p = (ONE + P1 * f) + f2 * ((P2 + P3 * f) + f2 * (P4 + P5 * f))
+    return F32(math.ldexp(p, int(n)))
 
 
 @cuda.jit(device=True, inline=True)
 def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max, exp_lo, exact):
-    """min(alpha_max, o exp(power)), 0 where power > 0 (composite._alpha, with the exp above in
-    fast mode)."""
-    power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+    """min(alpha_max, o exp(power)), 0 where power > 0: composite._alpha (exact) and
+    composite._alpha_base2 (fast: the power in base 2, by the conic scaled by -log2(e))."""
     if exact:
-        e = F32(math.exp(power))
-    else:
-        e = _exp_neg(power, exp_lo)
-    return min(alpha_max, opacity * e) if power <= ZERO else ZERO
+        power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
+        return min(alpha_max, opacity * F32(math.exp(power))) if power <= ZERO else ZERO
+    t = dx * (-HALF * LOG2E * ca * dx + -LOG2E * cb * dy) + (-HALF * LOG2E * cc * dy) * dy
+    return min(alpha_max, opacity * _exp2_neg(t, LOG2E * exp_lo)) if t <= ZERO else ZERO
 
 
 @cuda.jit(cache=True)

@@ -147,6 +147,7 @@ def _cov3d(w, x, y, z, s0, s1, s2):
 
 
 BLOCK = 256  # Gaussians per block of the projection kernel
+RADIUS_MAX = 2**31 - 1  # radii are stored as int32; a footprint this wide covers any image anyway
 # Rows of the per-block arrays of _screen_shapes: inputs (SoA copies of the block's rows) and outputs.
 IN_ROWS = 10  # mean xyz, quaternion wxyz, scale xyz
 OUT_ROWS = 25
@@ -355,7 +356,7 @@ def _project_kernel(
             if shape[16, i] == 0.0:
                 continue
             cov2d[g, 0], cov2d[g, 1], cov2d[g, 2] = shape[3, i], shape[4, i], shape[5, i]
-            radii[g, 0], radii[g, 1] = int(shape[7, i]), int(shape[8, i])
+            radii[g, 0], radii[g, 1] = int(min(shape[7, i], RADIUS_MAX)), int(min(shape[8, i], RADIUS_MAX))
             packed[g, MEAN_U], packed[g, MEAN_V] = shape[1, i], shape[2, i]
             packed[g, CONIC_A], packed[g, CONIC_B], packed[g, CONIC_C] = shape[9, i], shape[10, i], shape[11, i]
             for k in range(4):
