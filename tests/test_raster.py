@@ -186,6 +186,7 @@ def one_gaussian(mean, scale, opacity=0.9, colour=(1.0, 1.0, 1.0)):
     [
         ((0.0, 0.0, 0.0), 1e-5, 0.9),  # tiny: only the 0.3 px dilation remains
         ((0.0, 0.0, 0.0), 30.0, 0.9),  # huge: covers the image
+        ((0.0, 0.0, 0.0), 1e9, 0.7),  # radius beyond int32 pixels (clamped, not wrapped)
         ((0.0, 0.0, 0.0), 0.05, 0.0),  # fully transparent
         ((0.0, 0.0, 0.0), 0.05, 0.002),  # below 1/255 everywhere
         ((0.0, 0.0, 0.0), 0.05, 1.0),  # alpha clamped at 0.99
