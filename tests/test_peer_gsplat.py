@@ -6,9 +6,8 @@ The scenes are small and random: varied scales (tiny to huge, needles), Gaussian
 camera, in the band between gsplat's near plane (0.01) and INRIA's (0.2), off-screen and on the
 image border, non-square images, off-centre principal points.
 
-Where our GSPLAT preset is known to follow another rule than gsplat 1.5.3, the test checks that
-the difference is exactly the documented one and then reports it as an xfail (with the rule in
-the reason); any other difference fails.
+The GSPLAT preset follows gsplat 1.5.3's rules (per-axis 3.33-sigma radii, its off-image
+culling and tile rectangles), so any difference from the reference fails.
 
 Skipped when torch or gsplat is not installed (CPU install: `pip install torch` then
 `pip install --no-deps gsplat==1.5.3`).
@@ -201,12 +200,6 @@ def _ceil_ambiguous(x, tol=1e-4):
     return np.abs(x - np.round(x)) <= tol * np.maximum(1.0, np.abs(x))
 
 
-def _gsplat_offimage(m2d, rx, ry, W, H):
-    """gsplat's off-image rule (torch `_fully_fused_projection`, CUDA kernel alike): True = culled."""
-    inside = (m2d[:, 0] + rx > 0) & (m2d[:, 0] - rx < W) & (m2d[:, 1] + ry > 0) & (m2d[:, 1] - ry < H)
-    return ~inside
-
-
 # Depth and pixel-position tolerances (rtol, atol in pixels) per reference precision: float64 is
 # the reference proper; a float32 gsplat run agrees as well as float32 allows (depths near 0
 # lose digits to the cancellation with the camera translation).
@@ -272,7 +265,7 @@ def test_depth_culling(case):
 
 
 def _isotropic_3sigma(cov2d, floor):
-    """ceil(3 sqrt(mid + sqrt(max(floor, mid^2 - det)))): INRIA's radius, and older gsplat's."""
+    """ceil(3 sqrt(mid + sqrt(max(floor, mid^2 - det)))): INRIA's radius."""
     a, b, c = cov2d[:, 0], cov2d[:, 1], cov2d[:, 2]
     mid = 0.5 * (a + c)
     lam = mid + np.sqrt(np.maximum(floor, mid * mid - (a * c - b * b)))
@@ -280,36 +273,16 @@ def _isotropic_3sigma(cov2d, floor):
     return np.ceil(x), x
 
 
-RADIUS_XFAIL = (
-    "GSPLAT preset radius rule differs from gsplat 1.5.3: gsplat uses per-axis radii "
-    "r_x = ceil(3.33*sqrt(cov2d_xx)), r_y = ceil(3.33*sqrt(cov2d_yy)) (gsplat/cuda/_torch_impl.py "
-    "_fully_fused_projection; csrc/ProjectionEWA3DGSFused.cu), ours is the isotropic "
-    "ceil(3*sqrt(mid + sqrt(max(eig_floor=0.01, mid^2 - det)))) of older gsplat releases"
-)
-
-
 @pytest.mark.parametrize("case", SCENES, ids=SCENE_IDS)
 def test_radii(case):
+    """Per-axis radii ceil(3.33 sqrt(cov2d_xx)), ceil(3.33 sqrt(cov2d_yy)), as gsplat's."""
     g, cam = _case(*case)
     ours = _project(g, cam, GSPLAT)
     ref = _gsplat(g, cam, GSPLAT.near, GSPLAT.far)
     both = (ours.radii[:, 0] > 0) & ref["visible"]
-    r_ours = ours.radii[both].astype(np.int64)
-    r_ref = ref["radii"][both]
     cov = ref["cov2d"][both]
-    amb = _ceil_ambiguous(3.33 * np.sqrt(cov[:, [0, 2]]))
-    bad = (r_ours != r_ref) & ~amb
-    if not bad.any():
-        return
-    # The only known difference: our radius is the isotropic 3-sigma eigenvalue bound.
-    iso, x = _isotropic_3sigma(cov, GSPLAT.eig_floor)
-    known = (r_ours[:, 0] == iso) | _ceil_ambiguous(x)
-    known &= r_ours[:, 0] == r_ours[:, 1]
-    assert known.all(), (
-        f"radii differ from gsplat in an undocumented way for Gaussians "
-        f"{np.flatnonzero(both)[~known][:10]}: ours {r_ours[~known][:5]}, gsplat {r_ref[~known][:5]}"
-    )
-    pytest.xfail(f"{RADIUS_XFAIL}; {bad.any(1).sum()} of {both.sum()} visible Gaussians differ")
+    bad = (ours.radii[both].astype(np.int64) != ref["radii"][both]) & ~_ceil_ambiguous(3.33 * np.sqrt(cov[:, [0, 2]]))
+    assert not bad.any(), f"radii differ from gsplat for Gaussians {np.flatnonzero(both)[bad.any(1)][:10]}"
 
 
 @pytest.mark.parametrize("case", SCENES, ids=SCENE_IDS)
@@ -317,24 +290,12 @@ def test_culling_mask(case):
     g, cam = _case(*case)
     ours = _project(g, cam, GSPLAT)
     ref = _gsplat(g, cam, GSPLAT.near, GSPLAT.far)
-    vis = ours.radii[:, 0] > 0
     assert (~ref["visible"]).sum() > 50 and ref["visible"].sum() > 50
-    diff = vis != ref["visible"]
-    if not diff.any():
-        return
-    # Explained if gsplat's own off-image rule, applied with our radius, gives our mask.
-    z = ref["depths"]
-    depth_ok = (z > GSPLAT.near) & (z < GSPLAT.far)
-    r = ours.radii[:, 0].astype(np.float64)
-    iso, x = _isotropic_3sigma(ref["cov2d"], GSPLAT.eig_floor)
-    r = np.where(vis, r, iso)  # culled entries carry no radius: use the formula
-    with_our_radius = depth_ok & ~_gsplat_offimage(ref["means2d"], r, r, cam.width, cam.height)
-    unexplained = diff & (with_our_radius != vis)
-    assert not unexplained.any(), f"culling differs from gsplat for Gaussians {np.flatnonzero(unexplained)[:10]}"
-    pytest.xfail(
-        f"{RADIUS_XFAIL}; off-image culling uses that radius, so {diff.sum()} of {len(g)} "
-        f"Gaussians near the image border are culled differently"
-    )
+    diff = (ours.radii[:, 0] > 0) != ref["visible"]
+    # a radius exactly on a ceil boundary may round either way, and cull at the image edge
+    cov = ref["cov2d"]
+    ambiguous = _ceil_ambiguous(3.33 * np.sqrt(np.maximum(cov[:, [0, 2]], 0))).any(1)
+    assert not (diff & ~ambiguous).any(), f"culling differs from gsplat for Gaussians {np.flatnonzero(diff & ~ambiguous)[:10]}"
 
 
 def _alpha_support_tiles(proj_means2d, conics, opacities, W, H):
@@ -376,21 +337,7 @@ def test_tile_rects_cover_gsplat_alpha_support(case):
         assert not ((tx < gx0) | (tx >= gx1) | (ty < gy0) | (ty >= gy1)).any()
         if out.any():
             missing.append(k)
-    if not missing:
-        return
-    # Known cause: the rectangle comes from the isotropic 3-sigma radius, and pixels between
-    # 3 sigma and sqrt(2 ln(255 o)) sigma (up to 3.33 sigma) still have alpha >= 1/255.
-    missing = np.array(missing)
-    cov = ref["cov2d"][missing]
-    r = ours.radii[missing, 0]
-    bound = np.sqrt(2.0 * np.log(np.maximum(g.opacities[missing], ALPHA_MIN) / ALPHA_MIN))
-    short = (r < bound * np.sqrt(cov[:, 0]) + 1.0) | (r < bound * np.sqrt(cov[:, 2]) + 1.0)
-    assert short.all(), f"tile rectangles miss alpha support for Gaussians {missing[~short][:10]}"
-    pytest.xfail(
-        f"{RADIUS_XFAIL}; the tile rectangle built from it misses tiles where gsplat composites "
-        f"the Gaussian (alpha >= 1/255 out to sqrt(2 ln(255 o)) sigma per axis) for "
-        f"{len(missing)} of {len(ids)} visible Gaussians"
-    )
+    assert not missing, f"tile rectangles miss gsplat's alpha support for Gaussians {missing[:10]}"
 
 
 # --------------------------------------------------------------------------------------------
