@@ -3,8 +3,11 @@ neutral-point rules on crafted scenes, the ObjectGroups interface, and clear err
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+import scipy.sparse as sp
 
 import extrinsplat.grouping as grouping
 from extrinsplat import Camera, Gaussians, group_objects
@@ -378,11 +381,91 @@ def test_save_and_load_round_trip(scene, degraded_masks, tmp_path):
         "short_labels": ({**good, "labels": good["labels"][:2]}, "levels,.*labels"),
         "short_margins": ({**good, "diag_member_margin": good["diag_member_margin"][:3]}, "diagnostic 'member_margin' has shape"),
         "ids_past_n": ({**good, "n_gaussians": np.array(3)}, "damaged groups file"),
+        "negative_version": ({**good, "version": np.array(-3)}, "version -3"),
+        "wrapping_level": ({**good, "levels": good["levels"].astype(np.int64) + 2**32}, "levels must be 0..255"),
+        "label_zero": ({**good, "labels": good["labels"] * 0}, "labels 1..2"),
+        "same_object_twice": ({**good, "labels": np.ones_like(good["labels"]), "levels": np.zeros_like(good["levels"])}, "appears twice"),
+        "nan_area": ({**good, "areas_data": np.where(np.arange(good["areas_data"].size) == 0, np.nan, good["areas_data"])}, "mask areas"),
+        "falling_indptr": ({**good, "members_indptr": good["members_indptr"][::-1].copy()}, "members_indptr does not start at 0"),
+        "unsorted_ids": ({**good, "members_indices": _reverse_rows(good["members_indptr"], good["members_indices"])}, "not sorted and distinct"),
     }
     for name, (arrays, message) in damaged.items():
         np.savez(tmp_path / f"{name}.npz", **arrays)
         with pytest.raises(GroupsFormatError, match=f"{name}.npz: .*{message}"):
             load_groups(tmp_path / f"{name}.npz")
+
+
+def _reverse_rows(indptr, indices):
+    """indices with each CSR row's ids in reverse order."""
+    out = indices.copy()
+    for a, b in zip(indptr[:-1], indptr[1:]):
+        out[a:b] = indices[a:b][::-1]
+    return out
+
+
+def test_diagnostics_that_would_need_a_pickle_are_refused(scene, degraded_masks, tmp_path):
+    groups = group_objects(scene.gaussians, scene.cameras, degraded_masks)
+    odd = dataclasses.replace(groups, diagnostics={**groups.diagnostics, "note": {"a": 1}})
+    with pytest.raises(ValueError, match="diagnostic 'note' is not numbers or strings"):
+        odd.save(tmp_path / "odd.npz")
+    assert not (tmp_path / "odd.npz").exists()
+
+
+def test_objects_by_row_or_id(scene, degraded_masks):
+    groups = group_objects(scene.gaussians, scene.cameras, degraded_masks)
+    last = len(groups) - 1
+    np.testing.assert_array_equal(groups.gaussians(-1), groups.gaussians(last))
+    np.testing.assert_array_equal(groups.gaussians(groups.object_ids[2]), groups.gaussians(2))
+    np.testing.assert_array_equal(groups.key_views(-1, 2), groups.key_views(last, 2))
+    with pytest.raises(IndexError, match=f"object row {len(groups)} out of range"):
+        groups.gaussians(len(groups))
+    with pytest.raises(KeyError, match="no object 'L9_9'"):
+        groups.views("L9_9")
+    with pytest.raises(TypeError, match="row number or an id"):
+        groups.gaussians(1.0)
+    for n in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="n must be a whole number"):
+            groups.key_views(0, n)
+    assert groups != dataclasses.replace(groups) and groups == groups and len({groups}) == 1  # by identity
+
+
+def test_members_of_any_sparse_layout_are_made_canonical(scene, degraded_masks):
+    groups = group_objects(scene.gaussians, scene.cameras, degraded_masks)
+    m = groups.members
+    row0 = m.indices[m.indptr[0] : m.indptr[1]]
+    absent = np.setdiff1d(np.arange(m.shape[1]), row0)[0]
+    first = np.r_[row0[::-1], row0[:1], [absent]]  # row 0 unsorted, one id twice, a stored False
+    messy = sp.csr_matrix((np.r_[np.ones(first.size - 1, bool), [False], m.data[m.indptr[1] :]],
+                           np.r_[first, m.indices[m.indptr[1] :]], np.r_[0, m.indptr[1:] + 2]), shape=m.shape)  # fmt: skip
+    assert not messy.has_canonical_format
+    for given in (m.tocsc(), messy):
+        again = dataclasses.replace(groups, members=given)
+        assert (again.members != m).nnz == 0 and again.members.has_canonical_format
+        np.testing.assert_array_equal(again.sizes(), groups.sizes())
+    with pytest.raises(ValueError, match="member rows but levels"):
+        dataclasses.replace(groups, levels=groups.levels[:-1])
+
+
+@pytest.mark.parametrize("views, error, message", [
+    (2.0, TypeError, "views must be None, a whole-number stride"),
+    ("2", TypeError, "views must be None"),
+    (True, TypeError, "views must be None"),
+    ([0, 1.7], TypeError, "whole-number view indices"),
+    ([], ValueError, "views is empty"),
+])  # fmt: skip
+def test_views_must_be_a_stride_or_indices(scene, views, error, message):
+    masks = np.zeros((len(scene.cameras), 2, scene.cameras[0].height, scene.cameras[0].width), np.int32)
+    with pytest.raises(error, match=message):
+        group_objects(scene.gaussians, scene.cameras, masks, views=views)
+
+
+def test_masks_given_as_a_path_or_a_mapping(scene, tmp_path):
+    cams = scene.cameras
+    with pytest.raises(TypeError, match="masks is a path"):
+        group_objects(scene.gaussians, cams, str(tmp_path))
+    masks = {f"view{v}": np.zeros((2, cams[0].height, cams[0].width), np.int32) for v in range(len(cams))}
+    with pytest.raises(ValueError, match="mapping must have the view indices"):
+        group_objects(scene.gaussians, cams, masks)
 
 
 @pytest.mark.parametrize("n, widest_gap, leading", [(1, 0, 0), (7, 2, 0), (300, 0, 0), (5000, 3, 0), (5000, 3, 40000), (20000, 40, 0)])

@@ -24,8 +24,9 @@ from __future__ import annotations
 import ctypes
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numba
@@ -57,7 +58,7 @@ class GroupsFormatError(ValueError):
     """A groups file that is not one, is damaged, or comes from a newer version."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ObjectGroups:
     """The Gaussians of every object, one row per object.
 
@@ -73,6 +74,10 @@ class ObjectGroups:
                  members.indices / members.data): "member_margin" (W1 - W0) / (W1 + W0) in (0, 1],
                  "member_entropy" H_o(g) in bits; "seen" (N,) bool: visible in at least one
                  view used; and the settings used
+
+    Objects are addressed by row (negative rows count from the end) or by id ("L0_12"). The
+    members are kept canonical (CSR, each row's ids sorted and once, no stored zeros), so that
+    gaussians(o) is always sorted, whatever sparse matrix was given. Groups compare by identity.
     """
 
     members: sp.csr_matrix
@@ -83,39 +88,72 @@ class ObjectGroups:
     n_gaussians: int
     diagnostics: dict = field(default_factory=dict)
 
+    def __post_init__(self):
+        members = sp.csr_matrix(self.members, dtype=bool)
+        if not members.has_canonical_format:
+            members = members.copy()
+            members.sum_duplicates()  # sorts each row and merges repeated ids
+        if members.nnz and not members.data.all():
+            members = members.copy()
+            members.eliminate_zeros()
+        object.__setattr__(self, "members", members)
+        n_objects = members.shape[0]
+        if np.shape(self.levels) != (n_objects,) or np.shape(self.labels) != (n_objects,):
+            raise ValueError(f"groups: {n_objects} member rows but levels {np.shape(self.levels)} and labels {np.shape(self.labels)}")
+        if members.shape[1] != self.n_gaussians:
+            raise ValueError(f"groups: members have {members.shape[1]} columns for {self.n_gaussians} Gaussians")
+        if self.view_areas.shape != (n_objects, len(self.view_names)):
+            raise ValueError(f"groups: view_areas {self.view_areas.shape}, expected ({n_objects}, {len(self.view_names)} views)")
+
     def __len__(self) -> int:
         return int(self.levels.shape[0])
 
-    @property
+    @cached_property
     def object_ids(self) -> tuple[str, ...]:
         """Readable ids "L{level}_{label}", e.g. "L0_12", in row order."""
         return tuple(f"L{lv}_{k}" for lv, k in zip(self.levels.tolist(), self.labels.tolist()))
 
+    @cached_property
+    def _rows(self) -> dict[str, int]:
+        return {oid: o for o, oid in enumerate(self.object_ids)}
+
     def index_of(self, object_id: str) -> int:
         """Row of an object id such as "L0_12"; KeyError naming the id when there is none."""
         try:
-            return self.object_ids.index(object_id)
-        except ValueError:
+            return self._rows[object_id]
+        except (KeyError, TypeError):
             raise KeyError(f"no object {object_id!r} in these groups") from None
 
-    def gaussians(self, o: int) -> np.ndarray:
-        """Sorted int64 Gaussian ids of object o."""
-        m = self.members
+    def row(self, o: int | str) -> int:
+        """The row of object o: a row (negative from the end) or an id; IndexError or KeyError."""
+        if isinstance(o, str):
+            return self.index_of(o)
+        if isinstance(o, bool) or not isinstance(o, (int, np.integer)):
+            raise TypeError(f"an object is a row number or an id such as 'L0_1', got {o!r}")
+        if not -len(self) <= o < len(self):
+            raise IndexError(f"object row {o} out of range for {len(self)} objects")
+        return int(o) % len(self)
+
+    def gaussians(self, o: int | str) -> np.ndarray:
+        """Sorted int64 Gaussian ids of object o (a row or an id)."""
+        o, m = self.row(o), self.members
         return m.indices[m.indptr[o] : m.indptr[o + 1]].astype(np.int64)
 
     def sizes(self) -> np.ndarray:
         """(O,) number of Gaussians in each group."""
         return np.diff(self.members.indptr)
 
-    def views(self, o: int) -> tuple[np.ndarray, np.ndarray]:
+    def views(self, o: int | str) -> tuple[np.ndarray, np.ndarray]:
         """(view indices, mask areas in pixels) of object o, largest area first."""
-        a = self.view_areas
+        o, a = self.row(o), self.view_areas
         cols, areas = a.indices[a.indptr[o] : a.indptr[o + 1]], a.data[a.indptr[o] : a.indptr[o + 1]]
         order = np.lexsort((cols, -areas))  # ties: lower view index first
         return cols[order].astype(np.int64), areas[order].astype(np.int64)
 
-    def key_views(self, o: int, n: int = 3) -> np.ndarray:
-        """Indices of the n views with the largest mask area of object o."""
+    def key_views(self, o: int | str, n: int = 3) -> np.ndarray:
+        """Indices of the n (>= 1) views with the largest mask area of object o."""
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n must be a whole number >= 1, got {n!r}")
         return self.views(o)[0][:n]
 
     def objects_at(self, level: int) -> np.ndarray:
@@ -131,7 +169,10 @@ class ObjectGroups:
             areas_indptr=self.view_areas.indptr, areas_indices=self.view_areas.indices, areas_data=self.view_areas.data,
         )  # fmt: skip
         for key, value in self.diagnostics.items():
-            arrays[f"diag_{key}"] = np.asarray(value)
+            array = np.asarray(value)
+            if array.dtype.hasobject:  # would be pickled, and load_groups refuses pickles
+                raise ValueError(f"diagnostic {key!r} is not numbers or strings ({type(value).__name__}): it cannot be saved")
+            arrays[f"diag_{key}"] = array
         return write_atomically(path, lambda f: np.savez(f, **arrays), overwrite=overwrite)
 
 
@@ -165,6 +206,8 @@ def _groups_from_arrays(data: dict[str, np.ndarray]) -> ObjectGroups:
     version = data.get("version")
     if version is None or version.shape != () or version.dtype.kind not in "iu":
         raise GroupsFormatError("damaged groups file: no version number")
+    if int(version) < 1:
+        raise GroupsFormatError(f"damaged groups file: version {int(version)}")
     if int(version) > GROUPS_VERSION:  # before anything else: a newer file may hold other arrays
         raise GroupsFormatError(f"groups format version {int(version)} is newer than this extrinsplat reads ({GROUPS_VERSION}); upgrade extrinsplat")
     missing = [k for k in _GROUPS_KEYS if k not in data]
@@ -176,14 +219,28 @@ def _groups_from_arrays(data: dict[str, np.ndarray]) -> ObjectGroups:
             raise GroupsFormatError(f"damaged groups file: {key} stored as {data[key].dtype}")
     if data["n_gaussians"].shape != ():
         raise GroupsFormatError("damaged groups file: n_gaussians is not a single number")
-    n, levels, labels = int(data["n_gaussians"]), data["levels"].astype(np.int32), data["labels"].astype(np.int32)
+    n, levels, labels = int(data["n_gaussians"]), data["levels"], data["labels"]
     if levels.ndim != 1 or labels.shape != levels.shape or data["view_names"].ndim != 1:
         raise GroupsFormatError(f"damaged groups file: {levels.shape} levels, {labels.shape} labels, {data['view_names'].shape} view names")
+    if levels.size and (levels.min() < 0 or levels.max() > 255 or labels.min() < 1 or labels.max() > np.iinfo(np.int32).max):
+        raise GroupsFormatError("damaged groups file: levels must be 0..255 and labels 1..2^31-1")
+    levels, labels = levels.astype(np.int32), labels.astype(np.int32)
+    if np.unique((levels.astype(np.int64) << LABEL_BITS) | labels).size != levels.size:
+        raise GroupsFormatError("damaged groups file: an object (level, label) appears twice")
+    areas_data = data["areas_data"]
+    if areas_data.size and not (np.isfinite(areas_data).all() and areas_data.min() > 0 and (areas_data == np.round(areas_data)).all()):
+        raise GroupsFormatError("damaged groups file: mask areas must be whole numbers of pixels > 0")
+    for key in ("members_indptr", "areas_indptr"):
+        indptr = data[key]
+        if indptr.size == 0 or indptr[0] != 0 or (np.diff(indptr) < 0).any():
+            raise GroupsFormatError(f"damaged groups file: {key} does not start at 0 and rise")
     names = tuple(str(x) for x in data["view_names"])
     members = sp.csr_matrix((np.ones(data["members_indices"].size, bool), data["members_indices"], data["members_indptr"]), shape=(levels.size, n))
     areas = sp.csr_matrix((data["areas_data"], data["areas_indices"], data["areas_indptr"]), shape=(levels.size, len(names)))
     members.check_format(full_check=True)
     areas.check_format(full_check=True)
+    if not (members.has_sorted_indices and members.has_canonical_format):
+        raise GroupsFormatError("damaged groups file: a group's Gaussian ids are not sorted and distinct")
     diagnostics = {k[5:]: (v.item() if v.ndim == 0 else v) for k, v in data.items() if k.startswith("diag_")}
     sizes = dict.fromkeys(_PER_OBJECT, levels.size) | dict.fromkeys(_PER_MEMBER, members.nnz) | dict.fromkeys(_PER_GAUSSIAN, n)
     for key, value in diagnostics.items():
@@ -202,11 +259,18 @@ def resolve_views(views, n_cameras: int) -> np.ndarray:
     """View indices to use: None = all, an int s = every s-th view, or a sequence of indices."""
     if views is None:
         return np.arange(n_cameras)
-    if isinstance(views, (int, np.integer)):
+    if isinstance(views, (int, np.integer)) and not isinstance(views, bool):
         if views < 1:
             raise ValueError(f"views={views}: a stride must be >= 1")
         return np.arange(0, n_cameras, int(views))
-    idx = np.asarray(views, dtype=np.int64).ravel()
+    if isinstance(views, (str, bytes, bool, float, np.floating)) or not hasattr(views, "__len__"):
+        raise TypeError(f"views must be None, a whole-number stride or a sequence of view indices, got {views!r}")
+    idx = np.asarray(views).ravel()
+    if idx.size == 0:
+        raise ValueError("views is empty: give at least one view index")
+    if not np.issubdtype(idx.dtype, np.integer):
+        raise TypeError(f"views must hold whole-number view indices, got {idx.dtype} values")
+    idx = idx.astype(np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= n_cameras):
         raise ValueError(f"views: indices must be in 0..{n_cameras - 1}, got {idx.min()}..{idx.max()}")
     if np.unique(idx).size != idx.size:
@@ -219,10 +283,14 @@ def mask_getter(masks, cams: Sequence[Camera]) -> Callable[[int], np.ndarray]:
     array, a sequence of per-view arrays, or a callable f(view_index, camera)."""
     if callable(masks) and not hasattr(masks, "__getitem__"):
         return lambda v: masks(v, cams[v])
+    if isinstance(masks, (str, bytes, Path)):
+        raise TypeError(f"masks is a path ({masks!s}): read label folders first (extrinsplat.masks.load_label_folders)")
     if not hasattr(masks, "__getitem__") or not hasattr(masks, "__len__"):
         raise TypeError("masks must be an array (V, L, H, W), a sequence of (L, H, W) label images, or a callable")
     if len(masks) != len(cams):
         raise ValueError(f"masks has {len(masks)} views but there are {len(cams)} cameras")
+    if isinstance(masks, Mapping) and set(masks) != set(range(len(cams))):
+        raise ValueError(f"masks given as a mapping must have the view indices 0..{len(cams) - 1} as keys")
     return lambda v: masks[v]
 
 

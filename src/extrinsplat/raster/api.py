@@ -202,7 +202,7 @@ def check_labels(labels, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
     if not np.issubdtype(labels.dtype, np.integer):
         raise ValueError(f"labels for view {cam.name!r} must be integers, got {labels.dtype}")
     if labels.dtype.itemsize > 4 or labels.dtype == np.uint32:  # values may not fit in int32
-        if labels.size and labels.max() > np.iinfo(np.int32).max:
+        if labels.size and (labels.max() > np.iinfo(np.int32).max or labels.min() < 0):
             raise ValueError(f"labels for view {cam.name!r} must be in 0..2^31-1 (0 = no object)")
     labels = np.ascontiguousarray(labels, dtype=np.int32)
     lowest, largest = _level_min_max(labels)
