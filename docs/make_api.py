@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import importlib
 import inspect
 import os
@@ -163,7 +164,7 @@ def _members(cls) -> list[tuple[str, object]]:
         for name, value in vars(klass).items():
             if name.startswith("_") or name in seen:
                 continue
-            if isinstance(value, (property, classmethod, staticmethod)) or inspect.isfunction(value):
+            if isinstance(value, (property, functools.cached_property, classmethod, staticmethod)) or inspect.isfunction(value):
                 seen.add(name)
                 out.append((name, value))
     return out
@@ -183,8 +184,8 @@ def _class_block(cls) -> list[str]:
         params, _ = _params(cls, owner=cls)
         lines += _call(f"class {cls.__name__}", params, "")
     for name, value in _members(cls):
-        if isinstance(value, property):
-            ret = inspect.signature(value.fget).return_annotation
+        if isinstance(value, (property, functools.cached_property)):
+            ret = inspect.signature(value.fget if isinstance(value, property) else value.func).return_annotation
             lines.append(f"    .{name}" + ("" if ret is inspect.Signature.empty else f": {_annotation(ret)}") + "  # property")
             continue
         fn = value.__func__ if isinstance(value, (classmethod, staticmethod)) else value

@@ -576,7 +576,7 @@ def _strips_both_ways(g, cam):
     views = packed_views(bins.sorted.packed)
     args = views["means2d"], views["conics"], views["alpha_ellipse"], views["tile_rects"]
     strip_start = np.empty(len(bins.order) + 1, np.int64)
-    binning._strip_starts(args[3], strip_start)
+    assert binning._strip_starts(args[3], *bins.grid, strip_start) == 0
     fast = np.empty((2, strip_start[-1]), np.int32)
     binning._all_strip_rows(*args, strip_start, fast)
     return fast.T, _scalar_strips(*args, strip_start)
@@ -604,7 +604,7 @@ def test_strip_rows_of_degenerate_and_unreachable_ellipses():
     ellipse = np.array([[1.0, np.inf, 0.0, 0.0], [-1.0, 2.0, 0.0, 3.3], [9.0, 4.2, 0.0, 2.0]], np.float32)
     rects = np.array([[0, 2, 0, 2], [1, 2, 0, 1], [0, 1, 2, 3]], np.int32)
     strip_start = np.empty(4, np.int64)
-    binning._strip_starts(rects, strip_start)
+    assert binning._strip_starts(rects, 2, 3, strip_start) == 0
     fast = np.empty((2, strip_start[-1]), np.int32)
     binning._all_strip_rows(means2d, conics, ellipse, rects, strip_start, fast)
     counts = binning._count_per_chunk(rects, strip_start, fast, 2, 6, 2)

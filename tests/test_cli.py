@@ -302,6 +302,28 @@ def test_render_cameras_sharing_a_stem_keep_both_views(tmp_path, capsys):
     assert len(png_names(out)) == 2
 
 
+def test_render_names_stay_distinct_and_follow_the_camera_file(tmp_path, capsys):
+    cams = [scene_cameras()[0]] * 3
+    ply, cam_json, _ = write_scene(tmp_path, cams=cams, img_names=["0001_a.png", "x/a.png", "y/a.png"])
+    out = tmp_path / "renders"
+    assert run_cli("render", ply, "--cameras", cam_json, "--out", out) == 0
+    assert png_names(out) == ["0001_a.png", "0001_a_1.png", "0002_a.png"]  # three views, three files
+    assert "(with loading the compiled kernels)" in capsys.readouterr().out.splitlines()[0]
+    again = tmp_path / "again"
+    assert run_cli("render", ply, "--cameras", cam_json, "--out", again, "--views", "2") == 0
+    assert png_names(again) == ["0002_a.png"]  # named by its place in the file, not in --views
+    for views in (",", ""):
+        capsys.readouterr()
+        assert run_cli("render", ply, "--cameras", cam_json, "--out", tmp_path / "none", "--views", views) == 2
+        assert "--views names no camera" in capsys.readouterr().err
+
+
+def test_demo_checks_its_scene_before_making_the_folder(tmp_path, capsys):
+    out = tmp_path / "demo"
+    assert run_cli("demo", "--views", "2", "--gaussians-per-object", "10", "--size", "40x30", "--out", out) == 2
+    assert "too few" in capsys.readouterr().err and not out.exists()
+
+
 # -- the installed console script --------------------------------------------------------------
 
 

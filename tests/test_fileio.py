@@ -351,3 +351,13 @@ def test_sheet_of_sheets():
     """The demo's layout: rows of (render | objects | parts) stacked."""
     rows = [side_by_side([panel(4, 5, v)] * 3) for v in (0.1, 0.5)]
     assert stack_rows(rows).shape == (2 * 4 + 4, 3 * 5 + 2 * 4, 3)
+
+
+def test_save_png_refuses_label_images_and_odd_shapes(tmp_path):
+    labels = np.array([[0, 1], [2, 3]], np.uint16)
+    with pytest.raises(ValueError, match="labels.png: a PNG is written from floats in .0, 1. or uint8, got uint16"):
+        save_png(tmp_path / "labels.png", labels)
+    for shape in ((4, 4, 1), (4, 4, 2), (4,)):
+        with pytest.raises(ValueError, match="an .H, W. or .H, W, 3. image"):
+            save_png(tmp_path / "odd.png", np.zeros(shape, np.float32))
+    assert not list(tmp_path.iterdir())

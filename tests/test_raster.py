@@ -260,6 +260,50 @@ def test_gsplat_preset_runs_and_differs_only_slightly():
     assert np.abs(a - b).mean() < 0.02
 
 
+def test_arguments_are_checked_with_clear_errors():
+    g, cam = random_gaussians(30), camera()
+    for bad in ((2, -1, 0.5), (np.nan, 0, 0), (1, 1), "white", None):
+        with pytest.raises(ValueError, match="background must be an RGB triple"):
+            raster.render(g, cam, background=bad)
+    with pytest.raises(TypeError, match="expected Camera, got str"):
+        raster.project(g, "cam")
+    with pytest.raises(TypeError, match="expected Gaussians, got NoneType"):
+        raster.project(None, cam)
+    with pytest.raises(TypeError, match="expected RasterSettings, got NoneType"):
+        raster.render(g, cam, settings=None)
+    labels = np.zeros((1, len(g)), np.int64)
+    with pytest.raises(ValueError, match="no level"):
+        raster.render_labels(g, cam, labels[:0])
+    for bad in (2**32 + 7, -5):
+        with pytest.raises(ValueError, match=r"0..2\^31-1"):
+            raster.render_labels(g, cam, labels + bad)
+    image = np.zeros((1, cam.height, cam.width), np.int64)
+    image[0, 5, 5] = -(2**32) + 5  # would wrap to label 5 as int32
+    with pytest.raises(ValueError, match=r"0..2\^31-1"):
+        raster.contributions(g, cam, image)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [dict(alpha_min=np.nan), dict(alpha_max=0.0), dict(alpha_min=0.995), dict(alpha_min=0.0, exact_exp=True),
+     dict(t_min=2.0), dict(t_min=np.nan), dict(eps2d=-1.0), dict(extent_sigma=0.0), dict(exact_exp="no"),
+     dict(t_stop_inclusive="no")],
+)  # fmt: skip
+def test_settings_are_checked(changes):
+    with pytest.raises(ValueError):
+        raster.INRIA.with_(**changes)
+
+
+def test_bin_tiles_refuses_another_image_size_and_bad_orders():
+    g, cam = random_gaussians(200, log_scale=-1.5), camera(128, 96)
+    proj = raster.project(g, cam)
+    with pytest.raises(ValueError, match="beyond a 32x32 image"):
+        raster.bin_tiles(proj, 32, 32)
+    for order in (np.array([0, 10**8]), np.array([-(10**6)]), np.zeros((2, 2), np.int64), np.array([0.5])):
+        with pytest.raises(ValueError, match="order"):
+            raster.bin_tiles(proj, cam.width, cam.height, order=order)
+
+
 def test_empty_scene_and_all_culled():
     cam = camera()
     empty = Gaussians(np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3)), np.zeros(0), np.zeros((0, 1, 3)))

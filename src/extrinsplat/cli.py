@@ -64,30 +64,41 @@ def cmd_render(args) -> int:
     cams = load_cameras(args.cameras)
     if args.scale != 1.0:
         cams = scale_cameras(cams, args.scale)
-    if args.views:
-        wanted = {v for arg in args.views for v in arg.split(",") if v}  # "0 5" or "0,5", as query takes
+    jobs = list(zip(cams, _unique_names(cams)))  # named by the full list, whatever --views picks
+    if args.views is not None:
+        wanted = {v.strip() for arg in args.views for v in arg.split(",") if v.strip()}  # "0 5" or "0,5", as query takes
+        if not wanted:
+            raise ValueError("--views names no camera")
         unknown = wanted - {c.name for c in cams} - {str(i) for i in range(len(cams))}
         if unknown:
             raise ValueError(f"{args.cameras}: no camera named or numbered {', '.join(sorted(unknown))}")
-        cams = [c for i, c in enumerate(cams) if c.name in wanted or str(i) in wanted]
+        jobs = [(c, name) for i, (c, name) in enumerate(jobs) if c.name in wanted or str(i) in wanted]
     out = Path(args.out)
     prepare_out_dir(out, args.overwrite, RENDER_MARKER)
     background = (1.0, 1.0, 1.0) if args.white else (0.0, 0.0, 0.0)
-    for cam, name in zip(cams, _unique_names(cams)):
+    for k, (cam, name) in enumerate(jobs):
         t = time.perf_counter()
         result = render(g, cam, background=background)
         ms = 1e3 * (time.perf_counter() - t)
         path = save_png(out / f"{name}.png", result.rgb, overwrite=True)
-        print(f"{path}  {cam.width}x{cam.height}  {ms:.1f} ms")
+        print(f"{path}  {cam.width}x{cam.height}  {ms:.1f} ms" + ("  (with loading the compiled kernels)" if k == 0 else ""))
     return 0
 
 
 def _unique_names(cams) -> list[str]:
-    """Output file stems: the camera names, numbered where several cameras share one (a rig of
-    cameras whose images have the same stem in different folders)."""
+    """Output file stems, one per camera and all distinct: the camera names, numbered by the
+    camera's place where several cameras share one (a rig of cameras whose images have the
+    same stem in different folders), with a further suffix where that meets another name."""
     names = [c.name or "view" for c in cams]
     repeated = {n for n in names if names.count(n) > 1}
-    return [f"{i:04d}_{n}" if n in repeated else n for i, n in enumerate(names)]
+    stems, taken = [], set()
+    for i, n in enumerate(names):
+        stem = f"{i:04d}_{n}" if n in repeated else n
+        while stem in taken or (stem != n and stem in names):
+            stem += f"_{i}"
+        taken.add(stem)
+        stems.append(stem)
+    return stems
 
 
 def _non_negative_int(text: str) -> int:
@@ -504,7 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo_out", help="output folder (default: demo_out)")
     demo.add_argument("--seed", type=_non_negative_int, default=0)
     demo.add_argument("--views", type=_positive_int, default=24)
-    demo.add_argument("--gaussians-per-object", type=_positive_int, default=3000)
+    demo.add_argument("--gaussians-per-object", type=_positive_int, default=3000,
+                      help="Gaussians per object (default 3000; at least 12, one per part of the car)")
     demo.add_argument("--size", type=_size, default=(320, 240), help="image size WIDTHxHEIGHT (default 320x240)")
     demo.add_argument("--overwrite", action="store_true", help="write into a non-empty folder the demo did not make")
     demo.set_defaults(func=cmd_demo)
@@ -520,7 +532,8 @@ def build_parser() -> argparse.ArgumentParser:
     rend.add_argument("--views", nargs="*", help="camera names or indices (default: all)")
     rend.add_argument("--scale", type=float, default=1.0, help="image scale factor, e.g. 0.25")
     rend.add_argument("--white", action="store_true", help="white background (default black)")
-    rend.add_argument("--overwrite", action="store_true")
+    rend.add_argument("--overwrite", action="store_true",
+                      help="write into a non-empty folder this command did not make (a folder it made is its own)")
     rend.set_defaults(func=cmd_render)
 
     build = sub.add_parser("build", help="build the searchable index of a trained scene (resumable)")

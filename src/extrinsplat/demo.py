@@ -70,19 +70,25 @@ class DemoResult:
     summary: dict
 
 
+def check_out_dir(out_dir: Path, overwrite: bool, marker: str = MARKER) -> bool:
+    """Whether `out_dir` is this command's own (absent, empty, or holding its `marker`);
+    FileExistsError for a non-empty folder it did not make unless overwrite, or a file."""
+    if out_dir.exists() and not out_dir.is_dir():
+        raise FileExistsError(f"{out_dir}: exists and is not a folder; choose another --out")
+    if out_dir.exists() and any(out_dir.iterdir()) and not (out_dir / marker).exists():
+        if not overwrite:
+            raise FileExistsError(f"{out_dir}: folder exists and is not empty; choose another --out or pass --overwrite")
+        return False
+    return True
+
+
 def prepare_out_dir(out_dir: Path, overwrite: bool, marker: str = MARKER) -> None:
     """Create `out_dir`; refuse a non-empty folder this command did not make (it holds no
     `marker`) unless overwrite. Only a folder made here gets the marker: one written into
     with overwrite stays the user's, and the next run asks again."""
-    if out_dir.exists() and not out_dir.is_dir():
-        raise FileExistsError(f"{out_dir}: exists and is not a folder; choose another --out")
-    ours = (out_dir / marker).exists()
-    if out_dir.exists() and any(out_dir.iterdir()) and not ours:
-        if not overwrite:
-            raise FileExistsError(f"{out_dir}: folder exists and is not empty; choose another --out or pass --overwrite")
-        return
-    out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / marker).touch()
+    if check_out_dir(out_dir, overwrite, marker):
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / marker).touch()
 
 
 class Stages:
@@ -208,10 +214,11 @@ def run_demo(
     if n_views < 1:
         raise ValueError(f"the demo needs at least one view, got {n_views}")
     out_dir = Path(out_dir)
-    prepare_out_dir(out_dir, overwrite)
+    check_out_dir(out_dir, overwrite)  # before the work; the folder is made once the scene is
     t_start, stages = time.perf_counter(), Stages()
     scene = stages.run("scene", synthetic.make_scene, n_objects=6, gaussians_per_object=gaussians_per_object,
                        n_views=n_views, width=width, height=height, seed=seed)  # fmt: skip
+    prepare_out_dir(out_dir, overwrite)
     g, cams = scene.gaussians, scene.cameras
     log(f"synthetic scene: {len(g):,} Gaussians, {len(scene.names[0])} objects, {len(scene.names[1])} parts, "
         f"{n_views} views at {width}x{height}")  # fmt: skip

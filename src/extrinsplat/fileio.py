@@ -68,10 +68,16 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
 
 
 def save_png(path: str | os.PathLike, image: np.ndarray, overwrite: bool = False) -> Path:
-    """Write a float image in [0, 1] ((H,W) or (H,W,3)) or a uint8 image as PNG, atomically."""
+    """Write a float image in [0, 1] ((H,W) or (H,W,3)) or a uint8 image as PNG, atomically.
+    Other integer images (label images: ids, not intensities) are refused, as other shapes."""
     from PIL import Image
 
     image = np.asarray(image)
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
+        raise ValueError(f"{path}: a PNG is written from an (H, W) or (H, W, 3) image, got shape {image.shape}")
+    if image.dtype != np.uint8 and not np.issubdtype(image.dtype, np.floating):
+        raise ValueError(f"{path}: a PNG is written from floats in [0, 1] or uint8, got {image.dtype} "
+                         "(colour label images first: extrinsplat.viz.label_colors)")  # fmt: skip
     if image.dtype != np.uint8:
         image = to_uint8(image)
     buffer = io.BytesIO()

@@ -20,7 +20,7 @@ from .composite import (
     _render_kernel,
 )
 from .intrinsics import prefetch
-from .projection import Projection, project
+from .projection import Projection, check_inputs, project
 from .settings import INRIA, RasterSettings
 from .workspace import scratch
 
@@ -141,17 +141,9 @@ def resolve_backend(backend: str) -> str:
     return "cpu"
 
 
-def _check_inputs(g: Gaussians, cam: Camera) -> None:
-    if not isinstance(g, Gaussians):
-        raise TypeError(f"expected Gaussians, got {type(g).__name__}")
-    if not isinstance(cam, Camera):
-        raise TypeError(f"expected Camera, got {type(cam).__name__}")
-
-
 def rasterize_setup(g: Gaussians, cam: Camera, settings: RasterSettings, colours: bool = True) -> tuple[Projection, TileBins]:
     """Projection and tile lists of one view (shared by all kernels); colours=False for the
     kernels that do not read them (see project)."""
-    _check_inputs(g, cam)
     proj = project(g, cam, settings, workspace=scratch, colours=colours)
     return proj, bin_tiles(proj, cam.width, cam.height, workspace=scratch)
 
@@ -165,11 +157,11 @@ def render(
 ) -> RenderResult:
     """Render `g` from `cam`: colour (SH degree 0-3) over `background`, alpha and depth.
     backend: "cpu", "cuda" (numba.cuda, same results to float rounding) or "auto"."""
-    background = np.asarray(background, np.float32).reshape(3)
+    background = _checked_background(background)
     if resolve_backend(backend) == "cuda":
         from . import cuda as cuda_backend
 
-        _check_inputs(g, cam)
+        check_inputs(g, cam, settings)
         return RenderResult(*cuda_backend.render(g, cam, settings, background), backend="cuda")
     proj, bins = rasterize_setup(g, cam, settings)
     srt = bins.sorted  # per-Gaussian kernel inputs in depth order
@@ -184,6 +176,17 @@ def render(
         settings.exact_exp, (background[0], background[1], background[2]), rgb, alpha, depth, evaluated,
     )  # fmt: skip
     return RenderResult(rgb, alpha, depth, int(evaluated.sum()))
+
+
+def _checked_background(background) -> np.ndarray:
+    """(3,) float32 RGB in [0, 1], or ValueError naming the argument."""
+    try:
+        rgb = np.asarray(background, np.float64)
+    except (TypeError, ValueError):
+        rgb = None
+    if rgb is None or rgb.shape != (3,) or not np.isfinite(rgb).all() or rgb.min() < 0 or rgb.max() > 1:
+        raise ValueError(f"background must be an RGB triple in [0, 1], got {background!r}")
+    return rgb.astype(np.float32)
 
 
 def check_labels(labels, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
@@ -571,7 +574,7 @@ def contributions_prepared(
     if use_cuda:
         from . import cuda as cuda_backend
 
-        _check_inputs(g, cam)
+        check_inputs(g, cam, settings)
         weights, total, centres = cuda_backend.contributions(g, cam, labels, level_offsets, settings)
         return Contributions(weights, level_offsets, total, total > 0, centres, cam.name, backend="cuda")
     proj, bins = rasterize_setup(g, cam, settings, colours=False)  # weights only
@@ -601,6 +604,10 @@ def render_labels(
         raise ValueError(f"gaussian_labels must have shape (L, {len(g)}) or ({len(g)},), got {gaussian_labels.shape}")
     if not np.issubdtype(gaussian_labels.dtype, np.integer):
         raise ValueError(f"gaussian_labels must be integers, got {gaussian_labels.dtype}")
+    if gaussian_labels.shape[0] == 0:
+        raise ValueError("gaussian_labels have no level (L = 0)")
+    if gaussian_labels.size and (gaussian_labels.min() < 0 or gaussian_labels.max() > np.iinfo(np.int32).max):
+        raise ValueError("gaussian_labels must be in 0..2^31-1 (the label images are int32)")
     gaussian_labels = np.ascontiguousarray(gaussian_labels, dtype=np.int64)
     proj, bins = rasterize_setup(g, cam, settings, colours=False)  # weights only
     srt = bins.sorted  # per-Gaussian kernel inputs in depth order

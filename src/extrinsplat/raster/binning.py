@@ -293,11 +293,17 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
 
 
 @numba.njit(cache=True)
-def _strip_starts(tile_rects, out):
-    """out[g] = first strip of Gaussian g: one strip per tile column of its rectangle."""
+def _strip_starts(tile_rects, grid_x, grid_y, out):
+    """out[g] = first strip of Gaussian g: one strip per tile column of its rectangle. Returns
+    how many rectangles leave the grid [0, grid_x] x [0, grid_y] or are inverted (must be 0:
+    the kernels index tiles by them)."""
     out[0] = 0
+    bad = 0
     for g in range(tile_rects.shape[0]):
-        out[g + 1] = out[g] + tile_rects[g, 1] - tile_rects[g, 0]
+        x0, x1, y0, y1 = tile_rects[g, 0], tile_rects[g, 1], tile_rects[g, 2], tile_rects[g, 3]
+        bad += (x0 < 0) | (x1 < x0) | (x1 > grid_x) | (y0 < 0) | (y1 < y0) | (y1 > grid_y)
+        out[g + 1] = out[g] + x1 - x0
+    return bad
 
 
 @numba.njit(parallel=True, cache=True)
@@ -318,6 +324,16 @@ def _gather_sorted(order, rows, opacities, depths, out_rows, out_opacities, out_
         out_opacities[i], out_depths[i] = opacities[g], depths[g]
 
 
+def _checked_order(order, n: int) -> np.ndarray:
+    """A given depth order as int32 ids 0..n-1, or ValueError."""
+    order = np.asarray(order)
+    if order.ndim != 1 or not np.issubdtype(order.dtype, np.integer):
+        raise ValueError(f"order must be a 1-D array of Gaussian ids, got {order.dtype} of shape {order.shape}")
+    if order.size and (order.min() < 0 or order.max() >= n):
+        raise ValueError(f"order holds ids outside 0..{n - 1}")
+    return np.ascontiguousarray(order, dtype=np.int32)
+
+
 def bin_tiles(
     proj: Projection, width: int, height: int, order: np.ndarray | None = None, workspace=None
 ) -> TileBins:
@@ -327,6 +343,8 @@ def bin_tiles(
     n_tiles = grid_x * grid_y
     if order is None:
         order = depth_order(proj)
+    else:
+        order = _checked_order(order, proj.depths.shape[0])
 
     def array(name, shape, dtype):
         return np.empty(shape, dtype) if workspace is None else workspace.array("bin." + name, shape, dtype)
@@ -340,7 +358,8 @@ def bin_tiles(
     means2d, conics, ellipse, rects = views["means2d"], views["conics"], views["alpha_ellipse"], views["tile_rects"]
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
     strip_start = array("strip_start", m + 1, np.int64)
-    _strip_starts(rects, strip_start)
+    if _strip_starts(rects, grid_x, grid_y, strip_start):
+        raise ValueError(f"tile rectangles reach beyond a {width}x{height} image: bin with the size of the projection's camera")
     strips = array("strips", (2, int(strip_start[-1])), np.int32)
     _all_strip_rows(means2d, conics, ellipse, rects, strip_start, strips)
     counts = _count_per_chunk(rects, strip_start, strips, grid_x, n_tiles, n_chunks)

@@ -387,6 +387,13 @@ def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
     )  # fmt: skip
 
 
+def check_inputs(g: Gaussians, cam: Camera, settings: RasterSettings) -> None:
+    """TypeError naming what is not a Gaussians, a Camera or a RasterSettings."""
+    for value, kind, what in ((g, Gaussians, "Gaussians"), (cam, Camera, "Camera"), (settings, RasterSettings, "RasterSettings")):
+        if not isinstance(value, kind):
+            raise TypeError(f"expected {what}, got {type(value).__name__}")
+
+
 def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None, colours: bool = True) -> Projection:
     """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0.
 
@@ -394,6 +401,7 @@ def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspa
     depths and radii are defined for culled Gaussians; without one they are fresh and zeroed.
     colours=False leaves the colours out (undefined with a workspace, else 0): the kernels
     that only weigh Gaussians (contributions, label renders) skip the SH evaluation."""
+    check_inputs(g, cam, settings)
     n = len(g)
 
     def array(name, shape, dtype):

@@ -5,6 +5,7 @@ INRIA (the default) follows the reference 3DGS CUDA rasterizer; GSPLAT follows g
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 
@@ -49,6 +50,19 @@ class RasterSettings:
     exact_exp: bool = False
 
     def __post_init__(self) -> None:
+        for name in ("t_stop_inclusive", "exact_exp"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+        for name in ("near", "far", "eps2d", "extent_sigma", "eig_floor", "alpha_max", "alpha_min", "t_min"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+                raise ValueError(f"{name} must be a number, got {value!r}")
+        if not (0 < self.alpha_min < self.alpha_max <= 1):
+            raise ValueError(f"need 0 < alpha_min < alpha_max <= 1, got alpha_min={self.alpha_min}, alpha_max={self.alpha_max}")
+        if not 0 < self.t_min < 1:
+            raise ValueError(f"t_min must lie in (0, 1), got {self.t_min}")
+        if not (0 <= self.eps2d < math.inf and 0 < self.extent_sigma < math.inf and 0 <= self.eig_floor < math.inf):
+            raise ValueError(f"need eps2d >= 0, extent_sigma > 0 and eig_floor >= 0 (finite), got {self.eps2d}, {self.extent_sigma}, {self.eig_floor}")
         if self.rules not in ("inria", "gsplat"):
             raise ValueError(f"rules must be 'inria' or 'gsplat', got {self.rules!r}")
         if self.tile_size != 16:
