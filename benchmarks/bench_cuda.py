@@ -89,6 +89,8 @@ def time_matching(g, cams, masks, backend: str):
     elif backend != "cpu":
         print("matching: group_objects() has no backend= keyword in this version; the CUDA matching is skipped")
         return None
+    first = masks[:1] if hasattr(masks, "__getitem__") else masks
+    xs.group_objects(g, cams[:1], first, **kwargs)  # warm-up: compiling or loading its kernels
     t = time.perf_counter()
     xs.group_objects(g, cams, masks, **kwargs)
     return time.perf_counter() - t

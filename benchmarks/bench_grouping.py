@@ -100,10 +100,13 @@ def case_ratio(scene, cams, repeats: int) -> dict:
     xs.render(g, cams[0])
     xs.group_objects(g, cams[:1], masks[:1])  # warm-up
     timings: dict = {}
+    def render_all():  # each image dropped at once: keeping 12 would time fresh memory too
+        for cam in cams:
+            xs.render(g, cam)
+
     times = interleaved_times(
-        {"render": lambda: [xs.render(g, cam) for cam in cams], "matching": lambda: xs.group_objects(g, cams, masks, timings=timings)},
-        repeats,
-    )  # fmt: skip
+        {"render": render_all, "matching": lambda: xs.group_objects(g, cams, masks, timings=timings)}, repeats
+    )
     grp = xs.group_objects(g, cams, masks)
     return dict(views=len(cams), objects=len(grp), render_s=min(times["render"]), matching_s=min(times["matching"]),
                 **paired_ratio(times, "matching", "render"),

@@ -49,14 +49,19 @@ def orbit(center, radius, n, width, height, fov_x_deg=50.0, up=(0.0, -1.0, 0.0),
     return cams
 
 
-def cluster_labels(g: xs.Gaussians, counts=(15, 50, 150), seed=0) -> np.ndarray:
-    """(3, N) labels: Gaussians grouped around `count` random seed Gaussians (nearest seed)."""
+def cluster_labels(g: xs.Gaussians, counts=(15, 50, 150), seed=0, chunk=16384) -> np.ndarray:
+    """(3, N) labels: Gaussians grouped around `count` random seed Gaussians (nearest seed),
+    in chunks of Gaussians, so that its distance matrices do not set the peak memory."""
     rng = np.random.default_rng(seed)
     levels = []
     for k in counts:
         centres = g.means[rng.choice(len(g), k, replace=False)]
-        d2 = (g.means**2).sum(1)[:, None] - 2 * g.means @ centres.T + (centres**2).sum(1)[None]
-        levels.append(d2.argmin(axis=1) + 1)
+        nearest = np.empty(len(g), np.int64)
+        for a in range(0, len(g), chunk):
+            part = g.means[a : a + chunk]
+            d2 = (part**2).sum(1)[:, None] - 2 * part @ centres.T + (centres**2).sum(1)[None]
+            nearest[a : a + chunk] = d2.argmin(axis=1)
+        levels.append(nearest + 1)
     return np.stack(levels).astype(np.int32)
 
 

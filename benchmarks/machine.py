@@ -44,7 +44,8 @@ def vector_extension(flags: set[str]) -> str:
 
 def describe_machine() -> dict:
     """CPU model (vendor family and model numbers where known), its widest vector extension,
-    CPUs, and the numba version and threads."""
+    CPUs, and the numba version and the size of its thread pool (each benchmark row says how
+    many of those it used)."""
     info = _cpuinfo()
     model = info.get("model name") or platform.processor() or platform.machine()
     if "cpu family" in info and "model" in info:
@@ -54,11 +55,11 @@ def describe_machine() -> dict:
         vectors=vector_extension(set(info.get("flags", "").split())) or platform.machine(),
         cpus=os.cpu_count(),
         numba=numba.__version__,
-        numba_threads=numba.config.NUMBA_NUM_THREADS,
+        numba_pool_threads=numba.config.NUMBA_NUM_THREADS,
     )
 
 
 def machine_line(machine: dict | None = None) -> str:
     """One line for the start of a benchmark's output."""
     m = machine or describe_machine()
-    return f"{m['cpu']}, {m['vectors']}, {m['cpus']} CPUs; numba {m['numba']} with {m['numba_threads']} threads"
+    return f"{m['cpu']}, {m['vectors']}, {m['cpus']} CPUs; numba {m['numba']}, a pool of {m['numba_pool_threads']} threads"
