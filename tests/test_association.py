@@ -242,7 +242,7 @@ def test_view_that_sees_none_of_the_objects_so_far():
 def test_no_views_is_named_as_such():
     scene = sy.make_scene(n_objects=1, gaussians_per_object=50, n_views=2, width=16, height=12, seed=0)
     masks = [sy.render_label_images(scene, c) for c in scene.cameras]
-    with pytest.raises(ValueError, match="no views to associate"):
+    with pytest.raises(ValueError, match="views is empty"):
         associate_masks(scene.gaussians, scene.cameras, masks, views=[])
     with pytest.raises(ValueError, match="order must be 'proximity' or None, got 'nearest'"):
         associate_masks(scene.gaussians, scene.cameras, masks, order="nearest")
