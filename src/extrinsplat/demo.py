@@ -8,7 +8,8 @@ named objects with parts:
                a segmenter without a tracker would give them                  [ground truth]
   association  the shuffled ids made scene-wide through the geometry (masks.association)
   grouping     every object of both levels lifted at once, neutral points removed
-  hypotheses   five nouns per object: from the known names (and a small table of synonyms)
+  hypotheses   nouns per object from the known names (and a small table of synonyms): five
+               per whole object, two or three per part
                [ground truth], or from the VLM configured through the environment
                (EXTRINSPLAT_VLM_URL / _MODEL / _API_KEY), shown its key views
   index        the nouns embedded by the offline MiniLM encoder, saved as index.npz
