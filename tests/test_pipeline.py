@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from extrinsplat import render, save_ply, synthetic
+from extrinsplat import load_ply, render, save_ply, synthetic
 from extrinsplat.cameras import Camera, load_cameras, save_gs_cameras_json
 from extrinsplat.fileio import save_png, to_uint8
 from extrinsplat.index import query
@@ -226,6 +226,66 @@ def test_missing_nouns_are_an_error_unless_allowed(scene_root, tmp_path):
         _build(root, tmp_path / "a", hypotheses=partial)
     result = _build(root, tmp_path / "a", hypotheses=partial, allow_missing=True)
     assert result.index.nouns[result.index.index_of("L0_1")] == ("mug",)
+    with pytest.raises(PipelineError, match="no nouns for"):  # the finished stage is checked too
+        _build(root, tmp_path / "a", hypotheses=partial)
+    assert _skipped(_build(root, tmp_path / "a", hypotheses=partial, allow_missing=True)) == ALL_STAGES
+
+
+def test_an_interrupted_rerun_leaves_no_stage_with_another_runs_files(scene_root, tmp_path, monkeypatch):
+    import extrinsplat.pipeline as pipeline
+
+    root, _ = scene_root
+    out = tmp_path / "out"
+    _build(root, out)
+    finish = pipeline._Run.finish
+
+    def interrupted(self, stage, *args, **kw):
+        if stage == "groups":
+            raise KeyboardInterrupt  # after the new groups.npz was written, before the manifest says so
+        return finish(self, stage, *args, **kw)
+
+    monkeypatch.setattr(pipeline._Run, "finish", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _build(root, out, tau_h=0.5)
+    monkeypatch.setattr(pipeline._Run, "finish", finish)
+    again, fresh = _build(root, out), _build(root, tmp_path / "fresh")
+    assert (again.groups.members != fresh.groups.members).nnz == 0  # not the interrupted run's groups
+
+
+def test_given_back_hypotheses_and_equal_views_do_not_rerun(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "out"
+    _build(root, out)
+    _build(root, out, hypotheses=out / "hypotheses.json")  # the same nouns in the build's own layout
+    assert _skipped(_build(root, out, hypotheses=out / "hypotheses.json")) == ALL_STAGES
+    assert _skipped(_build(root, out, hypotheses=out / "hypotheses.json", views=1)) == ALL_STAGES  # every view
+
+
+def test_a_damaged_manifest_is_refused_not_guessed(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    _build(root, out, overwrite=True)
+    for damage in ('{"format": ', '{"format": "extrinsplat.build", "stages": []}'):
+        (out / "manifest.json").write_text(damage)
+        with pytest.raises(PipelineError, match=r"manifest.json: damaged.*delete manifest.json"):
+            _build(root, out, overwrite=True)
+        assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_a_retrained_scene_drops_its_old_query_results(tmp_path):
+    root = tmp_path / "scene"
+    write_inria_scene(root)
+    out = tmp_path / "out"
+    _build(root, out)
+    (out / "queries").mkdir()
+    (out / "eval_lerf_opengaussian.json").write_text("{}")
+    ply = root / "output" / "point_cloud" / "iteration_30000" / "point_cloud.ply"
+    g = load_ply(ply)
+    save_ply(ply, g.replace(opacities=g.opacities * 0.9), overwrite=True)
+    _build(root, out)
+    assert not (out / "queries").exists() and not (out / "eval_lerf_opengaussian.json").exists()
 
 
 def test_refuses_a_foreign_non_empty_folder(scene_root, tmp_path):

@@ -322,6 +322,23 @@ def _write_json(path: Path, value) -> Path:
     return write_atomically(path, lambda f: f.write(data), overwrite=True)
 
 
+def _read_manifest(path: Path) -> dict:
+    """The build folder's manifest; a damaged one is refused, not guessed at: it records which
+    entries were the user's before the first build, and without it those could be replaced."""
+    hint = (f"it records which entries of the folder are yours; keep what you need from {path.parent}, then "
+            f"delete {path.name} to build again: every entry then counts as yours")
+    try:
+        old = _read_json_object(path)
+    except PipelineError as e:
+        raise PipelineError(f"{e} ({hint})") from None
+    fields = dict(stages=dict, foreign=list, written=dict)
+    if old.get("format") != MANIFEST_FORMAT or not all(isinstance(old.get(k), t) for k, t in fields.items()) or not all(
+        isinstance(e, dict) for e in old["stages"].values()
+    ) or not all(isinstance(name, str) for name in old["foreign"]):
+        raise PipelineError(f"{path}: damaged ({hint})")
+    return old
+
+
 class _Run:
     """The output folder, its manifest and the time spent per step."""
 
@@ -338,12 +355,7 @@ class _Run:
         out_dir.mkdir(parents=True, exist_ok=True)
         self.manifest = {"format": MANIFEST_FORMAT, "version": MANIFEST_VERSION, "stages": {}, "foreign": foreign, "written": {}}
         if not first:
-            try:
-                old = _read_json_object(manifest)
-                if old.get("format") == MANIFEST_FORMAT and isinstance(old.get("stages"), dict):
-                    self.manifest = old
-            except PipelineError:
-                log(f"{manifest}: unreadable, every stage reruns")
+            self.manifest = _read_manifest(manifest)
         _write_json(manifest, self.manifest)  # from now on the folder is a build folder, resumable
         self.seconds: dict[str, float] = {}
         self.status: dict[str, str] = {}
@@ -352,8 +364,15 @@ class _Run:
         return _hash_json({"stage": stage, **parts})
 
     def done(self, stage: str, key: str) -> bool:
+        """Whether the stage finished with this key and its outputs are there. When not, its
+        entry is dropped at once: the stage reruns and replaces its files, and an interrupted
+        rerun must not leave them under the old entry (a later run with the old inputs would
+        take the new files for its own)."""
         entry = self.manifest["stages"].get(stage)
-        return bool(entry and entry.get("key") == key and all((self.out / p).exists() for p in entry.get("outputs", [])))
+        finished = bool(entry and entry.get("key") == key and all((self.out / p).exists() for p in entry.get("outputs", [])))
+        if not finished:
+            self.forget(stage)
+        return finished
 
     def info(self, stage: str) -> dict:
         return self.manifest["stages"].get(stage, {}).get("info", {})
@@ -542,15 +561,16 @@ def _sam_masks(run: _Run, scene: Scene, scene_key: str, sam, sam_settings, views
     if len(model_files) != 2:
         raise PipelineError("sam: give (encoder ONNX file, decoder ONNX file)")
     used = [int(v) for v in resolve_views(views, len(cams))]
-    sam_key = run.key("sam", models=[_file_stat(p) for p in model_files], settings=settings.__dict__,
-                      images=scene.images_fingerprint(), sizes=[(c.width, c.height) for c in cams], views=used)  # fmt: skip
+    files_key = run.key("sam files", models=[_file_stat(p) for p in model_files], settings=settings.__dict__,
+                        images=scene.images_fingerprint(), sizes=[(c.width, c.height) for c in cams])  # fmt: skip
+    sam_key = run.key("sam", files=files_key, views=used)
     local_dir = run.out / "masks_sam"
     if not run.done("sam", sam_key):
         t0 = time.perf_counter()
         stamp = local_dir / "key.txt"
-        if not (stamp.is_file() and stamp.read_text() == sam_key):  # files of other settings: start over
+        if not (stamp.is_file() and stamp.read_text() == files_key):  # files of other settings: start over
             run.clear("masks_sam")
-            write_atomically(stamp, lambda f: f.write(sam_key.encode()), overwrite=True)
+            write_atomically(stamp, lambda f: f.write(files_key.encode()), overwrite=True)
         todo = [v for v in used if not (local_dir / f"{cams[v].name}.npy").is_file()]
         model = sam if isinstance(sam, SamOnnx) else load_sam(*model_files)
         with run.progress("masks (SAM)", len(used)) as bar:
@@ -729,7 +749,7 @@ def build_scene_index(
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     scene_key = scene.fingerprint()
-    _check_same_scene(run, scene, overwrite)
+    _check_same_scene(run, scene, scene_key, overwrite)
     _record_scene(run, scene, scene_key)
     run.add("I/O", time.perf_counter() - t0)
     cams, g = scene.cameras, scene.gaussians
@@ -741,8 +761,10 @@ def build_scene_index(
     labels, masks_key = _masks_stage(run, scene, scene_key, masks, sam, sam_settings, views, allow_missing)
 
     # -- groups
-    gkey = run.key("groups", scene=scene_key, masks=masks_key, views=views if not isinstance(views, np.ndarray) else views.tolist(),
-                   tau_h=tau_h, tau_alpha=tau_alpha, neutral=neutral)  # fmt: skip
+    from .grouping import resolve_views
+
+    used_views = resolve_views(views, len(cams)).tolist()  # None, 1 and every index alike
+    gkey = run.key("groups", scene=scene_key, masks=masks_key, views=used_views, tau_h=tau_h, tau_alpha=tau_alpha, neutral=neutral)
     if run.done("groups", gkey):
         t0 = time.perf_counter()
         groups = load_groups(run.out / "groups.npz")
@@ -750,9 +772,7 @@ def build_scene_index(
         run.status["groups"] = "skipped (done)"
     else:
         timings: dict = {}
-        from .grouping import resolve_views
-
-        with run.progress("grouping", len(resolve_views(views, len(cams)))) as bar:
+        with run.progress("grouping", len(used_views)) as bar:
             groups = group_objects(g, cams, labels, tau_h, tau_alpha, neutral=neutral, views=views,
                                    progress=bar.callback(), timings=timings)  # fmt: skip
         run.add("matching (contributions)", timings.get("contributions", 0.0))
@@ -769,20 +789,22 @@ def build_scene_index(
 
     # -- key views
     kkey = run.key("keyviews", groups=gkey, images=scene.images_fingerprint(), n=n_key_views, max_side=max_side)
-    if run.done("keyviews", kkey):
+    if run.done("keyviews", kkey) and _key_view_files(run) is not None:
         run.status["key views"] = "skipped (done)"
     else:
+        run.forget("keyviews")
         _keyviews_stage(run, scene, groups, labels, objects, n_key_views, max_side)
         run.finish("keyviews", kkey, ["keyviews/keyviews.json"], objects=len(objects))
-    view_files = json.loads((run.out / "keyviews" / "keyviews.json").read_text())
+    view_files = _key_view_files(run)
+    if view_files is None:
+        raise PipelineError(f"{run.out / 'keyviews'}: key view images missing right after they were written")
 
     # -- hypotheses
     hyps, failures, hkey = _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n_nouns, vlm_workers, allow_missing)
 
     # -- index
     enc, spec = _encoder_of(encoder, clip_model, clip_merges)
-    ikey = run.key("index", groups=gkey, hypotheses=hkey, encoder=spec, files=_encoder_files(spec), n_key_views=n_key_views,
-                   allow_missing=allow_missing)  # fmt: skip
+    ikey = run.key("index", groups=gkey, hypotheses=hkey, encoder=spec, files=_encoder_files(spec), n_key_views=n_key_views)
     if run.done("index", ikey):
         t0 = time.perf_counter()
         index = load_index(run.out / "index.npz")
@@ -804,7 +826,8 @@ def build_scene_index(
 
     # -- contact sheet
     ckey = run.key("contact_sheet", keyviews=kkey, hypotheses=hkey)
-    if run.done("contact_sheet", ckey):
+    sheet = run.out / "contact_sheet"
+    if run.done("contact_sheet", ckey) and sheet.is_dir() and len(list(sheet.iterdir())) == len(objects):
         run.status["contact sheet"] = "skipped (done)"
     else:
         t0 = time.perf_counter()
@@ -819,20 +842,41 @@ def build_scene_index(
     return result
 
 
-def _check_same_scene(run: _Run, scene: Scene, overwrite: bool) -> None:
+def _key_view_files(run: _Run) -> dict | None:
+    """{object id: [key view file names]} of OUT/keyviews, or None when a listed image is gone."""
+    listing = run.out / "keyviews" / "keyviews.json"
+    if not listing.is_file():
+        return None
+    files = _read_json_object(listing)
+    names = [name for value in files.values() for name in (value if isinstance(value, list) else [None])]
+    if not all(isinstance(name, str) and (run.out / "keyviews" / name).is_file() for name in names):
+        return None
+    return files
+
+
+def _check_same_scene(run: _Run, scene: Scene, scene_key: str, overwrite: bool) -> None:
     """A build folder holds one scene: another one replaces it only with overwrite, and then the
-    query and eval results of the old one go with it."""
+    query and eval results of the old one go with it. The same scene file with other content (a
+    retrained PLY) is the same scene, but its old query and eval results go too (their Gaussian
+    ids are the old ones). A scene made in memory is told by its content alone."""
     recorded = run.out / "scene.json"
+    old_key = run.manifest.get("scene_key")
+    run.manifest["scene_key"] = scene_key
     if not recorded.is_file():
         return
     old = _read_json_object(recorded).get("path")
     new = scene.source.get("path") or "scene"
-    if not isinstance(old, str) or old == new or Path(old).resolve() == Path(new).resolve():
-        return  # the same scene (or a record that names none: nothing to compare)
-    if not overwrite:
-        raise PipelineError(f"{run.out}: holds the build of another scene ({old}); choose another output folder, "
-                            "or pass overwrite=True to replace it")  # fmt: skip
-    run.log(f"{run.out}: replacing the build of {old}")
+    same_source = not isinstance(old, str) or old == new or Path(old).resolve() == Path(new).resolve()
+    same_content = old_key in (None, scene_key)  # builds that recorded no key: nothing to compare
+    if same_source and same_content:
+        return
+    if not same_source or not scene.source:
+        if not overwrite:
+            raise PipelineError(f"{run.out}: holds the build of another scene ({old}); choose another output folder, "
+                                "or pass overwrite=True to replace it")  # fmt: skip
+        run.log(f"{run.out}: replacing the build of {old}")
+    else:
+        run.log(f"{run.out}: {new} changed since the last build; its old query and eval results are removed")
     for stale in [run.out / "queries", *run.out.glob("eval_*.json")]:
         if stale.exists() and stale.name not in run.manifest.get("foreign", ()):
             shutil.rmtree(stale) if stale.is_dir() else stale.unlink()
@@ -891,13 +935,7 @@ def _keyviews_stage(run: _Run, scene: Scene, groups, labels, objects: list, n: i
 
 def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n_nouns, workers, allow_missing):
     """(hypotheses {object: nouns}, failures, stage key)."""
-    from .semantics.hypotheses import (
-        HypothesisError,
-        ask_hypotheses,
-        load_hypotheses,
-        save_hypotheses,
-        validate_hypotheses,
-    )
+    from .semantics.hypotheses import HypothesisError, ask_hypotheses, load_hypotheses, save_hypotheses
     from .semantics.vlm import VLMCache, vlm_name
 
     if vlm is not None and hypotheses is not None:
@@ -907,23 +945,16 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
                             "or a hypotheses file (--hypotheses)")  # fmt: skip
     out_file = run.out / "hypotheses.json"
     if hypotheses is not None:
-        if isinstance(hypotheses, Mapping):
-            hyps = validate_hypotheses(hypotheses, "hypotheses", groups.object_ids)
-            key = run.key("hypotheses", given=hyps, ids=list(groups.object_ids))
-        else:
-            path = Path(hypotheses)
-            if not path.is_file():
-                raise PipelineError(f"{path}: no such hypotheses file")
-            key = run.key("hypotheses", file=_file_sha(path), ids=list(groups.object_ids))
-            hyps = None
+        t0 = time.perf_counter()
+        hyps = _given_hypotheses(hypotheses, groups, allow_missing, run.log)
+        _check_missing(hyps, objects, allow_missing, "the hypotheses file")  # on every run, done or not
+        # keyed by the nouns themselves (not the file's bytes: given back, OUT/hypotheses.json is
+        # the same nouns in this build's layout) and by the objects they must cover
+        key = run.key("hypotheses", given=hyps, ids=list(groups.object_ids), objects=objects)
         if run.done("hypotheses", key):
             run.check_not_edited("hypotheses.json", given=None if isinstance(hypotheses, Mapping) else hypotheses, fate="would be ignored")
             run.status["hypotheses"] = "skipped (done)"
             return load_hypotheses(out_file), [], key
-        t0 = time.perf_counter()
-        if hyps is None:
-            hyps = load_hypotheses(path, groups.object_ids)
-        _check_missing(hyps, objects, allow_missing, "the hypotheses file")
         run.check_not_edited("hypotheses.json", given=None if isinstance(hypotheses, Mapping) else hypotheses)
         save_hypotheses(out_file, hyps, overwrite=True)
         run.record_written("hypotheses.json")
@@ -982,6 +1013,27 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
     run.finish("hypotheses", key, ["hypotheses.json"], source=vlm_name(vlm), objects=len(hyps), failed=len(failures))
     run.status["hypotheses"] = f"{len(hyps)} objects from {vlm_name(vlm)}, {len(failures)} failed, {len(cache)} answers cached"
     return hyps, failures, key
+
+
+def _given_hypotheses(hypotheses, groups, allow_missing: bool, log) -> dict:
+    """The nouns given as a mapping or a file, for the objects of these groups. Ids of objects
+    the groups do not hold (a coarser --scale or fewer --views can lose small ones) are an
+    error, or with allow_missing left out with a note."""
+    from .semantics.hypotheses import load_hypotheses, validate_hypotheses
+
+    if isinstance(hypotheses, Mapping):
+        hyps, where = validate_hypotheses(hypotheses, "hypotheses"), "hypotheses"
+    else:
+        path = Path(hypotheses)
+        if not path.is_file():
+            raise PipelineError(f"{path}: no such hypotheses file")
+        hyps, where = load_hypotheses(path), str(path)
+    unknown = [oid for oid in hyps if oid not in set(groups.object_ids)]
+    if unknown and not allow_missing:
+        validate_hypotheses(hyps, where, groups.object_ids)  # its error names them
+    if unknown:
+        log(f"hypotheses: {len(unknown)} ids of {where} are no objects of this build, left out: {', '.join(unknown[:8])}")
+    return {oid: nouns for oid, nouns in hyps.items() if oid not in unknown}
 
 
 def _check_missing(hyps: dict, objects: list, allow_missing: bool, where: str) -> None:
