@@ -333,6 +333,20 @@ def test_vlm_stage_resumes_from_the_cache(scene_root, tmp_path):
     assert vlm.calls == n_objects - 4  # the 4 cached answers were not asked again
     assert len(result.hypotheses) == n_objects and {"groups", "key views"} <= _skipped(result)
     assert ALL_STAGES <= _skipped(_build(root, out, hypotheses=None, vlm=FakeVLM(budget=0)))
+    assert not (out / "hypotheses_failures.json").exists()  # answered since
+
+
+def test_objects_left_without_nouns_are_asked_again_and_reach_the_index(scene_root, tmp_path):
+    root, _ = scene_root
+    out = tmp_path / "out"
+    first = _build(root, out, hypotheses=None, vlm=FakeVLM(budget=4), allow_missing=True)
+    missing = [f.object_id for f in first.failures]
+    assert missing and all(not first.index.nouns[first.index.index_of(oid)] for oid in missing)
+    vlm = FakeVLM()
+    again = _build(root, out, hypotheses=None, vlm=vlm, allow_missing=True)
+    assert vlm.calls == len(missing)  # only those, the others from the cache
+    assert all(again.index.nouns[again.index.index_of(oid)] for oid in missing)  # the index follows the nouns
+    assert "thing" in (out / "index.html").read_text()
 
 
 def test_scene_in_memory_with_label_arrays(tmp_path):

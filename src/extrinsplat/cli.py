@@ -253,7 +253,7 @@ def _print_selection(built, sel, threshold) -> None:
         hint = f" (best: {best.object_ids[0]} {best.nouns[0]!r} {best.scores[0]:.3f} <= {eta:.2f})" if len(best) else ""
         print(f"{sel.text!r}: no object matches{hint}")
         return
-    print(f"{sel.text!r}: {len(sel)} objects, {len(sel.gaussians):,} Gaussians")
+    print(f"{sel.text!r}: {len(sel)} object{'' if len(sel) == 1 else 's'}, {len(sel.gaussians):,} Gaussians")
     for o, oid, score, noun in zip(sel.objects, sel.object_ids, sel.scores, sel.nouns):
         nouns = ", ".join(index.nouns[int(o)])
         print(f"  {oid:<10} {score:6.3f}  {noun:<20} [{nouns}]  {index.sizes()[int(o)]:,} Gaussians")

@@ -800,11 +800,12 @@ def build_scene_index(
         raise PipelineError(f"{run.out / 'keyviews'}: key view images missing right after they were written")
 
     # -- hypotheses
-    hyps, failures, hkey = _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n_nouns, vlm_workers, allow_missing)
+    hyps, failures, _ = _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n_nouns, vlm_workers, allow_missing)
 
     # -- index
     enc, spec = _encoder_of(encoder, clip_model, clip_merges)
-    ikey = run.key("index", groups=gkey, hypotheses=hkey, encoder=spec, files=_encoder_files(spec), n_key_views=n_key_views)
+    nouns = run.key("nouns", hypotheses=hyps)  # what the VLM or the file gave, whatever its stage key
+    ikey = run.key("index", groups=gkey, nouns=nouns, encoder=spec, files=_encoder_files(spec), n_key_views=n_key_views)
     if run.done("index", ikey):
         t0 = time.perf_counter()
         index = load_index(run.out / "index.npz")
@@ -825,7 +826,7 @@ def build_scene_index(
         run.status["index"] = f"{len(index)} objects, {sum(len(n) for n in index.nouns)} nouns"
 
     # -- contact sheet
-    ckey = run.key("contact_sheet", keyviews=kkey, hypotheses=hkey)
+    ckey = run.key("contact_sheet", keyviews=kkey, nouns=nouns)
     sheet = run.out / "contact_sheet"
     if run.done("contact_sheet", ckey) and sheet.is_dir() and len(list(sheet.iterdir())) == len(objects):
         run.status["contact sheet"] = "skipped (done)"
@@ -967,10 +968,12 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
     prompt = make_prompt(n_nouns)
     key = run.key("hypotheses", keyviews=kkey, model=vlm_name(vlm), url=getattr(vlm, "base_url", None), prompt=prompt,
                   allow_missing=allow_missing)  # fmt: skip
-    if run.done("hypotheses", key):
+    # a stage that indexed some objects without nouns (allow_missing) asks for those again
+    if run.done("hypotheses", key) and not run.info("hypotheses").get("failed"):
         run.check_not_edited("hypotheses.json", fate="would be ignored")
         run.status["hypotheses"] = "skipped (done)"
         return load_hypotheses(out_file), [], key
+    run.forget("hypotheses")
     run.check_not_edited("hypotheses.json")  # before asking: the answers would replace the edits
     t0 = time.perf_counter()
     cache = VLMCache(run.path("vlm_cache"))
@@ -989,8 +992,11 @@ def _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n
             failures.extend(answer.failures)
             bar.update(len(part))
     run.add("VLM", time.perf_counter() - t0)
+    failures_file = run.path("hypotheses_failures.json")
+    if not failures and failures_file.is_file():  # from an earlier run whose failures are answered now
+        failures_file.unlink()
     if failures:
-        _write_json(run.path("hypotheses_failures.json"), [f.__dict__ for f in failures])
+        _write_json(failures_file, [f.__dict__ for f in failures])
         first = failures[0]
         if not hyps:  # allow_missing indexes some objects without nouns, not all of them
             run.forget("hypotheses")
