@@ -182,6 +182,11 @@ def test_eval_lerf(built, capsys, tmp_path):
     for target, message in [(tmp_path, "is a folder, not a file"), (tmp_path / "no" / "r.json", "does not exist")]:
         assert run_cli("eval", "lerf", out, "--labels", tmp_path / "none", "--json", target, "--overwrite") == 2
         _one_error_line(capsys, message)  # before the labels are read
+    kitchen = tmp_path / "waldo_kitchen"  # named after a LERF-OVS scene, without its frames
+    _write_lerf_labels(kitchen, truth)
+    assert run_cli("eval", "lerf", out, "--labels", kitchen, "--json", tmp_path / "k.json") == 2
+    _one_error_line(capsys, "--partial on the command line")
+    assert run_cli("eval", "lerf", out, "--labels", kitchen, "--partial", "--json", tmp_path / "k.json") == 0
     assert run_cli("eval", "lerf", out, "--labels", labels, "--eta", "5") == 2
     _one_error_line(capsys, "--eta must be a cosine in [-1, 1], got 5.0")
     empty = tmp_path / "empty"

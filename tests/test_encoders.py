@@ -163,7 +163,9 @@ def test_model_input_types_and_fixed_lengths(tmp_path):
     texts = ["a cup of tea", "lamp"]
     dynamic = MiniLMEncoder(_mean_model(tmp_path / "dynamic.onnx", TensorProto.INT64, "tokens"))
     fixed = MiniLMEncoder(_mean_model(tmp_path / "fixed.onnx", TensorProto.INT32, 16))
+    before = fixed.token_ids(texts)
     np.testing.assert_allclose(fixed.encode(texts), dynamic.encode(texts), rtol=1e-6)
+    assert fixed.token_ids(texts) == before  # the model's fixed length does not change the WordPiece ids
     floats = _mean_model(tmp_path / "floats.onnx", TensorProto.FLOAT, "tokens")
     with pytest.raises(EncoderError, match="floats.onnx: input input_ids is tensor.float."):
         MiniLMEncoder(floats).encode(["a"])

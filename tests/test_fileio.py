@@ -358,6 +358,9 @@ def test_save_png_refuses_label_images_and_odd_shapes(tmp_path):
     with pytest.raises(ValueError, match="labels.png: a PNG is written from floats in .0, 1. or uint8, got uint16"):
         save_png(tmp_path / "labels.png", labels)
     for shape in ((4, 4, 1), (4, 4, 2), (4,)):
-        with pytest.raises(ValueError, match="an .H, W. or .H, W, 3. image"):
+        with pytest.raises(ValueError, match=r"an \(H, W\), \(H, W, 3\) or \(H, W, 4\) image"):
             save_png(tmp_path / "odd.png", np.zeros(shape, np.float32))
     assert not list(tmp_path.iterdir())
+    save_png(tmp_path / "mask.png", np.eye(3, dtype=bool))  # masks and RGBA images are images
+    save_png(tmp_path / "rgba.png", np.zeros((2, 2, 4), np.uint8))
+    assert Image.open(tmp_path / "mask.png").getpixel((1, 1)) == 255 and Image.open(tmp_path / "rgba.png").mode == "RGBA"

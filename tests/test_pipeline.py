@@ -269,9 +269,12 @@ def test_a_damaged_manifest_is_refused_not_guessed(scene_root, tmp_path):
     _build(root, out, overwrite=True)
     for damage in ('{"format": ', '{"format": "extrinsplat.build", "stages": []}'):
         (out / "manifest.json").write_text(damage)
-        with pytest.raises(PipelineError, match=r"manifest.json: damaged.*delete manifest.json"):
+        with pytest.raises(PipelineError, match=r"manifest.json: damaged.*build into a new folder"):
             _build(root, out, overwrite=True)
         assert (out / "notes.txt").read_text() == "mine"
+    # an older build's manifest, without the user's entries and the written files, still resumes
+    (out / "manifest.json").write_text(json.dumps({"format": "extrinsplat.build", "version": 1, "stages": {}}))
+    assert _build(root, out).index is not None
 
 
 def test_a_retrained_scene_drops_its_old_query_results(tmp_path):

@@ -294,6 +294,11 @@ def test_settings_are_checked(changes):
         raster.INRIA.with_(**changes)
 
 
+def test_settings_take_numpy_scalars():
+    s = raster.INRIA.with_(alpha_min=np.float32(1 / 255), t_min=np.float64(1e-4), exact_exp=np.bool_(True))
+    assert s.exact_exp is True and s.alpha_min == np.float32(1 / 255)
+
+
 def test_bin_tiles_refuses_another_image_size_and_bad_orders():
     g, cam = random_gaussians(200, log_scale=-1.5), camera(128, 96)
     proj = raster.project(g, cam)

@@ -228,6 +228,11 @@ def test_scene_arguments_are_checked_first(kwargs, message):
         make_scene(**kwargs)
 
 
+def test_kinds_may_be_any_iterable():
+    scene = make_scene(n_objects=2, kinds=(k for k in ["mug", "lamp"]), gaussians_per_object=60, n_views=1)
+    assert sorted(scene.object_names.values()) == ["lamp", "mug"]
+
+
 def test_room_arguments_are_checked_first():
     with pytest.raises(ValueError, match="n_objects"):
         make_room(n_objects=0)

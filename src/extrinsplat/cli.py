@@ -430,7 +430,7 @@ def cmd_eval_lerf(args) -> int:
 
     _check_eval_args(args)
     built = open_built(args.out_dir)
-    annotations = lerf.load_lerf_annotations(args.labels)
+    annotations = lerf.load_lerf_annotations(args.labels, scene=None if args.partial else "auto")
     if not any(a.masks for a in annotations):
         raise ValueError(f"{args.labels}: the label files name no (frame, category) pair to evaluate")
     scene = built.scene
@@ -601,6 +601,8 @@ def build_parser() -> argparse.ArgumentParser:
     el.add_argument("out_dir", help="folder written by `extrinsplat build` for a LERF scene")
     el.add_argument("--labels", required=True, help="the scene's label folder (frame_*.json)")
     el.add_argument("--protocol", choices=("opengaussian", "per_frame_mean", "langsplat_2d"), default="opengaussian")
+    el.add_argument("--partial", action="store_true",
+                    help="evaluate the frames the folder holds, even when it is named after a LERF-OVS scene and lacks some of its evaluated frames")
     el.add_argument("--threshold", type=float, help="mask threshold (default 0.7 opacity; 0.4 for langsplat_2d)")
     el.add_argument("--eta", type=float, help="query match threshold η (default: the encoder's)")
     el.add_argument("--best-if-none", action="store_true", help="a query matching nothing takes its best object")

@@ -73,8 +73,10 @@ def save_png(path: str | os.PathLike, image: np.ndarray, overwrite: bool = False
     from PIL import Image
 
     image = np.asarray(image)
-    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] != 3):
-        raise ValueError(f"{path}: a PNG is written from an (H, W) or (H, W, 3) image, got shape {image.shape}")
+    if image.ndim not in (2, 3) or (image.ndim == 3 and image.shape[2] not in (3, 4)):
+        raise ValueError(f"{path}: a PNG is written from an (H, W), (H, W, 3) or (H, W, 4) image, got shape {image.shape}")
+    if image.dtype == bool:  # a mask: white where True
+        image = image.astype(np.uint8) * 255
     if image.dtype != np.uint8 and not np.issubdtype(image.dtype, np.floating):
         raise ValueError(f"{path}: a PNG is written from floats in [0, 1] or uint8, got {image.dtype} "
                          "(colour label images first: extrinsplat.viz.label_colors)")  # fmt: skip

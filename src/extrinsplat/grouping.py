@@ -97,6 +97,10 @@ class ObjectGroups:
             members = members.copy()
             members.eliminate_zeros()
         object.__setattr__(self, "members", members)
+        for name in ("levels", "labels"):  # read-only views: object_ids and the id table are cached
+            view = np.asarray(getattr(self, name)).view()
+            view.flags.writeable = False
+            object.__setattr__(self, name, view)
         n_objects = members.shape[0]
         if np.shape(self.levels) != (n_objects,) or np.shape(self.labels) != (n_objects,):
             raise ValueError(f"groups: {n_objects} member rows but levels {np.shape(self.levels)} and labels {np.shape(self.labels)}")

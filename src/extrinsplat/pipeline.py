@@ -65,6 +65,13 @@ class PipelineError(ValueError):
 # Scenes
 
 
+def _hash_gaussians(h, g: Gaussians):
+    """h updated with the Gaussians' arrays as little-endian float32 bytes; returns h."""
+    for a in (g.means, g.quats, g.scales, g.opacities, g.sh):
+        h.update(np.ascontiguousarray(a, "<f4").tobytes())
+    return h
+
+
 @dataclass(eq=False)
 class Scene:
     """A trained scene: its Gaussians, its cameras and a way to get each camera's photo.
@@ -99,12 +106,13 @@ class Scene:
             image = _read_rgb(Path(cam.image_path))
         return _fit_image(image, cam)
 
+    def gaussians_fingerprint(self) -> str:
+        """sha256 of the Gaussians' arrays alone."""
+        return _hash_gaussians(hashlib.sha256(), self.gaussians).hexdigest()
+
     def fingerprint(self) -> str:
         """sha256 of the Gaussians' arrays and the cameras (poses, intrinsics, sizes, names)."""
-        h = hashlib.sha256()
-        g = self.gaussians
-        for a in (g.means, g.quats, g.scales, g.opacities, g.sh):
-            h.update(np.ascontiguousarray(a, "<f4").tobytes())
+        h = _hash_gaussians(hashlib.sha256(), self.gaussians)
         for c in self.cameras:
             h.update(f"{c.name}:{c.width}x{c.height}".encode())
             h.update(np.ascontiguousarray(c.viewmat, "<f8").tobytes() + np.ascontiguousarray(c.K, "<f8").tobytes())
@@ -325,16 +333,17 @@ def _write_json(path: Path, value) -> Path:
 def _read_manifest(path: Path) -> dict:
     """The build folder's manifest; a damaged one is refused, not guessed at: it records which
     entries were the user's before the first build, and without it those could be replaced."""
-    hint = (f"it records which entries of the folder are yours; keep what you need from {path.parent}, then "
-            f"delete {path.name} to build again: every entry then counts as yours")
+    hint = (f"it records which entries of the folder are yours; move what you need out of {path.parent} "
+            "and build into a new folder")
     try:
         old = _read_json_object(path)
     except PipelineError as e:
         raise PipelineError(f"{e} ({hint})") from None
-    fields = dict(stages=dict, foreign=list, written=dict)
+    # older builds wrote no "foreign" (nothing was the user's) and no "written" (nothing checked)
+    fields = dict(stages=(dict,), foreign=(list, type(None)), written=(dict, type(None)))
     if old.get("format") != MANIFEST_FORMAT or not all(isinstance(old.get(k), t) for k, t in fields.items()) or not all(
         isinstance(e, dict) for e in old["stages"].values()
-    ) or not all(isinstance(name, str) for name in old["foreign"]):
+    ) or not all(isinstance(name, str) for name in old.get("foreign") or ()):
         raise PipelineError(f"{path}: damaged ({hint})")
     return old
 
@@ -743,13 +752,15 @@ def build_scene_index(
         raise PipelineError("give a VLM or a hypotheses file, not both" if vlm is not None else
                             "no hypotheses: give a VLM (--vlm-url / --vlm-model, or EXTRINSPLAT_VLM_* in the environment) "
                             "or a hypotheses file (--hypotheses)")  # fmt: skip
+    if isinstance(n_key_views, bool) or not isinstance(n_key_views, (int, np.integer)) or n_key_views < 1:
+        raise PipelineError(f"n_key_views must be a whole number >= 1, got {n_key_views!r}")
     run = _Run(Path(out_dir), overwrite, log, quiet)
     t_start = time.perf_counter()
     t0 = time.perf_counter()
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     scene_key = scene.fingerprint()
-    _check_same_scene(run, scene, scene_key, overwrite)
+    _check_same_scene(run, scene, overwrite)
     _record_scene(run, scene, scene_key)
     run.add("I/O", time.perf_counter() - t0)
     cams, g = scene.cameras, scene.gaussians
@@ -805,7 +816,7 @@ def build_scene_index(
     # -- index
     enc, spec = _encoder_of(encoder, clip_model, clip_merges)
     nouns = run.key("nouns", hypotheses=hyps)  # what the VLM or the file gave, whatever its stage key
-    ikey = run.key("index", groups=gkey, nouns=nouns, encoder=spec, files=_encoder_files(spec), n_key_views=n_key_views)
+    ikey = run.key("index", groups=gkey, nouns=nouns, encoder=spec, name=enc.name, files=_encoder_files(spec), n_key_views=n_key_views)
     if run.done("index", ikey):
         t0 = time.perf_counter()
         index = load_index(run.out / "index.npz")
@@ -855,14 +866,15 @@ def _key_view_files(run: _Run) -> dict | None:
     return files
 
 
-def _check_same_scene(run: _Run, scene: Scene, scene_key: str, overwrite: bool) -> None:
+def _check_same_scene(run: _Run, scene: Scene, overwrite: bool) -> None:
     """A build folder holds one scene: another one replaces it only with overwrite, and then the
     query and eval results of the old one go with it. The same scene file with other content (a
     retrained PLY) is the same scene, but its old query and eval results go too (their Gaussian
     ids are the old ones). A scene made in memory is told by its content alone."""
     recorded = run.out / "scene.json"
-    old_key = run.manifest.get("scene_key")
-    run.manifest["scene_key"] = scene_key
+    old_key = run.manifest.get("gaussians_key")  # query and eval results hold Gaussian ids: the cameras do not matter
+    scene_key = scene.gaussians_fingerprint()
+    run.manifest["gaussians_key"] = scene_key
     if not recorded.is_file():
         return
     old = _read_json_object(recorded).get("path")
@@ -1034,7 +1046,8 @@ def _given_hypotheses(hypotheses, groups, allow_missing: bool, log) -> dict:
         if not path.is_file():
             raise PipelineError(f"{path}: no such hypotheses file")
         hyps, where = load_hypotheses(path), str(path)
-    unknown = [oid for oid in hyps if oid not in set(groups.object_ids)]
+    known = set(groups.object_ids)
+    unknown = [oid for oid in hyps if oid not in known]
     if unknown and not allow_missing:
         validate_hypotheses(hyps, where, groups.object_ids)  # its error names them
     if unknown:

@@ -808,6 +808,7 @@ def make_scene(
     _check_common(width, height, levels, sh_degree, boundary_fraction, fov_x_deg)
     if object_size is not None and not (np.isfinite(object_size) and object_size > 0):
         raise ValueError(f"object_size must be a positive number of metres or None, got {object_size!r}")
+    kinds = None if kinds is None else list(kinds)
     if kinds is not None and len(kinds) == 0:
         raise ValueError("kinds is empty: give at least one object kind (see KINDS) or None")
     rng = np.random.default_rng(seed)

@@ -211,7 +211,7 @@ def load_lerf_annotations(
             raise AnnotationFormatError(
                 f"{folder}: LERF-OVS {scene} evaluates {len(LERF_OVS_FRAMES[scene])} frames, but "
                 f"{', '.join(missing)} {'has' if len(missing) == 1 else 'have'} no label file "
-                "(pass scene=None to evaluate the frames there are)"
+                "(pass scene=None, or --partial on the command line, to evaluate the frames there are)"
             )
     return annotations
 

@@ -443,7 +443,7 @@ def _exp2_neg(t, lo):
     f = t - F32(n)
     f2 = f * f
     p = (ONE + P1 * f) + f2 * ((P2 + P3 * f) + f2 * (P4 + P5 * f))
-    return F32(math.ldexp(p, int(n)))
+    return F32(math.ldexp(p, int(n)))  # libdevice's ldexpf takes an int32: n is in [-126, 0]
 
 
 @cuda.jit(device=True, inline=True)

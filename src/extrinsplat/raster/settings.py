@@ -6,7 +6,10 @@ INRIA (the default) follows the reference 3DGS CUDA rasterizer; GSPLAT follows g
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, replace
+
+import numpy as np
 
 
 @dataclass(frozen=True)
@@ -51,11 +54,12 @@ class RasterSettings:
 
     def __post_init__(self) -> None:
         for name in ("t_stop_inclusive", "exact_exp"):
-            if not isinstance(getattr(self, name), bool):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, bool(getattr(self, name)))
         for name in ("near", "far", "eps2d", "extent_sigma", "eig_floor", "alpha_max", "alpha_min", "t_min"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real) or math.isnan(value):
                 raise ValueError(f"{name} must be a number, got {value!r}")
         if not (0 < self.alpha_min < self.alpha_max <= 1):
             raise ValueError(f"need 0 < alpha_min < alpha_max <= 1, got alpha_min={self.alpha_min}, alpha_max={self.alpha_max}")

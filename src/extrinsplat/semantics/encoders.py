@@ -211,10 +211,12 @@ class MiniLMEncoder:
                 lengths.add(i.shape[1])
         if len(lengths) > 1:
             raise EncoderError(f"{self.model_path}: the inputs fix different token lengths {sorted(lengths)}")
-        if lengths:
+        self._batch_tokenizer = self.tokenizer
+        if lengths:  # a copy pads to it, so that token_ids stays the model-independent WordPiece
             length = lengths.pop()
-            self.tokenizer.enable_truncation(min(MINILM_MAX_TOKENS, length))
-            self.tokenizer.enable_padding(pad_id=0, pad_token="[PAD]", length=length)
+            self._batch_tokenizer = type(self.tokenizer).from_str(self.tokenizer.to_str())
+            self._batch_tokenizer.enable_truncation(min(MINILM_MAX_TOKENS, length))
+            self._batch_tokenizer.enable_padding(pad_id=0, pad_token="[PAD]", length=length)
         return types
 
     def token_ids(self, texts: Sequence[str]) -> list[list[int]]:
@@ -229,7 +231,7 @@ class MiniLMEncoder:
             return out
         session = self._load()
         for part in _batches(len(texts), self.batch_size):
-            encodings = self.tokenizer.encode_batch(texts[part])
+            encodings = self._batch_tokenizer.encode_batch(texts[part])
             ids = np.array([e.ids for e in encodings], np.int64)
             mask = np.array([e.attention_mask for e in encodings], np.int64)
             feeds = {"input_ids": ids, "attention_mask": mask}

@@ -118,8 +118,8 @@ def outlined_view(
         scale = np.array([out_w / width, out_h / height])
         # pixel centres map as (p + 0.5) * s - 0.5
         contours = [np.rint((c.astype(np.float64) + 0.5) * scale - 0.5).astype(np.int32) for c in contours]
-        # any coverage rounds above 0 in uint8 up to a downscale of 22x per side
-        covered = cv2.resize(mask.astype(np.uint8) * 255, (out_w, out_h), interpolation=cv2.INTER_AREA) > 0
+        # any coverage stays above 0 in uint16 up to a downscale of 360x per side
+        covered = cv2.resize(mask.astype(np.uint16) * 65535, (out_w, out_h), interpolation=cv2.INTER_AREA) > 0
     else:
         out, covered = image.copy(), mask
     out = np.ascontiguousarray(out)
