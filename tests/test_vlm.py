@@ -420,9 +420,10 @@ def test_nothing_listening_is_a_connection_error_after_retries():
     sleeps = Sleeps()
     vlm = OllamaVLM(MODEL, f"http://127.0.0.1:{port}", retry=RetryPolicy(max_retries=2, backoff_base_s=0.01),
                     sleep=sleeps, connect_timeout_s=1.0)
-    with pytest.raises(VLMError, match="gave up after 3 attempts.*ConnectionError"):
+    with pytest.raises(VLMError, match="gave up after 3 attempts.*ConnectionError .connection refused.; is the server running") as info:
         vlm.describe([np.zeros((4, 4, 3), np.uint8)], "p")
     assert len(sleeps) == 2
+    assert info.value.fatal  # never reached: every other object would fail alike, so a build stops at once
 
 
 # --- errors retrying cannot fix ------------------------------------------------------------

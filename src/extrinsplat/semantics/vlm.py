@@ -411,7 +411,8 @@ class HTTPVLM(abc.ABC):
             except requests.exceptions.SSLError as exc:  # TLS to a plain-HTTP server, a bad certificate
                 raise self._error(f"TLS failed ({exc}); check http:// or https:// in the base URL", fatal=True) from None
             except _RETRYABLE_EXCEPTIONS as exc:
-                reason = "read timeout" if isinstance(exc, requests.ReadTimeout) else f"no answer: {exc}"
+                refused = isinstance(exc, requests.ConnectionError) and "refused" in str(exc).lower()
+                reason = "read timeout" if isinstance(exc, requests.ReadTimeout) else "connection refused" if refused else f"no answer: {exc}"
                 problem = f"{type(exc).__name__} ({reason})"
                 status = None
             except _BodyTooLong as exc:
@@ -420,6 +421,7 @@ class HTTPVLM(abc.ABC):
                 raise self._error(f"the request could not be made ({type(exc).__name__}: {exc})", fatal=True) from None
             else:
                 status = response.status_code
+                self._reached = True
                 if 200 <= status < 300:
                     return response
                 if 300 <= status < 400:
@@ -442,7 +444,11 @@ class HTTPVLM(abc.ABC):
             log.warning(self._scrub(f"{type(self).__name__} {self.model!r}: {problem}; retry "
                                     f"{attempt + 1}/{attempts - 1} in {delay:.2f} s"))
             self._sleep(delay)
-        raise self._error(f"gave up after {attempts} attempts; last: {problem}", status)
+        # a server that never answered this client and refuses connections is not there: every
+        # other request would fail alike (a build stops at once instead of retrying each object)
+        never_reached = status is None and "connection refused" in problem and not getattr(self, "_reached", False)
+        hint = f"; is the server running at {self.base_url}?" if never_reached else ""
+        raise self._error(f"gave up after {attempts} attempts; last: {problem}{hint}", status, fatal=never_reached)
 
 
 class _BodyTooLong(Exception):
