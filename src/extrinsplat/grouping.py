@@ -33,6 +33,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from ._checks import is_whole
 from .cameras import Camera
 from .fileio import read_npz, write_atomically
 from .gaussians import Gaussians
@@ -132,7 +133,7 @@ class ObjectGroups:
         """The row of object o: a row (negative from the end) or an id; IndexError or KeyError."""
         if isinstance(o, str):
             return self.index_of(o)
-        if isinstance(o, bool) or not isinstance(o, (int, np.integer)):
+        if not is_whole(o):
             raise TypeError(f"an object is a row number or an id such as 'L0_1', got {o!r}")
         if not -len(self) <= o < len(self):
             raise IndexError(f"object row {o} out of range for {len(self)} objects")
@@ -156,7 +157,7 @@ class ObjectGroups:
 
     def key_views(self, o: int | str, n: int = 3) -> np.ndarray:
         """Indices of the n (>= 1) views with the largest mask area of object o."""
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        if not is_whole(n, 1):
             raise ValueError(f"n must be a whole number >= 1, got {n!r}")
         return self.views(o)[0][:n]
 

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ._checks import is_whole
 from .cameras import (
     Camera,
     find_colmap_model,
@@ -752,7 +753,7 @@ def build_scene_index(
         raise PipelineError("give a VLM or a hypotheses file, not both" if vlm is not None else
                             "no hypotheses: give a VLM (--vlm-url / --vlm-model, or EXTRINSPLAT_VLM_* in the environment) "
                             "or a hypotheses file (--hypotheses)")  # fmt: skip
-    if isinstance(n_key_views, bool) or not isinstance(n_key_views, (int, np.integer)) or n_key_views < 1:
+    if not is_whole(n_key_views, 1):
         raise PipelineError(f"n_key_views must be a whole number >= 1, got {n_key_views!r}")
     run = _Run(Path(out_dir), overwrite, log, quiet)
     t_start = time.perf_counter()
@@ -800,15 +801,16 @@ def build_scene_index(
 
     # -- key views
     kkey = run.key("keyviews", groups=gkey, images=scene.images_fingerprint(), n=n_key_views, max_side=max_side)
-    if run.done("keyviews", kkey) and _key_view_files(run) is not None:
+    view_files = _key_view_files(run) if run.done("keyviews", kkey) else None
+    if view_files is not None:
         run.status["key views"] = "skipped (done)"
     else:
         run.forget("keyviews")
         _keyviews_stage(run, scene, groups, labels, objects, n_key_views, max_side)
         run.finish("keyviews", kkey, ["keyviews/keyviews.json"], objects=len(objects))
-    view_files = _key_view_files(run)
-    if view_files is None:
-        raise PipelineError(f"{run.out / 'keyviews'}: key view images missing right after they were written")
+        view_files = _key_view_files(run)
+        if view_files is None:
+            raise PipelineError(f"{run.out / 'keyviews'}: key view images missing right after they were written")
 
     # -- hypotheses
     hyps, failures, _ = _hypotheses_stage(run, groups, objects, view_files, kkey, vlm, hypotheses, n_nouns, vlm_workers, allow_missing)

@@ -28,6 +28,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from ._checks import is_whole
 from .cameras import Camera
 from .gaussians import Gaussians
 from .raster import render_labels
@@ -749,7 +750,7 @@ def _finish(objects, names, samples: _Samples, levels: int, sh_degree: int, rng)
 def _check_counts(**counts) -> None:
     """Each keyword is (value, smallest allowed): an integer of at least that, or ValueError."""
     for name, (value, smallest) in counts.items():
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < smallest:
+        if not is_whole(value, smallest):
             raise ValueError(f"{name} must be an integer >= {smallest}, got {value!r}")
 
 

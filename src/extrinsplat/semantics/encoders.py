@@ -21,6 +21,7 @@ from typing import Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from .._checks import is_whole
 from .bpe import CONTEXT_LENGTH, ClipBPE
 
 MINILM_MAX_TOKENS = 256  # sentence-transformers' max_seq_length for all-MiniLM-L6-v2
@@ -76,7 +77,7 @@ def _session(path: Path, what: str):
 
 
 def _checked_batch_size(batch_size) -> int:
-    if isinstance(batch_size, bool) or not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
+    if not is_whole(batch_size, 1):
         raise ValueError(f"batch_size must be a whole number >= 1, got {batch_size!r}")
     return int(batch_size)
 

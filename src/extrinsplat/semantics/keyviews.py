@@ -15,6 +15,7 @@ from typing import Any, Callable, Sequence, Union
 import cv2
 import numpy as np
 
+from extrinsplat._checks import is_whole
 from extrinsplat.fileio import to_uint8
 
 GREEN = (0, 255, 0)
@@ -103,7 +104,7 @@ def outlined_view(
     `thickness` is in output pixels (default :func:`outline_thickness` of the output); the
     outline lies outside the mask (see the module docstring)."""
     image, mask = _check_pair(image, mask)
-    if thickness is not None and (isinstance(thickness, bool) or not isinstance(thickness, (int, np.integer)) or thickness < 1):
+    if thickness is not None and not is_whole(thickness, 1):
         raise ValueError(f"thickness must be a whole number of pixels >= 1, got {thickness!r}")
     if box is not None:
         y0, y1, x0, x1 = box
