@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
-from extrinsplat import synthetic as sy
+from extrinsplat.testing import synthetic as sy
 from extrinsplat.masks.association import Associator, adjusted_rand_index, proximity_order
 from machine import machine_line, peak_rss_mb
 

@@ -1,6 +1,6 @@
 """GPU benchmark: the CUDA backend against the CPU backend on the same machine, teatime-sized.
 
-Workload: extrinsplat.synthetic.make_room (1M Gaussians, 131 objects, 3 label levels, 180
+Workload: extrinsplat.testing.synthetic.make_room (1M Gaussians, 131 objects, 3 label levels, 180
 views at 986x728), its true label images rendered once up front (not timed with the matching).
 
 It times, per view and in total over the views:
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat import synthetic
+from extrinsplat.testing import synthetic
 from machine import describe_machine, machine_line, peak_rss_mb
 
 

@@ -36,7 +36,7 @@ import numba
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat import synthetic
+from extrinsplat.testing import synthetic
 from machine import describe_machine, machine_line, peak_rss_mb
 
 

@@ -35,7 +35,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from extrinsplat.grouping import ObjectGroups
-from extrinsplat.index import CODEC_NAMES, build_index, encode_groups, information_bound_bits, load_index, query
+from extrinsplat.index import build_index, load_index, query
+from extrinsplat.index.codec import CODEC_NAMES, encode_groups, information_bound_bits
 from machine import describe_machine, machine_line, peak_rss_mb
 
 PAPER_CLIP_FEATURE_BYTES = 3e6

@@ -4,7 +4,7 @@ Workloads
   biker  the real biker splat (152,746 Gaussians, ../shared/data/splats/biker.ply) seen by an
          orbit of 64 views at 1280x720; contributions with 3 label levels (15 / 50 / 150 groups
          of Gaussians clustered in space, rendered into label images)
-  room   the synthetic 1M-Gaussian room of extrinsplat.synthetic.make_room at 986x728
+  room   the synthetic 1M-Gaussian room of extrinsplat.testing.synthetic.make_room at 986x728
          (median splat 0.2 % of the scene size), with its 3 true label levels
 
 For each workload and thread count it prints the median time per view of projection, depth
@@ -30,7 +30,7 @@ import numba
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat import synthetic
+from extrinsplat.testing import synthetic
 from extrinsplat.raster.binning import bin_tiles, depth_order
 from extrinsplat.raster.workspace import scratch
 from machine import describe_machine, machine_line, peak_rss_mb

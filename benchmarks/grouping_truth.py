@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 
 from extrinsplat import group_objects
-from extrinsplat.fileio import write_atomically
-from extrinsplat.synthetic import Degradations, make_scene, render_all_label_images
+from extrinsplat.io.files import write_atomically
+from extrinsplat.testing.synthetic import Degradations, make_scene, render_all_label_images
 
 LEVEL_NAMES = ("objects", "parts", "sub-parts")
 DEGRADATIONS = {
@@ -137,7 +137,7 @@ gaussians_per_object=2500, n_views=64, width=192, height=144, seed={seed}, level
 {len(g):,} Gaussians ({n_boundary:,} faint boundary ones), {scene.n_levels} levels with
 {', '.join(f'{len(scene.names[lv])} {LEVEL_NAMES[lv]}' for lv in range(scene.n_levels))}, 64 views.
 Masks are the true labels rendered into each view (a pixel takes the label with the largest
-T*alpha when that weight is at least 0.5), then degraded as named (`extrinsplat.synthetic.Degradations`,
+T*alpha when that weight is at least 0.5), then degraded as named (`extrinsplat.testing.synthetic.Degradations`,
 seeded). Each cell is IoU / visible IoU / boundary IoU, each a mean over the objects of that
 level that have a truth and a group; default tau_h = 0.9, tau_alpha = 0.1, neutral = both. A
 truth with no Gaussian in the set compared and no group member there (many sub-parts have no

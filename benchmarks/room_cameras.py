@@ -17,7 +17,7 @@ import numba
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat import synthetic
+from extrinsplat.testing import synthetic
 from machine import machine_line
 
 

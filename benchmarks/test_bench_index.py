@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 import bench_index
-from extrinsplat.index import build_index, encode_groups, load_index, query
+from extrinsplat.index import build_index, load_index, query
+from extrinsplat.index.codec import encode_groups
 
 
 @pytest.fixture(scope="module", params=["coherent", "random"])

@@ -43,7 +43,7 @@ MODULES = (
     "extrinsplat.evaluation.lerf",
     "extrinsplat.evaluation.scannet",
     "extrinsplat.edit",
-    "extrinsplat.pipeline",
+    "extrinsplat.build.pipeline",
 )
 
 MARKER = re.compile(r"^<!-- api: (?P<names>[\w., ]+?) -->[ \t]*\n(?:```python\n.*?\n```\n)?", re.M | re.S)

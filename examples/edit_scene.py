@@ -33,8 +33,8 @@ import numpy as np
 
 import extrinsplat as xs
 from extrinsplat import edit
-from extrinsplat.fileio import save_png, write_atomically
-from extrinsplat.pipeline import PipelineError
+from extrinsplat.io.files import save_png, write_atomically
+from extrinsplat.build import PipelineError
 from extrinsplat.viz import side_by_side
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

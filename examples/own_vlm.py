@@ -44,19 +44,9 @@ import numpy as np
 from PIL import Image
 
 import extrinsplat as xs
-from extrinsplat.fileio import write_atomically
-from extrinsplat.pipeline import PipelineError, open_built
-from extrinsplat.semantics import (
-    DEFAULT_PROMPT,
-    GeminiVLM,
-    OllamaVLM,
-    OpenAICompatibleVLM,
-    VLMCache,
-    VLMError,
-    ask_hypotheses,
-    parse_nouns,
-    vlm_from_env,
-)
+from extrinsplat.io.files import write_atomically
+from extrinsplat.build import PipelineError, open_built
+from extrinsplat.semantics import DEFAULT_PROMPT, GeminiVLM, OllamaVLM, OpenAICompatibleVLM, VLMCache, VLMError, ask_hypotheses, parse_nouns, vlm_from_env
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from query_scene import add_synthetic_options, build_synthetic_index, prepare_out

@@ -5,7 +5,7 @@
     python examples/query_scene.py --index garden_idx "lamp" --threshold 0.7 --out out/lamp --overwrite
 
 --index is the output folder of `extrinsplat build` (index.npz, encoder.json, scene.json). Without
-it, the script builds one into OUT/index from a small synthetic scene (extrinsplat.synthetic:
+it, the script builds one into OUT/index from a small synthetic scene (extrinsplat.testing.synthetic:
 objects with parts, masks rendered from the known labels, nouns from the known names: ground
 truth stands in for SAM and the VLM there, so that it runs offline in seconds).
 
@@ -19,7 +19,7 @@ prints the matched objects (id, score, the noun that matched, all its nouns, siz
     OUT/<query>/<view>_alone.png        the selection rendered alone
     OUT/queries.json                    every answer: objects, scores, nouns, Gaussian count
 
-Only the public API is used: extrinsplat.pipeline.open_built, xs.query, edit.highlight_render.
+Only the public API is used: extrinsplat.build.pipeline.open_built, xs.query, edit.highlight_render.
 """
 
 from __future__ import annotations
@@ -34,9 +34,10 @@ from pathlib import Path
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat import edit, synthetic
-from extrinsplat.fileio import save_png, to_uint8, write_atomically
-from extrinsplat.pipeline import PipelineError, Scene, build_scene_index, open_built
+from extrinsplat import edit
+from extrinsplat.testing import synthetic
+from extrinsplat.io.files import save_png, to_uint8, write_atomically
+from extrinsplat.build import PipelineError, Scene, build_scene_index, open_built
 
 SYNTHETIC_QUERIES = ("mug", "chair leg", "coffee cup", "giraffe")  # a whole, a part, a synonym, nothing
 # Nouns a VLM would plausibly give for the synthetic objects (parts get their own name).

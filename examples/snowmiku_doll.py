@@ -42,20 +42,9 @@ from PIL import Image, ImageDraw
 
 import extrinsplat as xs
 from extrinsplat import edit
-from extrinsplat.fileio import save_png, to_uint8, write_atomically
-from extrinsplat.masks.prompted import (
-    load_view_image,
-    select_by_prompt,
-    selection_alpha,
-)
-from extrinsplat.semantics import (
-    MiniLMEncoder,
-    VLMError,
-    ask_hypotheses,
-    key_view_images,
-    save_hypotheses,
-    vlm_from_env,
-)
+from extrinsplat.io.files import save_png, to_uint8, write_atomically
+from extrinsplat.masks.prompted import load_view_image, select_by_prompt, selection_alpha
+from extrinsplat.semantics import MiniLMEncoder, VLMError, ask_hypotheses, key_view_images, save_hypotheses, vlm_from_env
 from extrinsplat.viz import side_by_side, stack_rows
 
 REPO = Path(__file__).resolve().parents[1]

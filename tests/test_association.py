@@ -17,14 +17,8 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
-from extrinsplat import synthetic as sy
-from extrinsplat.masks.association import (
-    AssociatedMasks,
-    Associator,
-    adjusted_rand_index,
-    associate_masks,
-    proximity_order,
-)
+from extrinsplat.testing import synthetic as sy
+from extrinsplat.masks.association import AssociatedMasks, Associator, adjusted_rand_index, associate_masks, proximity_order
 
 
 @functools.lru_cache(maxsize=1)

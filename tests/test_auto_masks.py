@@ -11,24 +11,7 @@ pytest.importorskip("onnx")
 from test_sam import make_model
 
 from extrinsplat.masks import auto
-from extrinsplat.masks.auto import (
-    AutoMaskSettings,
-    MaskCandidate,
-    box_iou,
-    box_nms,
-    candidate_from_mask,
-    clean_candidate,
-    generate_candidates,
-    generate_label_images,
-    granularity_ranks,
-    label_image,
-    packed_crop,
-    point_grid,
-    remove_small_regions,
-    stability_score,
-    upscale_tiles,
-    upscaled_masks,
-)
+from extrinsplat.masks.auto import AutoMaskSettings, MaskCandidate, box_iou, box_nms, candidate_from_mask, clean_candidate, generate_candidates, generate_label_images, granularity_ranks, label_image, packed_crop, point_grid, remove_small_regions, stability_score, upscale_tiles, upscaled_masks
 from extrinsplat.masks.sam import ImageEmbedding, SamModelError
 
 

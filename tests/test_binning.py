@@ -21,33 +21,22 @@ import math
 import numba
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from extrinsplat import raster
-from extrinsplat.cameras import Camera
-from extrinsplat.gaussians import Gaussians
-from extrinsplat.raster import api, composite, reference as ref
-from extrinsplat.raster import binning
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import api, binning, composite
 from extrinsplat.raster.binning import TileBins, bin_tiles, depth_order
 from extrinsplat.raster.projection import Projection, packed_views
+from extrinsplat.testing import naive as ref
+from helpers import camera
 
 F32 = np.float32
 
 
 # -- scenes ----------------------------------------------------------------------------------
-
-
-def camera(width=53, height=37, eye=(0.3, -5.0, 1.0), cx=None, cy=None, fov_x_deg=60.0):
-    """look_at camera; cx, cy given as fractions of the image size move the principal point."""
-    cam = Camera.look_at(eye, (0, 0, 0), width=width, height=height, fov_x_deg=fov_x_deg)
-    if cx is None and cy is None:
-        return cam
-    K = cam.K.copy()
-    if cx is not None:
-        K[0, 2] = cx * width
-    if cy is not None:
-        K[1, 2] = cy * height
-    return Camera(cam.viewmat, K, width, height)
 
 
 def varied_gaussians(n, seed):
@@ -454,8 +443,6 @@ def test_binning_loses_nothing_gsplat(cam_kw, seed):
     check_nothing_lost(varied_gaussians(70, seed=seed * 17 + 3 + len(cam_kw)), camera(**cam_kw), raster.GSPLAT)
 
 
-
-
 # -- tightness (reported) --------------------------------------------------------------------
 
 
@@ -558,7 +545,9 @@ def test_far_needle_box_from_float32_conic(monkeypatch):
         p = raster.project(g, cam)
         assert p.visible[0]
         lost = lost_by_binning(g, cam, monkeypatch)
-        assert lost.max() == 0, f"{np.sum(lost > 0)} pixels lose up to alpha {lost.max():.3f}; tile_rect {p.tile_rects[0]}"
+        assert lost.max() == 0, (
+            f"{np.sum(lost > 0)} pixels lose up to alpha {lost.max():.3f}; tile_rect {p.tile_rects[0]}"
+        )
 
 
 @numba.njit(cache=True)

@@ -16,14 +16,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from extrinsplat.cameras import (
-    COLMAP_MODELS,
-    Camera,
-    CameraFormatError,
-    load_cameras,
-    read_colmap_model,
-    scale_cameras,
-)
+from extrinsplat.io.cameras import COLMAP_MODELS, Camera, CameraFormatError, load_cameras, read_colmap_model, scale_cameras
 
 N_VIEWS = 97
 GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])

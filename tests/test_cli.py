@@ -3,6 +3,7 @@ installed console script (the demo's results: tests/test_demo.py)."""
 
 from __future__ import annotations
 
+import functools
 import json
 import subprocess
 import sys
@@ -13,29 +14,29 @@ import pytest
 from PIL import Image
 
 from extrinsplat import raster
-from extrinsplat.cameras import Camera
-from extrinsplat.cli import main
-from extrinsplat.demo import MARKER
-from extrinsplat.fileio import to_uint8
-from extrinsplat.gaussians import Gaussians, save_ply
+from extrinsplat.io.cameras import Camera
+from extrinsplat.build.cli import main
+from extrinsplat.build.demo import MARKER
+from extrinsplat.io.files import to_uint8
+from extrinsplat.io.ply import save_ply
+from helpers import random_gaussians, run_cli
 
 TINY_DEMO_ARGS = ["--views", "2", "--gaussians-per-object", "60", "--size", "40x30"]
 GAP = 4  # viz.side_by_side / stack_rows default gap
-DEMO_FILES = sorted([MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet",
-                     "scene", "scene.json"])  # fmt: skip
-
-
-
-def run_cli(*argv) -> int:
-    return main([str(a) for a in argv])
-
-
-def exit_code(*argv) -> int:
-    """main's return code, or the code of a SystemExit (argparse errors)."""
-    try:
-        return run_cli(*argv)
-    except SystemExit as e:
-        return e.code
+DEMO_FILES = sorted(
+    [
+        MARKER,
+        "demo.png",
+        "queries.png",
+        "summary.json",
+        "index.npz",
+        "index.html",
+        "keyviews",
+        "contact_sheet",
+        "scene",
+        "scene.json",
+    ]
+)
 
 
 # -- demo ------------------------------------------------------------------------------------
@@ -99,7 +100,7 @@ def test_demo_size_is_case_insensitive(tmp_path, capsys):
 @pytest.mark.parametrize("views", ["0", "-1"])
 def test_demo_zero_views_is_a_clean_error(views, tmp_path, capsys):
     argv = ["demo", "--views", views, "--gaussians-per-object", "60", "--size", "40x30", "--out", tmp_path / "o"]
-    assert exit_code(*argv) == 2
+    assert run_cli(*argv) == 2
 
 
 @pytest.mark.parametrize("command", ["demo", "render"])
@@ -111,7 +112,7 @@ def test_out_naming_an_existing_file_is_a_clean_error(command, tmp_path, capsys)
     else:
         ply, cams, _ = write_scene(tmp_path)
         argv = ["render", ply, "--cameras", cams, "--out", target]
-    assert exit_code(*argv) == 2
+    assert run_cli(*argv) == 2
     assert str(target) in capsys.readouterr().err
     assert target.read_text() == "not a folder"
 
@@ -119,21 +120,14 @@ def test_out_naming_an_existing_file_is_a_clean_error(command, tmp_path, capsys)
 # -- info ------------------------------------------------------------------------------------
 
 
-def gaussians(n, degree=0, seed=0):
-    rng = np.random.default_rng(seed)
-    return Gaussians(
-        rng.normal(size=(n, 3)) * 0.2,
-        rng.normal(size=(n, 4)),
-        np.exp(rng.normal(-2.5, 0.3, (n, 3))),
-        rng.uniform(0.3, 0.95, n),
-        rng.normal(size=(n, (degree + 1) ** 2, 3)) * 0.3,
-    )
+# random Gaussians (n, seed, degree=) in a small blob at the origin, all visible
+gaussians = functools.partial(random_gaussians, mean_scale=0.2, spread=0.3, opacity=(0.3, 0.95), sh_scale=0.3)
 
 
 @pytest.mark.parametrize("n, degree", [(7, 0), (1234, 1), (3, 3)])
 def test_info_prints_count_and_sh_degree(n, degree, tmp_path, capsys):
     path = tmp_path / "scene.ply"
-    save_ply(path, gaussians(n, degree))
+    save_ply(path, gaussians(n, degree=degree))
     assert run_cli("info", path) == 0
     out = capsys.readouterr().out
     assert f"{path}: {n:,} Gaussians, SH degree {degree}" in out
@@ -156,7 +150,7 @@ def test_info_not_a_ply(tmp_path, capsys):
 
 def test_info_empty_ply(tmp_path, capsys):
     path = tmp_path / "empty.ply"
-    save_ply(path, gaussians(0))
+    save_ply(path, gaussians(0, degree=0))
     assert run_cli("info", path) == 0
     assert "0 Gaussians" in capsys.readouterr().out
 
@@ -344,23 +338,31 @@ def test_no_command_is_an_argparse_error(capsys):
 
 
 def test_library_hints_are_given_as_options():
-    from extrinsplat.cli import _in_cli_words
+    from extrinsplat.build.cli import _in_cli_words
 
-    assert _in_cli_words("x.json: file exists; pass overwrite=True to replace it") == "x.json: file exists; pass --overwrite to replace it"
-    assert "(pass --allow-missing to use empty labels" in _in_cli_words("... (pass allow_missing=True to use empty labels for them)")
+    assert (
+        _in_cli_words("x.json: file exists; pass overwrite=True to replace it")
+        == "x.json: file exists; pass --overwrite to replace it"
+    )
+    assert "(pass --allow-missing to use empty labels" in _in_cli_words(
+        "... (pass allow_missing=True to use empty labels for them)"
+    )
 
 
 def test_negative_seed_is_an_option_error(capsys):
-    with pytest.raises(SystemExit):
-        run_cli("demo", "--seed", "-5")
+    assert run_cli("demo", "--seed", "-5") == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["extrinsplat demo: error: argument --seed: must be 0 or more, got -5 (see extrinsplat demo --help)"]
 
 
 def test_output_cut_short_by_the_reader_is_not_an_error():
     """`extrinsplat ... | head -1`: the closed pipe ends the command quietly."""
-    code = ("import sys, extrinsplat.cli as c\n"
+    code = ("import sys, extrinsplat.build.cli as c\n"
             "c.cmd_info = lambda args: [print('x' * 100) for _ in range(100000)] and 0\n"
             "sys.exit(c.main(['info', 'any.ply']))")  # fmt: skip
-    proc = subprocess.run(f"{sys.executable} -c \"{code}\" | head -n 1", shell=True, capture_output=True, text=True, timeout=120)
-    assert proc.stdout == "x" * 100 + "\n" and "Broken pipe" not in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    proc = subprocess.run(
+        f'{sys.executable} -c "{code}" | head -n 1', shell=True, capture_output=True, text=True, timeout=120
+    )
+    assert proc.stdout == "x" * 100 + "\n" and "Broken pipe" not in proc.stderr and "Traceback" not in proc.stderr, (
+        proc.stderr
+    )

@@ -1,5 +1,5 @@
 """`extrinsplat build / query / edit / eval` on a tiny synthetic scene in the INRIA layout
-(see test_pipeline.write_inria_scene): outputs, refusals to overwrite, and one-line errors."""
+(see helpers.write_inria_scene): outputs, refusals to overwrite, and one-line errors."""
 
 from __future__ import annotations
 
@@ -11,23 +11,14 @@ import cv2
 import numpy as np
 import plyfile
 import pytest
-from test_pipeline import write_inria_scene
 
 from extrinsplat import load_ply
-from extrinsplat.cli import main
 from extrinsplat.evaluation import lerf
 from extrinsplat.index import query
-from extrinsplat.pipeline import open_built
+from extrinsplat.build.pipeline import open_built
+from helpers import run_cli, write_inria_scene
 
 pytest.importorskip("onnxruntime")
-
-
-def run_cli(*argv) -> int:
-    try:
-        return main([str(a) for a in argv])
-    except SystemExit as e:  # argparse errors
-        return e.code
-
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +39,16 @@ def _one_error_line(capsys, needle: str) -> None:
 
 def test_build_prints_the_report_and_resumes(built, capsys):
     root, out, _ = built
-    args = ["build", root / "output", "--out", out, "--masks", root / "source" / "object_mask", "--hypotheses", root / "nouns.json"]
+    args = [
+        "build",
+        root / "output",
+        "--out",
+        out,
+        "--masks",
+        root / "source" / "object_mask",
+        "--hypotheses",
+        root / "nouns.json",
+    ]
     assert run_cli(*args) == 0
     printed = capsys.readouterr().out
     assert "peak memory" in printed and "groups: skipped (done)" in printed and "index.npz: 15 objects" in printed
@@ -91,7 +91,10 @@ def test_query_results_are_not_replaced_unasked(built, capsys, tmp_path):
     # two texts of one file name: two folders, in order
     assert run_cli("query", out, "mug", "Mug!", "giraffe", "--no-render", "--out", tmp_path / "two") == 0
     capsys.readouterr()
-    texts = [json.loads((tmp_path / "two" / name / "selection.json").read_text())["text"] for name in ("mug", "mug_2", "giraffe")]
+    texts = [
+        json.loads((tmp_path / "two" / name / "selection.json").read_text())["text"]
+        for name in ("mug", "mug_2", "giraffe")
+    ]
     assert texts == ["mug", "Mug!", "giraffe"]
     assert run_cli("query", out, "mug", "--threshold", "nan", "--no-render") == 2
     _one_error_line(capsys, "threshold must be a cosine in [-1, 1]")
@@ -139,7 +142,7 @@ def test_edit_operations_write_new_plys(built, capsys, tmp_path):
 def _write_lerf_labels(folder, truth, frames=("view_000", "view_003")) -> None:
     """LangSplat label files for the mug (level 0 id 1) and the table (id 2), polygons traced
     from the masks rendered from the known labels."""
-    from extrinsplat import synthetic
+    from extrinsplat.testing import synthetic
 
     folder.mkdir()
     cams = {c.name: c for c in truth.cameras}
@@ -168,7 +171,10 @@ def test_eval_lerf(built, capsys, tmp_path):
     direct = lerf.evaluate_lerf(opened.scene.gaussians, lerf.cameras_for_frames(opened.scene.cameras, anns), anns,
                                 lambda t: query(opened.index, t, opened.encoder).gaussians)  # fmt: skip
     assert report["mIoU"] == pytest.approx(direct.miou) and direct.miou > 0.4
-    assert run_cli("eval", "lerf", out, "--labels", labels, "--protocol", "langsplat_2d", "--json", tmp_path / "r.json") == 0
+    assert (
+        run_cli("eval", "lerf", out, "--labels", labels, "--protocol", "langsplat_2d", "--json", tmp_path / "r.json")
+        == 0
+    )
     assert json.loads((tmp_path / "r.json").read_text())["protocol"] == "langsplat_2d"
     assert run_cli("eval", "lerf", out, "--labels", labels, "--json", tmp_path / "r.json") == 2
     _one_error_line(capsys, "r.json: file exists; pass --overwrite")
@@ -191,7 +197,9 @@ def test_eval_lerf(built, capsys, tmp_path):
     _one_error_line(capsys, "--eta must be a cosine in [-1, 1], got 5.0")
     empty = tmp_path / "empty"
     empty.mkdir()
-    (empty / "frame_00000.json").write_text(json.dumps({"info": {"name": "view_000.png", "width": 64, "height": 48}, "objects": []}))
+    (empty / "frame_00000.json").write_text(
+        json.dumps({"info": {"name": "view_000.png", "width": 64, "height": 48}, "objects": []})
+    )
     assert run_cli("eval", "lerf", out, "--labels", empty) == 2
     _one_error_line(capsys, "name no (frame, category) pair")
 
@@ -222,7 +230,7 @@ def test_eval_scannet(built, capsys, tmp_path):
 
 
 def test_report_json_is_strict(tmp_path):
-    from extrinsplat.cli import _json_ready
+    from extrinsplat.build.commands import _json_ready
 
     report = {"mIoU": float("nan"), "per": [np.float32("nan"), 1.5], "n": 3, "inner": {"x": float("inf")}}
     plain = json.loads(json.dumps(report, default=float))
@@ -232,20 +240,112 @@ def test_report_json_is_strict(tmp_path):
 def test_bad_input_is_one_line_with_exit_code_2(built, capsys, tmp_path):
     root, out, _ = built
     cases = [
-        (["build", tmp_path / "nothing", "--out", tmp_path / "o", "--hypotheses", root / "nouns.json", "--masks", "m"], "no such folder"),
+        (
+            [
+                "build",
+                tmp_path / "nothing",
+                "--out",
+                tmp_path / "o",
+                "--hypotheses",
+                root / "nouns.json",
+                "--masks",
+                "m",
+            ],
+            "no such folder",
+        ),
         (["build", root / "output", "--out", tmp_path / "o", "--hypotheses", root / "nouns.json"], "no masks"),
-        (["build", root / "output", "--out", tmp_path / "o", "--masks", tmp_path / "none", "--hypotheses", root / "nouns.json"], "no such folder"),
-        (["build", root / "output", "--out", tmp_path / "o", "--masks", "m", "--sam-encoder", "e", "--sam-decoder", "d"], "not both"),
-        (["build", root / "output", "--out", tmp_path / "o", "--masks", root / "source" / "object_mask"], "no hypotheses"),
-        (["build", root / "output", "--out", tmp_path / "o", "--masks", "m", "--vlm-url", "http://localhost:1/v1"], "--vlm-model is required"),
-        (["build", root / "output", "--out", tmp_path / "o", "--masks", "m", "--hypotheses", "h", "--encoder", "clip"], "--clip-model"),
-        (["build", root / "output", "--out", tmp_path / "o", "--iteration", "3", "--masks", "m", "--hypotheses", "h"], "no iteration 3"),
+        (
+            [
+                "build",
+                root / "output",
+                "--out",
+                tmp_path / "o",
+                "--masks",
+                tmp_path / "none",
+                "--hypotheses",
+                root / "nouns.json",
+            ],
+            "no such folder",
+        ),
+        (
+            [
+                "build",
+                root / "output",
+                "--out",
+                tmp_path / "o",
+                "--masks",
+                "m",
+                "--sam-encoder",
+                "e",
+                "--sam-decoder",
+                "d",
+            ],
+            "not both",
+        ),
+        (
+            ["build", root / "output", "--out", tmp_path / "o", "--masks", root / "source" / "object_mask"],
+            "no hypotheses",
+        ),
+        (
+            ["build", root / "output", "--out", tmp_path / "o", "--masks", "m", "--vlm-url", "http://localhost:1/v1"],
+            "--vlm-model is required",
+        ),
+        (
+            [
+                "build",
+                root / "output",
+                "--out",
+                tmp_path / "o",
+                "--masks",
+                "m",
+                "--hypotheses",
+                "h",
+                "--encoder",
+                "clip",
+            ],
+            "--clip-model",
+        ),
+        (
+            [
+                "build",
+                root / "output",
+                "--out",
+                tmp_path / "o",
+                "--iteration",
+                "3",
+                "--masks",
+                "m",
+                "--hypotheses",
+                "h",
+            ],
+            "no iteration 3",
+        ),
         (["query", tmp_path, "mug"], "no index.npz"),
-        (["edit", out, "mug", "--ids", tmp_path / "i.npy", "--remove", "--out", tmp_path / "e.ply"], "give a query text or --ids"),
+        (
+            ["edit", out, "mug", "--ids", tmp_path / "i.npy", "--remove", "--out", tmp_path / "e.ply"],
+            "give a query text or --ids",
+        ),
         (["edit", out, "mug", "--recolor", "5,-3,2", "--out", tmp_path / "e.ply"], "must be 3 numbers in [0, 1]"),
-        (["edit", out, "mug", "--remove", "--out", tmp_path / "no" / "dir" / "e.ply"], "e.ply: cannot write: the folder"),
-        (["build", root / "output", "--out", tmp_path / "o", "--tau-h", "nan", "--masks", root / "source" / "object_mask",
-          "--hypotheses", root / "nouns.json", "--quiet"], "tau_h must be in [0, 1]"),
+        (
+            ["edit", out, "mug", "--remove", "--out", tmp_path / "no" / "dir" / "e.ply"],
+            "e.ply: cannot write: the folder",
+        ),
+        (
+            [
+                "build",
+                root / "output",
+                "--out",
+                tmp_path / "o",
+                "--tau-h",
+                "nan",
+                "--masks",
+                root / "source" / "object_mask",
+                "--hypotheses",
+                root / "nouns.json",
+                "--quiet",
+            ],
+            "tau_h must be in [0, 1]",
+        ),
     ]
     for argv, needle in cases:
         assert run_cli(*argv) == 2, argv
@@ -262,7 +362,7 @@ def test_selection_labels_take_the_best_scoring_object(monkeypatch):
     from types import SimpleNamespace
 
     import extrinsplat.index as index_module
-    from extrinsplat.cli import selection_labels
+    from extrinsplat.build.commands import selection_labels
 
     rng = np.random.default_rng(0)
     members = [np.sort(rng.choice(50, size=k, replace=False)) for k in (10, 20, 5, 30)]

@@ -9,15 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.bpe import (
-    CLIP_MERGE_COUNT,
-    END,
-    BPEFileError,
-    ClipBPE,
-    bytes_to_unicode,
-    clean_text,
-    split_words,
-)
+from extrinsplat.semantics.bpe import CLIP_MERGE_COUNT, END, BPEFileError, ClipBPE, bytes_to_unicode, clean_text, split_words
 from extrinsplat.semantics.encoders import ClipTextEncoder, EncoderError, TextEncoder
 
 onnx = pytest.importorskip("onnx")

@@ -10,6 +10,7 @@ The simulator runs every GPU thread as a Python thread: the scenes stay tiny.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 import subprocess
@@ -20,25 +21,12 @@ import numpy as np
 import pytest
 
 from extrinsplat import raster
-from extrinsplat.cameras import Camera
-from extrinsplat.gaussians import Gaussians
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from helpers import EYE, camera, random_gaussian_arrays
 
-EYE = np.array([0.3, -5.0, 1.0])
-
-
-def _camera(width, height):
-    return Camera.look_at(EYE, (0, 0, 0), width=width, height=height)
-
-
-def _random(rng, n, centre=(0, 0, 0), log_scale=-2.2, spread=0.6, opacity=(0.05, 1.0), degree=1):
-    k = (degree + 1) ** 2
-    return dict(
-        means=rng.normal(size=(n, 3)) * 0.6 + np.asarray(centre),
-        quats=rng.normal(size=(n, 4)),
-        scales=np.exp(rng.normal(log_scale, spread, (n, 3))),
-        opacities=rng.uniform(*opacity, n),
-        sh=rng.normal(size=(n, k, 3)) * 0.4,
-    )
+# random Gaussian arrays (n, rng, **overrides) near the origin, mostly small and opaque enough to see
+_random = functools.partial(random_gaussian_arrays, mean_scale=0.6, log_scale=-2.2, spread=0.6, opacity=(0.05, 1.0))
 
 
 def _join(*parts):
@@ -51,16 +39,16 @@ def _mixed_scene():
     rng = np.random.default_rng(7)
     view_dir = -EYE / np.linalg.norm(EYE)
     side = np.cross(view_dir, [0, 0, 1.0])
-    parts = [_random(rng, 30)]
-    behind = _random(rng, 5)
+    parts = [_random(30, rng)]
+    behind = _random(5, rng)
     behind["means"] = EYE - view_dir * rng.uniform(0.5, 3, (5, 1)) + rng.normal(size=(5, 3)) * 0.2
     behind["means"][:2] = EYE + view_dir * np.array([[0.05], [0.15]])  # in front of it, before the near plane
-    off = _random(rng, 6, log_scale=-1.5)
+    off = _random(6, rng, log_scale=-1.5)
     off["means"] = side * np.array([[4.0], [-4.0], [6.0], [-6.0], [1.55], [-1.4]]) + rng.normal(size=(6, 3)) * 0.1
-    huge = _random(rng, 2, log_scale=1.0, spread=0.1, opacity=(0.3, 0.5))
-    clear = _random(rng, 4)
+    huge = _random(2, rng, log_scale=1.0, spread=0.1, opacity=(0.3, 0.5))
+    clear = _random(4, rng)
     clear["opacities"] = np.array([0.0, 0.002, 1.01 / 255, 0.004])
-    needles = _random(rng, 3)
+    needles = _random(3, rng)
     needles["scales"] = np.array([[1.0, 1e-3, 1e-3], [1e-3, 2.0, 1e-3], [0.5, 0.5, 1e-4]])
     return _join(*parts, behind, off, huge, clear, needles)
 
@@ -78,7 +66,7 @@ def _mixed_labels(width, height):
 def _stack_scene():
     """Many opaque overlapping Gaussians (pixels stop at T < t_min), SH degree 3."""
     rng = np.random.default_rng(3)
-    part = _random(rng, 60, log_scale=-1.3, spread=0.3, opacity=(0.85, 0.99), degree=3)
+    part = _random(60, rng, log_scale=-1.3, spread=0.3, opacity=(0.85, 0.99), degree=3)
     part["means"] *= 0.3
     return _join(part)
 
@@ -96,7 +84,7 @@ def _empty_scene():
 
 def _culled_scene():
     rng = np.random.default_rng(1)
-    part = _random(rng, 5)
+    part = _random(5, rng)
     part["means"] = EYE + EYE / np.linalg.norm(EYE) * 2 + rng.normal(size=(5, 3)) * 0.1
     return _join(part)
 
@@ -105,10 +93,20 @@ def _needle_scene():
     """A needle so long that its float32 conic rounds to a degenerate one (the projection then
     keeps its whole tile rectangle), and a Gaussian whose radius passes int32."""
     ang, qs = 2.55496381, np.sin(2.55496381 / 2)
-    needle = dict(means=np.array([[0.02, 0.0, -0.03]]), quats=np.array([[np.cos(ang / 2), 0, qs, 0]]),
-                  scales=np.array([[1621.55488369, 1e-4, 1e-4]]), opacities=np.array([0.6]), sh=np.full((1, 1, 3), 0.5))  # fmt: skip
-    huge = dict(means=np.array([[0.0, 0.3, 0.0]]), quats=np.array([[1.0, 0, 0, 0]]), scales=np.full((1, 3), 1e9),
-                opacities=np.array([0.2]), sh=np.full((1, 1, 3), 0.3))  # fmt: skip
+    needle = dict(
+        means=np.array([[0.02, 0.0, -0.03]]),
+        quats=np.array([[np.cos(ang / 2), 0, qs, 0]]),
+        scales=np.array([[1621.55488369, 1e-4, 1e-4]]),
+        opacities=np.array([0.6]),
+        sh=np.full((1, 1, 3), 0.5),
+    )
+    huge = dict(
+        means=np.array([[0.0, 0.3, 0.0]]),
+        quats=np.array([[1.0, 0, 0, 0]]),
+        scales=np.full((1, 3), 1e9),
+        opacities=np.array([0.2]),
+        sh=np.full((1, 1, 3), 0.3),
+    )
     return _join(needle, huge)
 
 
@@ -119,20 +117,22 @@ def _faint_scene(cam):
     u, v = rng.uniform(2, cam.width - 2, 12), rng.uniform(2, cam.height - 2, 12)
     means = np.stack([(u - cam.cx) / cam.fx * 5, np.zeros(12), -(v - cam.cy) / cam.fy * 5], axis=1)
     scales = np.repeat(np.exp(rng.uniform(np.log(3), np.log(40), 12))[:, None], 3, 1) / cam.fx * 50
-    return Gaussians(means, np.tile([1.0, 0, 0, 0], (12, 1)), scales, np.full(12, np.float32(1 / 255)), np.full((12, 1, 3), 1.0))
+    return Gaussians(
+        means, np.tile([1.0, 0, 0, 0], (12, 1)), scales, np.full(12, np.float32(1 / 255)), np.full((12, 1, 3), 1.0)
+    )
 
 
 def cases():
     """name -> (Gaussians, Camera, labels (L,H,W), settings, background)."""
     front = Camera.look_at([0, -5, 0], [0, 0, 0], width=32, height=24)
     stripes = np.mgrid[0:24, 0:32][1][None] // 8
-    mixed, cam, labels = _mixed_scene(), _camera(30, 20), _mixed_labels(30, 20)  # partial tiles
+    mixed, cam, labels = _mixed_scene(), camera(30, 20), _mixed_labels(30, 20)  # partial tiles
     return {
         "mixed": (mixed, cam, labels, raster.INRIA, (0.0, 0.0, 0.0)),
         "mixed_gsplat_exact": (mixed, cam, labels[:1], raster.GSPLAT.with_(exact_exp=True), (0.2, 0.5, 1.0)),
-        "stack_many_labels": (_stack_scene(), _camera(16, 16), _many_labels(16, 16), raster.INRIA, (1.0, 1.0, 1.0)),
-        "empty": (_empty_scene(), _camera(16, 16), np.zeros((1, 16, 16), int), raster.INRIA, (0.0, 0.0, 0.0)),
-        "culled": (_culled_scene(), _camera(20, 20), np.ones((2, 20, 20), int), raster.INRIA, (0.0, 0.0, 0.0)),
+        "stack_many_labels": (_stack_scene(), camera(16, 16), _many_labels(16, 16), raster.INRIA, (1.0, 1.0, 1.0)),
+        "empty": (_empty_scene(), camera(16, 16), np.zeros((1, 16, 16), int), raster.INRIA, (0.0, 0.0, 0.0)),
+        "culled": (_culled_scene(), camera(20, 20), np.ones((2, 20, 20), int), raster.INRIA, (0.0, 0.0, 0.0)),
         "needle_and_huge": (_needle_scene(), front, stripes, raster.INRIA, (0.0, 0.0, 0.0)),
         "needle_and_huge_gsplat": (_needle_scene(), front, stripes, raster.GSPLAT, (0.0, 0.0, 0.0)),
         "faint": (_faint_scene(front), front, stripes, raster.INRIA, (0.0, 0.0, 0.0)),
@@ -198,7 +198,9 @@ def both(tmp_path_factory):
         return results("cuda"), results("cpu")
     path = tmp_path_factory.mktemp("cuda") / "cuda_results.npz"
     env = dict(os.environ, NUMBA_ENABLE_CUDASIM="1")
-    with subprocess.Popen([sys.executable, __file__, str(path)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as child:
+    with subprocess.Popen(
+        [sys.executable, __file__, str(path)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    ) as child:
         cpu_results = results("cpu")
         out, err = child.communicate(timeout=600)
     assert child.returncode == 0, f"CUDA simulator run failed:\n{out}\n{err}"

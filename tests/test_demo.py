@@ -12,13 +12,12 @@ import pytest
 from PIL import Image
 
 from extrinsplat import load_index
-from extrinsplat.cli import main
-from extrinsplat.demo import MARKER, QUERIES, run_demo
+from extrinsplat.build.cli import main
+from extrinsplat.build.demo import MARKER, QUERIES, run_demo
 
 W, H, VIEWS, GPO = 96, 72, 4, 200
 ARGS = ["--views", str(VIEWS), "--gaussians-per-object", str(GPO), "--size", f"{W}x{H}"]
 GAP = 4  # viz.side_by_side / stack_rows default gap
-
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +37,18 @@ def test_demo_files(demo_run):
     out, rc, stdout, _ = demo_run
     assert rc == 0
     names = {p.name for p in out.iterdir()}
-    assert names == {MARKER, "demo.png", "queries.png", "summary.json", "index.npz", "index.html", "keyviews", "contact_sheet",
-                     "scene", "scene.json"}  # fmt: skip
+    assert names == {
+        MARKER,
+        "demo.png",
+        "queries.png",
+        "summary.json",
+        "index.npz",
+        "index.html",
+        "keyviews",
+        "contact_sheet",
+        "scene",
+        "scene.json",
+    }
     objects = summary_objects(out)
     assert {p.name for p in (out / "contact_sheet").iterdir()} == {f"{o}.png" for o in objects}
     page = (out / "index.html").read_text()
@@ -76,12 +85,16 @@ def test_demo_summary_and_queries(demo_run):
     assert by_text["mug"]["matched"][0] in by_text["coffee cup"]["matched"]  # the synonym finds the mug
     for q in summary["queries"]:
         assert 0.0 <= q["iou"] <= 1.0 and len(q["scores"]) == len(q["matched"])
-    for stage in ("masks", "association", "matching", "encoding", "contributions"):
-        assert summary["stage_seconds"][stage] >= 0
+    seconds = summary["stage_seconds"]
+    for stage in ("masks", "association", "matching", "encoding", "contributions", "grouping + neutral points"):
+        assert seconds[stage] > 0, stage  # timed (a stage left out of the timings reads 0.0)
+    assert seconds["contributions"] + seconds["grouping + neutral points"] <= seconds["matching"]  # parts of it
+    outer = sum(v for k, v in seconds.items() if k not in ("contributions", "grouping + neutral points"))
+    assert outer <= summary["total_seconds"]
 
 
 def test_demo_index_belongs_to_its_scene(demo_run):
-    from extrinsplat import synthetic
+    from extrinsplat.testing import synthetic
 
     index = load_index(demo_run[0] / "index.npz")
     scene = synthetic.make_scene(n_objects=6, gaussians_per_object=GPO, n_views=VIEWS, width=W, height=H, seed=0)
@@ -89,7 +102,9 @@ def test_demo_index_belongs_to_its_scene(demo_run):
 
 
 def test_demo_is_deterministic(demo_run, tmp_path):
-    again = run_demo(tmp_path / "again", n_views=VIEWS, gaussians_per_object=GPO, width=W, height=H, log=lambda *a: None)
+    again = run_demo(
+        tmp_path / "again", n_views=VIEWS, gaussians_per_object=GPO, width=W, height=H, log=lambda *a: None
+    )
     first = demo_run[3]
     for key in ("gaussians", "groups", "neutral_removed", "queries"):
         assert json.loads(json.dumps(again.summary[key])) == first[key]
@@ -117,7 +132,7 @@ def test_demo_asks_a_configured_vlm_and_caches(tmp_path):
     assert first.summary["hypotheses"] == "vlm" and first.summary["vlm_failures"] == []
     assert first.summary["ground_truth_used"] == ["masks (rendered from the known labels, then degraded and shuffled)"]
     asked = vlm.calls
-    assert asked >= 1
+    assert asked == sum(level["groups"] for level in first.summary["groups"].values())  # once per object
     by_text = {q["text"]: q for q in first.summary["queries"]}
     assert by_text["mug"]["matched"]  # every object answered "mug"
     run_demo(tmp_path / "o", vlm=vlm, **args)  # the same folder: answers come from the cache
@@ -128,4 +143,6 @@ def test_demo_at_a_size_too_small_to_hold_the_objects(tmp_path):
     """4x3 pixels: levels whose masks hold no object at all (the association indexed an empty
     table); the demo finds nothing and says so, without failing."""
     result = run_demo(tmp_path / "tiny", n_views=2, gaussians_per_object=GPO, width=4, height=3, log=lambda *a: None)
-    assert (tmp_path / "tiny" / "summary.json").is_file() and result is not None
+    assert json.loads((tmp_path / "tiny" / "summary.json").read_text()) == json.loads(json.dumps(result.summary))
+    assert [level["groups"] for level in result.summary["groups"].values()] == [0, 0]
+    assert all(q["matched"] == [] and q["gaussians"] == 0 for q in result.summary["queries"])

@@ -14,12 +14,12 @@ import importlib.util
 import json
 import re
 import shlex
-import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from helpers import ChatServer, write_inria_scene
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
@@ -48,16 +48,22 @@ def test_the_api_check_finds_a_missing_name_an_unknown_name_a_wrong_alias_and_a_
     assert "extrinsplat.edit.tint: exported but not documented" in make_api.problems(without)
     unknown = text + "\n<!-- api: extrinsplat.edit.no_such_function -->\n"
     assert any("no_such_function" in p for p in make_api.problems(unknown))
-    alias = text.replace("<!-- api: extrinsplat.load_index -->", "<!-- api: extrinsplat.load_index, extrinsplat.load_ply -->")
+    alias = text.replace(
+        "<!-- api: extrinsplat.load_index -->", "<!-- api: extrinsplat.load_index, extrinsplat.load_ply -->"
+    )
     assert any("not the same object" in p for p in make_api.problems(alias))
-    stale = text.replace("remove(g: Gaussians, ids) -> Gaussians", "remove(g: Gaussians, ids, everything=True) -> Gaussians")
+    stale = text.replace(
+        "remove(g: Gaussians, ids) -> Gaussians", "remove(g: Gaussians, ids, everything=True) -> Gaussians"
+    )
     assert stale != text and make_api.problems(stale) == ["signature blocks are stale: run python docs/make_api.py"]
 
 
 def test_every_exported_name_resolves_and_edit_pipeline_names_are_their_own():
     names = make_api.exported_names()
-    assert "extrinsplat.edit.remove" in names and "extrinsplat.pipeline.build_scene_index" in names
-    assert "extrinsplat.edit.np" not in names and "extrinsplat.pipeline.load_ply" not in names  # imports are not exports
+    assert "extrinsplat.edit.remove" in names and "extrinsplat.build.pipeline.build_scene_index" in names
+    assert (
+        "extrinsplat.edit.np" not in names and "extrinsplat.build.pipeline.load_ply" not in names
+    )  # imports are not exports
     for name in names:
         make_api.resolve(name)
 
@@ -137,11 +143,15 @@ def quickstart_blocks() -> list[tuple[str, str, str]]:
 def shell_commands(body: str) -> list[str]:
     """The commands of a bash block: comments dropped, backslash continuations joined."""
     joined = re.sub(r"\\\n\s*", " ", body)
-    return [line.split(" #")[0].strip() for line in joined.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    return [
+        line.split(" #")[0].strip()
+        for line in joined.splitlines()
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
 
 
 def test_every_quickstart_command_parses_with_the_real_options():
-    from extrinsplat.cli import build_parser
+    from extrinsplat.build.cli import build_parser
 
     parser = build_parser()
     commands = [c for mark, lang, body in quickstart_blocks() if lang == "bash" for c in shell_commands(body)]
@@ -160,66 +170,10 @@ def test_quickstart_marks_only_known_actions():
     assert langs == {"bash", "python"}
 
 
-def write_kitchen(root: Path):
-    """The layout of the quickstart: output/kitchen (INRIA trainer output: PLY, cameras.json,
-    cfg_args naming the source) and data/kitchen (images/, object_mask/level0, level1)."""
-    from extrinsplat import render, save_ply, synthetic
-    from extrinsplat.cameras import save_gs_cameras_json
-    from extrinsplat.fileio import save_png
-    from extrinsplat.masks import save_label_images
-
-    s = synthetic.make_scene(n_objects=3, gaussians_per_object=300, n_views=6, width=64, height=48, seed=0)
-    data, out = root / "data" / "kitchen", root / "output" / "kitchen"
-    (data / "images").mkdir(parents=True)
-    (out / "point_cloud" / "iteration_30000").mkdir(parents=True)
-    for cam in s.cameras:
-        save_png(data / "images" / f"{cam.name}.png", np.clip(render(s.gaussians, cam, background=(1, 1, 1)).rgb, 0, 1))
-    save_label_images(data / "object_mask", [synthetic.render_label_images(s, c) for c in s.cameras], s.cameras, preview=False)
-    save_ply(out / "point_cloud" / "iteration_30000" / "point_cloud.ply", s.gaussians)
-    save_gs_cameras_json(out / "cameras.json", s.cameras)
-    (out / "cfg_args").write_text(f"Namespace(sh_degree=0, source_path='{data}', model_path='{out}', images='images')")
-    return s
-
-
-class FakeOpenAIServer:
-    """127.0.0.1 server answering every POST /v1/chat/completions with five nouns."""
-
-    ANSWER = "mug/cup/coffee mug/teacup/beaker"
-
-    def __init__(self):
-        self.requests = 0
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args):
-                pass
-
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                ok = self.path == "/v1/chat/completions" and any(p.get("type") == "image_url" for p in body["messages"][0]["content"])
-                server.requests += 1
-                data = json.dumps({"choices": [{"message": {"role": "assistant", "content": FakeOpenAIServer.ANSWER}}]} if ok
-                                  else {"error": {"message": "bad request"}}).encode()  # fmt: skip
-                self.send_response(200 if ok else 400)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.thread = threading.Thread(target=self.httpd.serve_forever, daemon=True)
-        self.thread.start()
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
-
-
 def run_shell_block(body: str, capsys) -> str:
     """Run a bash block of the page in-process: `extrinsplat ...` through cli.main, `echo 'X' > F`
     as written; anything else is an error (the page may only show commands the test runs)."""
-    from extrinsplat.cli import main
+    from extrinsplat.build.cli import main
 
     printed = []
     for command in shell_commands(body):
@@ -240,9 +194,12 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
     pytest.importorskip("onnxruntime")
     for name in ("EXTRINSPLAT_VLM_API", "EXTRINSPLAT_VLM_URL", "EXTRINSPLAT_VLM_MODEL", "EXTRINSPLAT_VLM_API_KEY"):
         monkeypatch.delenv(name, raising=False)
-    write_kitchen(tmp_path)
+    # the layout of the quickstart: output/kitchen (PLY, cameras.json, cfg_args naming the source), data/kitchen
+    write_inria_scene(
+        tmp_path, source="data/kitchen", output="output/kitchen", early_iteration=False, nouns=False, resolution=False
+    )
     monkeypatch.chdir(tmp_path)
-    server = FakeOpenAIServer()
+    server = ChatServer("mug/cup/coffee mug/teacup/beaker")
     printed, ran = [], []
     try:
         for mark, lang, body in quickstart_blocks():
@@ -266,13 +223,18 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
     finally:
         server.close()
     assert ran.count("bash") >= 6 and ran.count("python") == 3
-    assert server.requests > 0
+    # the two VLM blocks asked each object once, with its key views: one answer cached per request
+    cached = [p for idx in ("kitchen_idx", "kitchen_vlm_idx") for p in (tmp_path / idx / "vlm_cache").glob("*/*.json")]
+    assert len(server.requests) == len(cached) > 0
+    assert all(r == ("/v1/chat/completions", "qwen2.5vl:7b", r[2]) and 1 <= r[2] <= 3 for r in server.requests)
     out = "".join(printed)
     # What the page says the commands print and write.
     assert "1,125 Gaussians, SH degree 0" in out
     # the printed example of step 4 (scores may differ in the last digit between machines)
     assert re.search(r"'coffee cup': 1 object, (\d+) Gaussians\n  L0_1 +0\.8\d\d  coffee mug ", out)
-    assert re.search(r"'mug handle': 2 objects, (\d+) Gaussians\n  L1_2 +1\.000  mug handle .*\n  L0_1 +0\.8\d\d  mug ", out)
+    assert re.search(
+        r"'mug handle': 2 objects, (\d+) Gaussians\n  L1_2 +1\.000  mug handle .*\n  L0_1 +0\.8\d\d  mug ", out
+    )
     assert "'mug handle': 1 object" in out  # --top-k 1
     query_dir = tmp_path / "kitchen_idx" / "queries"
     for name in ("ids.npy", "ids.txt", "selection.json"):
@@ -291,7 +253,13 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
     assert np.array_equal(changed, handle)  # --top-k 1 recoloured the handle alone
     assert len(load_ply(tmp_path / "kitchen_no_mug.ply")) == len(whole) - len(mug)
     assert len(load_ply(tmp_path / "no_mug.ply")) == len(whole) - len(mug)
-    for name in ("kitchen_blue_handle.ply", "kitchen_mug_up.ply", "blue_handle.ply", "coffee_cup.png", "kitchen.index.npz"):
+    for name in (
+        "kitchen_blue_handle.ply",
+        "kitchen_mug_up.ply",
+        "blue_handle.ply",
+        "coffee_cup.png",
+        "kitchen.index.npz",
+    ):
         assert (tmp_path / name).is_file(), name
     for name in ("index.npz", "encoder.json", "index.html", "hypotheses.json", "groups.npz", "keyviews", "vlm_cache",
                  "timings.json", "manifest.json", "scene.json", "contact_sheet"):  # fmt: skip
@@ -307,7 +275,11 @@ def test_the_contributions_example_of_concepts_prints_what_its_comments_say(caps
                  if lang == "python" and "xs.contributions" in body)  # fmt: skip
     exec(compile(block, "concepts.md", "exec"), {"__name__": "__concepts__"})
     printed = capsys.readouterr().out
-    shown = [c.split(":")[0].strip() for c in re.findall(r"#\s?(.*)$", block, flags=re.M) if c.lstrip().startswith(("[", "("))]
+    shown = [
+        c.split(":")[0].strip()
+        for c in re.findall(r"#\s?(.*)$", block, flags=re.M)
+        if c.lstrip().startswith(("[", "("))
+    ]
     assert len(shown) >= 6
     for value in shown:
         assert value in printed, value

@@ -7,8 +7,8 @@ import pytest
 
 import extrinsplat as xs
 from extrinsplat import edit
-from extrinsplat.raster.reference import sh_colors
-from extrinsplat.synthetic import make_scene
+from extrinsplat.testing.naive import sh_colors
+from extrinsplat.testing.synthetic import make_scene
 
 
 def _random_rotation(seed: int) -> np.ndarray:

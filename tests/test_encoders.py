@@ -8,14 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.encoders import (
-    EncoderError,
-    MiniLMEncoder,
-    TextEncoder,
-    minilm_model_path,
-    minilm_vocab_path,
-    wordpiece_tokenizer,
-)
+from extrinsplat.semantics.encoders import EncoderError, MiniLMEncoder, TextEncoder, minilm_model_path, minilm_vocab_path, wordpiece_tokenizer
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("tokenizers")

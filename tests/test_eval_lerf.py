@@ -9,7 +9,7 @@ import pytest
 
 import extrinsplat as xs
 from extrinsplat.evaluation import lerf
-from extrinsplat.synthetic import make_scene, render_label_images
+from extrinsplat.testing.synthetic import make_scene, render_label_images
 
 # ----------------------------------------------------------------------- masks and scores
 

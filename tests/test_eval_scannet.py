@@ -9,7 +9,7 @@ import plyfile
 import pytest
 
 from extrinsplat.evaluation import scannet
-from extrinsplat.synthetic import make_scene
+from extrinsplat.testing.synthetic import make_scene
 
 
 def test_class_subsets():

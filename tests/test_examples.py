@@ -9,23 +9,22 @@ from __future__ import annotations
 
 import json
 import sys
-import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 import extrinsplat as xs
-from extrinsplat.pipeline import open_built
+from extrinsplat.build.pipeline import open_built
+from helpers import ChatServer
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 sys.path.insert(0, str(EXAMPLES))
 
-import edit_scene
-import own_vlm
-import query_scene
-import snowmiku_doll
+import edit_scene  # noqa: E402 (found on the path set above)
+import own_vlm  # noqa: E402 (found on the path set above)
+import query_scene  # noqa: E402 (found on the path set above)
+import snowmiku_doll  # noqa: E402 (found on the path set above)
 
 TINY = ["--objects", "2", "--gaussians-per-object", "300", "--synthetic-views", "4", "--size", "48x36"]
 
@@ -61,7 +60,21 @@ def test_query_scene_builds_a_synthetic_index_and_answers(tmp_path, capsys):
 
 def test_edit_scene_removes_recolours_and_moves_the_selection(tmp_path, capsys):
     out = tmp_path / "e"
-    argv = ["--out", str(out), "--remove", "mug", "--recolor", "table", "--translate", "table", "--color", "0", "0", "1", *TINY]
+    argv = [
+        "--out",
+        str(out),
+        "--remove",
+        "mug",
+        "--recolor",
+        "table",
+        "--translate",
+        "table",
+        "--color",
+        "0",
+        "0",
+        "1",
+        *TINY,
+    ]
     assert edit_scene.main(argv) == 0
     report = json.loads((out / "edits.json").read_text())
     assert set(report) == {"remove", "recolor", "translate"}
@@ -95,8 +108,9 @@ def test_stand_in_names_the_colour_inside_the_green_outline():
     cv2.circle(image, (40, 30), 18, (0, 255, 0), 2)
     assert own_vlm.colour_name(own_vlm.outlined_colour(image)) == "red"
     assert own_vlm.outlined_colour(np.full((20, 20, 3), 128, np.uint8)) is None
-    assert [own_vlm.colour_name(np.array(c)) for c in ([0.1, 0.2, 0.9], [0.95, 0.95, 0.95], [0.45, 0.3, 0.1], [0.05] * 3)] == \
-        ["blue", "white", "brown", "black"]  # fmt: skip
+    assert [
+        own_vlm.colour_name(np.array(c)) for c in ([0.1, 0.2, 0.9], [0.95, 0.95, 0.95], [0.45, 0.3, 0.1], [0.05] * 3)
+    ] == ["blue", "white", "brown", "black"]
 
 
 def test_own_vlm_with_the_stand_in_and_its_cache(tmp_path, capsys):
@@ -114,40 +128,9 @@ def test_own_vlm_with_the_stand_in_and_its_cache(tmp_path, capsys):
     assert json.loads((out / "own_vlm.json").read_text())["requests"] == 1
 
 
-class _ChatServer:
-    """A local OpenAI-compatible /v1/chat/completions that answers five nouns and counts requests."""
-
-    def __init__(self, answer: str):
-        server = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def do_POST(self):
-                body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-                images = [p for p in body["messages"][0]["content"] if p["type"] == "image_url"]
-                server.requests.append((self.path, body["model"], len(images)))
-                data = json.dumps({"choices": [{"message": {"role": "assistant", "content": answer}}]}).encode()
-                self.send_response(200)
-                self.send_header("Content-Type", "application/json")
-                self.send_header("Content-Length", str(len(data)))
-                self.end_headers()
-                self.wfile.write(data)
-
-            def log_message(self, *args):
-                pass
-
-        self.requests: list = []
-        self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.httpd.server_address[1]}/v1"
-        threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
-
-    def close(self):
-        self.httpd.shutdown()
-        self.httpd.server_close()
-
-
 def test_own_vlm_against_an_openai_compatible_server(tmp_path, monkeypatch):
     monkeypatch.delenv("EXTRINSPLAT_VLM_API_KEY", raising=False)
-    server = _ChatServer("1. Mug\n2. Cup\n3. Coffee mug\n4. Teacup\n5. Vessel")
+    server = ChatServer("1. Mug\n2. Cup\n3. Coffee mug\n4. Teacup\n5. Vessel")
     try:
         out = tmp_path / "v"
         assert own_vlm.main(["--out", str(out), "--vlm-url", server.url, "--vlm-model", "fake-vl", *TINY]) == 0
@@ -156,7 +139,9 @@ def test_own_vlm_against_an_openai_compatible_server(tmp_path, monkeypatch):
     summary = json.loads((out / "own_vlm.json").read_text())
     assert all(n == ["mug", "cup", "coffee mug", "teacup", "vessel"] for n in summary["hypotheses"].values())
     assert len(server.requests) == summary["requests"] == len(summary["hypotheses"]) + 1
-    assert all(path == "/v1/chat/completions" and model == "fake-vl" and 1 <= k <= 3 for path, model, k in server.requests)
+    assert all(
+        path == "/v1/chat/completions" and model == "fake-vl" and 1 <= k <= 3 for path, model, k in server.requests
+    )
 
 
 def test_snowmiku_doll_says_when_the_data_is_absent(tmp_path, capsys):
@@ -170,7 +155,18 @@ def test_snowmiku_doll_on_the_real_scene(shared_data, tmp_path):
     data = shared_data("snowmiku")
     shared_data("snowmiku", "trained", "point_cloud.ply")
     out, figures = tmp_path / "out", tmp_path / "figures"
-    small = ["--data", str(data), "--figures", str(figures), "--rounds", "1", "--propagate-every", "24", "--heldout", "0"]
+    small = [
+        "--data",
+        str(data),
+        "--figures",
+        str(figures),
+        "--rounds",
+        "1",
+        "--propagate-every",
+        "24",
+        "--heldout",
+        "0",
+    ]
     assert snowmiku_doll.main([*small, "--out", str(out)]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["group_equals_selection"] and 10_000 < s["group_size"] < 60_000

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from extrinsplat import fileio
-from extrinsplat.fileio import save_png, to_uint8, write_atomically
+from extrinsplat.io import files as fileio
+from extrinsplat.io.files import save_png, to_uint8, write_atomically
 from extrinsplat.viz import label_colors, overlay_labels, side_by_side, stack_rows
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import warnings
 
@@ -9,17 +10,9 @@ import numpy as np
 import plyfile
 import pytest
 
-from extrinsplat.gaussians import (
-    Gaussians,
-    PlyFileNotFoundError,
-    PlyFormatError,
-    load_ply,
-    log_from_scale,
-    logit_from_opacity,
-    opacity_from_logit,
-    save_ply,
-    scale_from_log,
-)
+from extrinsplat.io.gaussians import Gaussians, log_from_scale, logit_from_opacity, opacity_from_logit, scale_from_log
+from extrinsplat.io.ply import PlyFileNotFoundError, PlyFormatError, load_ply, save_ply
+from helpers import random_gaussians
 
 FIELDS = ("means", "quats", "scales", "opacities", "sh")
 FLOAT32_TINY = np.finfo(np.float32).tiny
@@ -37,16 +30,11 @@ def assert_identical(a: Gaussians, b: Gaussians) -> None:
         assert x.tobytes() == y.tobytes(), f"{name} differs"
 
 
-def random_gaussians(n: int, degree: int, seed: int = 0) -> Gaussians:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=(n, 4))
-    return Gaussians(
-        means=rng.normal(scale=3.0, size=(n, 3)),
-        quats=q / np.linalg.norm(q, axis=1, keepdims=True),
-        scales=np.exp(rng.normal(-4.0, 2.0, size=(n, 3))),
-        opacities=rng.uniform(0.0, 1.0, size=n),
-        sh=rng.normal(size=(n, (degree + 1) ** 2, 3)),
-    )
+# random Gaussians (n, seed, degree=) over wide ranges, for round trips: scales from about e^-10 to
+# e^2, unit quaternions (a file keeps them as written), SH of unit spread
+wide_gaussians = functools.partial(
+    random_gaussians, mean_scale=3.0, log_scale=-4.0, spread=2.0, sh_scale=1.0, unit_quats=True
+)
 
 
 def inria_columns(n: int, degree: int, normals: bool = True, seed: int = 0) -> dict[str, np.ndarray]:
@@ -309,7 +297,7 @@ def test_arbitrary_values_come_back_nearest(forward, inverse, hi, exact_range):
 
 
 def test_saved_file_layout(tmp_path):
-    g = random_gaussians(7, 2)
+    g = wide_gaussians(7, degree=2)
     save_ply(tmp_path / "g.ply", g)
     ply = plyfile.PlyData.read(str(tmp_path / "g.ply"))
     assert not ply.text and ply.byte_order == "<"
@@ -331,7 +319,7 @@ def test_saved_file_layout(tmp_path):
 
 @pytest.mark.parametrize("degree", [0, 1, 2, 3])
 def test_save_load_arbitrary_gaussians(tmp_path, degree):
-    g = random_gaussians(200, degree, seed=degree)
+    g = wide_gaussians(200, seed=degree, degree=degree)
     save_ply(tmp_path / "a.ply", g)
     h = load_ply(tmp_path / "a.ply")
     for name in ("means", "quats", "sh"):
@@ -345,14 +333,14 @@ def test_save_load_arbitrary_gaussians(tmp_path, degree):
 
 
 def test_opacities_zero_and_one_round_trip(tmp_path):
-    g = random_gaussians(4, 0).replace(opacities=np.array([0.0, 1.0, 0.5, 1e-30], np.float32))
+    g = wide_gaussians(4, degree=0).replace(opacities=np.array([0.0, 1.0, 0.5, 1e-30], np.float32))
     save_ply(tmp_path / "g.ply", g)
     np.testing.assert_array_equal(load_ply(tmp_path / "g.ply").opacities, g.opacities)
 
 
 def test_overwrite_protection(tmp_path):
     path = tmp_path / "scene.ply"
-    first, second = random_gaussians(5, 0, seed=1), random_gaussians(8, 1, seed=2)
+    first, second = wide_gaussians(5, seed=1, degree=0), wide_gaussians(8, seed=2, degree=1)
     save_ply(path, first)
     before = path.read_bytes()
     with pytest.raises(FileExistsError, match="scene.ply.*overwrite=True"):
@@ -375,10 +363,10 @@ def test_overwrite_protection(tmp_path):
 )
 def test_unrepresentable_values_are_refused(tmp_path, change, problem):
     with pytest.raises(ValueError, match=problem):
-        random_gaussians(3, 0).replace(**change)
+        wide_gaussians(3, degree=0).replace(**change)
     # the arrays of Gaussians are read-only; values changed through the caller's own array
     # (shared when it already was contiguous float32) are caught when saving
-    g = random_gaussians(3, 0)
+    g = wide_gaussians(3, degree=0)
     name, value = next(iter(change.items()))
     with pytest.raises(ValueError, match="read-only"):
         getattr(g, name)[...] = value
@@ -454,9 +442,7 @@ def test_f_rest_with_a_gap(tmp_path):
     assert "f_rest_8" in load_error(write_ply(tmp_path / "gap.ply", cols))
 
 
-@pytest.mark.parametrize(
-    "name, value", [("opacity", np.nan), ("x", np.inf), ("f_rest_3", -np.inf), ("rot_0", np.nan)]
-)
+@pytest.mark.parametrize("name, value", [("opacity", np.nan), ("x", np.inf), ("f_rest_3", -np.inf), ("rot_0", np.nan)])
 def test_nan_and_inf_are_reported(tmp_path, name, value):
     cols = inria_columns(10, 1)
     cols[name][[2, 7]] = value

@@ -9,12 +9,14 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-import extrinsplat.grouping as grouping
+import extrinsplat.grouping.accumulate as accumulate
+import extrinsplat.grouping.decide as decide
+import extrinsplat.grouping.group as grouping
 from extrinsplat import Camera, Gaussians, group_objects
 from extrinsplat.grouping import binary_entropy, neutral_mask
-from extrinsplat.raster.api import prepare_labels
-from extrinsplat.grouping_reference import group_objects_reference, groups_from_statistics, object_statistics_reference
-from extrinsplat.synthetic import Degradations, make_scene, render_all_label_images
+from extrinsplat.raster import prepare_labels
+from extrinsplat.testing.naive import group_objects_reference, groups_from_statistics, object_statistics_reference
+from extrinsplat.testing.synthetic import Degradations, make_scene, render_all_label_images
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +91,7 @@ def test_matches_reference_on_a_view_subset_and_clean_masks(scene):
     assert set(groups.view_areas.indices.tolist()) <= {0, 2, 4}
 
 
-@pytest.mark.parametrize("mode", grouping.NEUTRAL_MODES)
+@pytest.mark.parametrize("mode", decide.NEUTRAL_MODES)
 def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     """_entropy and _is_neutral (per candidate, inside the compiled passes) against the NumPy
     helpers the reference uses, with ties: no valid view, p = 0 and 1, opacity = tau_alpha."""
@@ -98,9 +100,9 @@ def test_compiled_decisions_match_binary_entropy_and_neutral_mask(mode):
     n_valid = rng.integers(0, 6, m).astype(np.uint16)
     inside = np.minimum(rng.integers(0, 6, m), n_valid).astype(np.uint16)
     opacity = rng.choice(np.array([0.05, 0.1, 0.1000001, 0.5], np.float32), m)
-    code = grouping.NEUTRAL_CODES[mode]
-    h = np.array([grouping._entropy(inside[i], n_valid[i]) for i in range(m)])
-    neutral = np.array([grouping._is_neutral(h[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
+    code = decide.NEUTRAL_CODES[mode]
+    h = np.array([decide._entropy(inside[i], n_valid[i]) for i in range(m)])
+    neutral = np.array([decide._is_neutral(h[i], opacity[i], 0.9, np.float32(0.1), code) for i in range(m)])
     expect_h = binary_entropy(np.where(n_valid > 0, inside / np.maximum(n_valid, 1), 0.0))
     np.testing.assert_array_equal(h, expect_h)  # bit for bit: one definition of H
     np.testing.assert_array_equal(neutral, neutral_mask(expect_h, opacity, 0.9, 0.1, mode))
@@ -110,8 +112,8 @@ def test_pool_without_address_space_for_its_reservation(scene, degraded_masks, m
     """Where the system refuses the reserved arrays (MemoryError), the pool starts at its own
     size and grows by realloc: the same groups."""
     full = group_objects(scene.gaussians, scene.cameras, degraded_masks)
-    monkeypatch.setattr(grouping, "SLOTS_PER_LEVEL", 1)
-    original, refused = grouping._Accumulator._new_arrays, []
+    monkeypatch.setattr(accumulate, "SLOTS_PER_LEVEL", 1)
+    original, refused = accumulate._Accumulator._new_arrays, []
 
     def new_arrays(self, size):
         if size > 2 * self.end:  # the reservation, not the plain pool
@@ -119,25 +121,25 @@ def test_pool_without_address_space_for_its_reservation(scene, degraded_masks, m
             raise MemoryError
         return original(self, size)
 
-    monkeypatch.setattr(grouping._Accumulator, "_new_arrays", new_arrays)
+    monkeypatch.setattr(accumulate._Accumulator, "_new_arrays", new_arrays)
     chained = group_objects(scene.gaussians, scene.cameras, degraded_masks)
     assert refused
     assert (chained.members != full.members).nnz == 0
     np.testing.assert_array_equal(chained.diagnostics["member_margin"], full.diagnostics["member_margin"])
 
 
-@pytest.mark.parametrize("reserve", [1, grouping.POOL_RESERVE])
+@pytest.mark.parametrize("reserve", [1, accumulate.POOL_RESERVE])
 def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch, reserve):
     """With one slot per level to start with, most Gaussians are moved to larger blocks, some
     several times, and the pool is compacted and grown, within its reserved arrays or (reserve
     1) beyond them: the groups must not change."""
     full = group_objects(scene.gaussians, scene.cameras, degraded_masks)
-    monkeypatch.setattr(grouping, "SLOTS_PER_LEVEL", 1)
-    monkeypatch.setattr(grouping, "POOL_RESERVE", reserve)
+    monkeypatch.setattr(accumulate, "SLOTS_PER_LEVEL", 1)
+    monkeypatch.setattr(accumulate, "POOL_RESERVE", reserve)
     grows, beyond = [], []
-    original, original_use = grouping._Accumulator._make_room, grouping._Accumulator._use
-    monkeypatch.setattr(grouping._Accumulator, "_make_room", lambda self, *a: (grows.append(a), original(self, *a)))
-    monkeypatch.setattr(grouping._Accumulator, "_use",
+    original, original_use = accumulate._Accumulator._make_room, accumulate._Accumulator._use
+    monkeypatch.setattr(accumulate._Accumulator, "_make_room", lambda self, *a: (grows.append(a), original(self, *a)))
+    monkeypatch.setattr(accumulate._Accumulator, "_use",
                         lambda self, size: (beyond.append(size > self.reserved[0].size), original_use(self, size)))  # fmt: skip
     chained = group_objects(scene.gaussians, scene.cameras, degraded_masks)
     assert len(grows) >= 1
@@ -484,8 +486,8 @@ def test_parallel_compaction_matches_the_serial_one(n, widest_gap, leading):
     pools = [(rng.integers(0, 99, size).astype(np.int32), rng.random(size), rng.integers(0, 9, size).astype(np.uint16))]
     pools.append(tuple(a.copy() for a in pools[0]))
     starts = [block_start.copy(), block_start.copy()]
-    end_serial = grouping._compact_in_place_serial(order, *pools[0], starts[0], capacity, n_used)
-    end_parallel = grouping._compact_in_place(order, *pools[1], starts[1], capacity, n_used, 64)
+    end_serial = accumulate._compact_in_place_serial(order, *pools[0], starts[0], capacity, n_used)
+    end_parallel = accumulate._compact_in_place(order, *pools[1], starts[1], capacity, n_used, 64)
     assert end_serial == end_parallel == capacity.sum()
     np.testing.assert_array_equal(starts[1], starts[0])
     for serial, parallel in zip(*pools):
@@ -500,7 +502,7 @@ def _one_gaussian(opacity, scale=0.15):
 def test_thresholds_equal_to_realised_values_decide_as_the_reference():
     """tau_h equal to a realised entropy (p = 19/81, where NumPy's log2 and libm's differ in the
     last bit) and tau_alpha a NumPy float64 equal to a float32 opacity: the same decisions."""
-    from extrinsplat.synthetic import orbit_cameras
+    from extrinsplat.testing.synthetic import orbit_cameras
 
     n_views, n_inside, w = 81, 19, 32
     cams = orbit_cameras((0, 0, 0), 2.0, 0.5, n_views, width=w, height=w)

@@ -12,16 +12,7 @@ import threading
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.hypotheses import (
-    DEFAULT_PROMPT,
-    HypothesisError,
-    HypothesisFailure,
-    ask_hypotheses,
-    load_hypotheses,
-    make_prompt,
-    parse_nouns,
-    save_hypotheses,
-)
+from extrinsplat.semantics.hypotheses import DEFAULT_PROMPT, HypothesisError, HypothesisFailure, ask_hypotheses, load_hypotheses, make_prompt, parse_nouns, save_hypotheses
 from extrinsplat.semantics.vlm import VLMCache, VLMError
 
 # (answer as real VLMs write them, the nouns expected)

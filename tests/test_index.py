@@ -13,27 +13,8 @@ import pytest
 import scipy.sparse as sp
 
 from extrinsplat.grouping import ObjectGroups
-from extrinsplat.index import (
-    BITMAP,
-    COMPLEMENT,
-    ELIAS_FANO,
-    EMPTY,
-    RANGE,
-    VARINT,
-    EncoderMismatchError,
-    IndexFileError,
-    SceneMismatchError,
-    build_index,
-    coded_sizes,
-    decode_group,
-    decode_ids,
-    encode_groups,
-    encode_ids,
-    information_bound_bits,
-    load_index,
-    object_scores,
-    query,
-)
+from extrinsplat.index import EncoderMismatchError, IndexFileError, SceneMismatchError, build_index, load_index, object_scores, query
+from extrinsplat.index.codec import BITMAP, COMPLEMENT, ELIAS_FANO, EMPTY, RANGE, VARINT, coded_sizes, decode_group, decode_ids, encode_groups, encode_ids, information_bound_bits
 
 
 class WordEncoder:
@@ -410,7 +391,7 @@ def _expected(index, vector, eta):
 @pytest.mark.parametrize("text", ["red cup", "cup handle", "wooden table", "leaves", "nothing like it"])
 def test_query_matches_best_noun_rule(index, text):
     enc = WordEncoder()
-    sel = query(index, text, enc)
+    sel = query(index, text, enc, rule="paper")
     matched, _ = _expected(index, enc.encode([text])[0], enc.default_threshold)
     assert set(sel.objects.tolist()) == set(matched)
     np.testing.assert_allclose(sel.scores, [matched[o] for o in sel.objects], atol=1e-5)
@@ -488,8 +469,9 @@ class _NounsByGreen:
 
 
 def test_build_index_asks_a_vlm_about_outlined_key_views(tmp_path):
-    from extrinsplat import group_objects, render, synthetic
-    from extrinsplat.fileio import to_uint8
+    from extrinsplat import group_objects, render
+    from extrinsplat.testing import synthetic
+    from extrinsplat.io.files import to_uint8
 
     s = synthetic.make_scene(n_objects=2, gaussians_per_object=200, n_views=4, width=48, height=36, seed=1)
     photos = [to_uint8(render(s.gaussians, c).rgb) for c in s.cameras]

@@ -14,17 +14,7 @@ from PIL import Image
 from scipy import ndimage
 
 from extrinsplat.grouping import ObjectGroups
-from extrinsplat.semantics.keyviews import (
-    GREEN,
-    crop_box,
-    fitted_size,
-    is_small,
-    key_view_images,
-    largest_views,
-    object_views,
-    outline_thickness,
-    outlined_view,
-)
+from extrinsplat.semantics.keyviews import GREEN, crop_box, fitted_size, is_small, key_view_images, largest_views, object_views, outline_thickness, outlined_view
 
 
 def green_pixels(image):
@@ -272,7 +262,7 @@ def test_key_view_images_encoded_subset_crops_and_errors():
 
 
 def test_contact_sheet_file_names_stay_in_their_folder(tmp_path):
-    from extrinsplat.contact_sheet import SheetObject, write_contact_sheet
+    from extrinsplat.build.contact_sheet import SheetObject, write_contact_sheet
 
     Image.fromarray(grey(20, 30)).save(tmp_path / "view.png")
     ids = ["L0_1", "../../escaped", "a b", "/abs", ".hidden"]

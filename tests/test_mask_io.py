@@ -10,16 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from extrinsplat.cameras import Camera
-from extrinsplat.masks.io import (
-    LabelFormatError,
-    LabelSource,
-    load_label_folders,
-    preview_image,
-    read_label_image,
-    save_label_image,
-    save_label_images,
-)
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.labels import LabelFormatError, LabelSource, load_label_folders, preview_image, read_label_image, save_label_image, save_label_images
 
 
 def cams(names, w=12, h=8):

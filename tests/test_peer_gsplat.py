@@ -24,8 +24,8 @@ torch = pytest.importorskip("torch")
 pytest.importorskip("gsplat")
 gs_impl = pytest.importorskip("gsplat.cuda._torch_impl")
 
-from extrinsplat.cameras import Camera  # noqa: E402
-from extrinsplat.gaussians import Gaussians  # noqa: E402
+from extrinsplat.io.cameras import Camera  # noqa: E402
+from extrinsplat.io.gaussians import Gaussians  # noqa: E402
 from extrinsplat.raster import GSPLAT, INRIA, project  # noqa: E402
 
 ALPHA_MIN = 1.0 / 255.0

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import io
 import json
+import resource
+import sys
 import threading
 import warnings
 from pathlib import Path
@@ -13,48 +15,20 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from extrinsplat import load_ply, render, save_ply, synthetic
-from extrinsplat.cameras import Camera, load_cameras, save_gs_cameras_json
-from extrinsplat.fileio import save_png, to_uint8
+from extrinsplat import load_ply, render, save_ply
+from extrinsplat.testing import synthetic
+from extrinsplat.io.cameras import Camera, load_cameras, save_gs_cameras_json
+from extrinsplat.io.files import to_uint8
 from extrinsplat.index import query
-from extrinsplat.masks.io import save_label_images
-from extrinsplat.pipeline import (
-    PipelineError,
-    Scene,
-    build_scene_index,
-    load_scene,
-    open_built,
-    reopen_scene,
-)
-from extrinsplat.progress import Progress
+from extrinsplat.build.errors import PipelineError
+from extrinsplat.build.pipeline import build_scene_index, open_built
+from extrinsplat.build.scene import Scene, load_scene, reopen_scene
+from extrinsplat.build.progress import Progress
 from extrinsplat.semantics.vlm import VLMError
+from helpers import write_inria_scene
 
 pytest.importorskip("onnxruntime")
 ALL_STAGES = {"groups", "key views", "hypotheses", "index", "contact sheet"}
-
-
-def write_inria_scene(root: Path, n_objects=3, per_object=300, n_views=6, width=64, height=48, seed=0):
-    """A synthetic scene as a trainer leaves it: root/source/{images, object_mask/level<k>},
-    root/output/{point_cloud/iteration_7000 (10 Gaussians) and iteration_30000, cameras.json,
-    cfg_args}, and root/nouns.json naming every object present in the masks."""
-    s = synthetic.make_scene(n_objects=n_objects, gaussians_per_object=per_object, n_views=n_views,
-                             width=width, height=height, seed=seed)  # fmt: skip
-    src, out = root / "source", root / "output"
-    (src / "images").mkdir(parents=True)
-    for cam in s.cameras:
-        save_png(src / "images" / f"{cam.name}.png", np.clip(render(s.gaussians, cam, background=(1, 1, 1)).rgb, 0, 1))
-    labels = [synthetic.render_label_images(s, c) for c in s.cameras]
-    save_label_images(src / "object_mask", labels, s.cameras, preview=False)
-    present = [set(np.unique(np.concatenate([lab[lv].ravel() for lab in labels])).tolist()) - {0} for lv in range(s.n_levels)]
-    for it in (7000, 30000):
-        (out / "point_cloud" / f"iteration_{it}").mkdir(parents=True)
-    save_ply(out / "point_cloud" / "iteration_30000" / "point_cloud.ply", s.gaussians)
-    save_ply(out / "point_cloud" / "iteration_7000" / "point_cloud.ply", s.gaussians.subset(np.arange(10)))
-    save_gs_cameras_json(out / "cameras.json", s.cameras)
-    (out / "cfg_args").write_text(f"Namespace(sh_degree=0, source_path='{src}', model_path='{out}', images='images', resolution=-1)")
-    hyps = {f"L{lv}_{k}": [name] for lv, names in enumerate(s.names) for k, name in names.items() if k in present[lv]}
-    (root / "nouns.json").write_text(json.dumps(hyps))
-    return s
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +121,8 @@ def test_load_colmap_and_nerfstudio_folders(scene_root, tmp_path):
         for a, b in zip(inria.cameras, scene.cameras):
             assert a.name == b.name
             np.testing.assert_allclose(b.viewmat, a.viewmat, atol=1e-6)
-    assert load_scene(colmap).cameras[0].image_path is not None
+    first = load_scene(colmap).cameras[0]
+    assert Path(first.image_path).samefile(root / "source" / "images" / f"{first.name}.png")
     save_ply(colmap / "other.ply", inria.gaussians)
     (colmap / "point_cloud.ply").rename(colmap / "a.ply")
     with pytest.raises(PipelineError, match=r"several PLY files \(a.ply, other.ply\)"):
@@ -183,7 +158,10 @@ def test_build_end_to_end(built):
     assert len(np.intersect1d(got, true_mug)) / len(np.union1d(got, true_mug)) > 0.8
     timings = json.loads((out / "timings.json").read_text())
     assert {"matching (contributions)", "grouping + neutral points", "encoding", "key views"} <= set(timings["seconds"])
-    assert timings["peak_rss_mb"] > 0 and timings["total"] >= sum(timings["seconds"].values())
+    assert timings["total"] >= sum(timings["seconds"].values())
+    # MiB of this process's peak so far (getrusage: kB on Linux): a wrong unit is 1024 times off
+    peak_now = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / (1024 * 1024 if sys.platform == "darwin" else 1024)
+    assert 50 < timings["peak_rss_mb"] <= peak_now
     views = json.loads((out / "keyviews" / "keyviews.json").read_text())
     assert len(views["L0_1"]) == 3 and (out / "keyviews" / views["L0_1"][0]).read_bytes()[:3] == b"\xff\xd8\xff"
     assert opened.scene.kind == "inria" and len(opened.scene.gaussians) == len(truth.gaussians)
@@ -232,22 +210,22 @@ def test_missing_nouns_are_an_error_unless_allowed(scene_root, tmp_path):
 
 
 def test_an_interrupted_rerun_leaves_no_stage_with_another_runs_files(scene_root, tmp_path, monkeypatch):
-    import extrinsplat.pipeline as pipeline
+    import extrinsplat.build.manifest as manifest
 
     root, _ = scene_root
     out = tmp_path / "out"
     _build(root, out)
-    finish = pipeline._Run.finish
+    finish = manifest._Run.finish
 
     def interrupted(self, stage, *args, **kw):
         if stage == "groups":
             raise KeyboardInterrupt  # after the new groups.npz was written, before the manifest says so
         return finish(self, stage, *args, **kw)
 
-    monkeypatch.setattr(pipeline._Run, "finish", interrupted)
+    monkeypatch.setattr(manifest._Run, "finish", interrupted)
     with pytest.raises(KeyboardInterrupt):
         _build(root, out, tau_h=0.5)
-    monkeypatch.setattr(pipeline._Run, "finish", finish)
+    monkeypatch.setattr(manifest._Run, "finish", finish)
     again, fresh = _build(root, out), _build(root, tmp_path / "fresh")
     assert (again.groups.members != fresh.groups.members).nnz == 0  # not the interrupted run's groups
 
@@ -266,7 +244,7 @@ def test_a_damaged_manifest_is_refused_not_guessed(scene_root, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    _build(root, out, overwrite=True)
+    first = _build(root, out, overwrite=True)
     for damage in ('{"format": ', '{"format": "extrinsplat.build", "stages": []}'):
         (out / "manifest.json").write_text(damage)
         with pytest.raises(PipelineError, match=r"manifest.json: damaged.*build into a new folder"):
@@ -274,7 +252,7 @@ def test_a_damaged_manifest_is_refused_not_guessed(scene_root, tmp_path):
         assert (out / "notes.txt").read_text() == "mine"
     # an older build's manifest, without the user's entries and the written files, still resumes
     (out / "manifest.json").write_text(json.dumps({"format": "extrinsplat.build", "version": 1, "stages": {}}))
-    assert _build(root, out).index is not None
+    assert list(_build(root, out).index.object_ids) == list(first.index.object_ids)
 
 
 def test_a_retrained_scene_drops_its_old_query_results(tmp_path):
@@ -329,10 +307,11 @@ def test_vlm_stage_resumes_from_the_cache(scene_root, tmp_path):
     out = tmp_path / "out"
     with pytest.raises(PipelineError, match=r"objects failed .* run again to ask only for the rest"):
         _build(root, out, hypotheses=None, vlm=FakeVLM(budget=4))
-    assert len(json.loads((out / "hypotheses_failures.json").read_text())) > 0
+    failed = json.loads((out / "hypotheses_failures.json").read_text())
     vlm = FakeVLM()
     result = _build(root, out, hypotheses=None, vlm=vlm)
     n_objects = len(json.loads((out / "keyviews" / "keyviews.json").read_text()))
+    assert len(failed) == n_objects - 4  # all but the 4 answers the budget allowed
     assert vlm.calls == n_objects - 4  # the 4 cached answers were not asked again
     assert len(result.hypotheses) == n_objects and {"groups", "key views"} <= _skipped(result)
     assert ALL_STAGES <= _skipped(_build(root, out, hypotheses=None, vlm=FakeVLM(budget=0)))
@@ -344,7 +323,9 @@ def test_objects_left_without_nouns_are_asked_again_and_reach_the_index(scene_ro
     out = tmp_path / "out"
     first = _build(root, out, hypotheses=None, vlm=FakeVLM(budget=4), allow_missing=True)
     missing = [f.object_id for f in first.failures]
-    assert missing and all(not first.index.nouns[first.index.index_of(oid)] for oid in missing)
+    n_asked = len(json.loads((out / "keyviews" / "keyviews.json").read_text()))  # objects with key views
+    assert len(missing) == n_asked - 4  # all but the 4 answers the budget allowed
+    assert all(not first.index.nouns[first.index.index_of(oid)] for oid in missing)
     vlm = FakeVLM()
     again = _build(root, out, hypotheses=None, vlm=vlm, allow_missing=True)
     assert vlm.calls == len(missing)  # only those, the others from the cache
@@ -364,7 +345,9 @@ def test_scene_in_memory_with_label_arrays(tmp_path):
     again = reopen_scene(out)
     np.testing.assert_array_equal(again.gaussians.means, s.gaussians.means)
     assert query(result.index, "mug", open_built(out).encoder).object_ids[0] == "L0_1"
-    assert ALL_STAGES <= _skipped(build_scene_index(scene, out, masks=masks, hypotheses=hyps, quiet=True, allow_missing=True))
+    assert ALL_STAGES <= _skipped(
+        build_scene_index(scene, out, masks=masks, hypotheses=hyps, quiet=True, allow_missing=True)
+    )
 
 
 def test_label_folder_at_full_size_with_a_scaled_scene(scene_root, tmp_path):
@@ -407,11 +390,12 @@ class _Tty(io.StringIO):
         return True
 
 
-def test_progress_prints_only_on_a_terminal_and_not_when_quiet():
+def test_progress_draws_a_bar_on_a_terminal_plain_lines_on_a_pipe_and_nothing_when_quiet():
     pipe = io.StringIO()
     with Progress("views", 10, stream=pipe) as bar:
         bar.update(3)
-    assert pipe.getvalue() == ""
+    # a pipe or log file gets plain lines (no carriage returns): here only the closing one
+    assert pipe.getvalue().count("\n") == 1 and "3/10" in pipe.getvalue() and "\r" not in pipe.getvalue()
     tty = _Tty()
     with Progress("views", 10, stream=tty) as bar:
         bar.callback()(3, 10)
@@ -447,7 +431,10 @@ def test_hand_edited_hypotheses_are_never_replaced(scene_root, tmp_path):
         _build(root, out, hypotheses=other)  # another file: also refused
     assert json.loads((out / "hypotheses.json").read_text())["L0_1"] == ["my own noun"]
     result = _build(root, out, hypotheses=out / "hypotheses.json", n_key_views=2)  # given back: used
-    assert result.hypotheses["L0_1"] == ["my own noun"] and "L0_1" in query(result.index, "my own noun", open_built(out).encoder).object_ids
+    assert (
+        result.hypotheses["L0_1"] == ["my own noun"]
+        and "L0_1" in query(result.index, "my own noun", open_built(out).encoder).object_ids
+    )
     _build(root, out, hypotheses=None, vlm=FakeVLM(), n_key_views=3)  # unchanged since: replaced
     assert json.loads((out / "hypotheses.json").read_text())["L0_1"][0] == "thing"
 
@@ -456,8 +443,12 @@ def test_hand_edits_to_a_finished_stage_are_not_ignored(scene_root, tmp_path):
     root, _ = scene_root
     out = tmp_path / "out"
     _build(root, out)
-    (out / "hypotheses.json").write_text(json.dumps({**json.loads((out / "hypotheses.json").read_text()), "L0_1": ["mine"]}))
-    with pytest.raises(PipelineError, match=r"hypotheses.json: changed since the last build wrote it .*would be ignored.*--hypotheses"):
+    (out / "hypotheses.json").write_text(
+        json.dumps({**json.loads((out / "hypotheses.json").read_text()), "L0_1": ["mine"]})
+    )
+    with pytest.raises(
+        PipelineError, match=r"hypotheses.json: changed since the last build wrote it .*would be ignored.*--hypotheses"
+    ):
         _build(root, out)  # the same command: its stage is done, but the index would not have the edits
     result = _build(root, out, hypotheses=out / "hypotheses.json")
     assert result.index.nouns[result.index.index_of("L0_1")] == ("mine",)
@@ -514,9 +505,13 @@ def test_damaged_build_files_are_named(built, tmp_path):
 
 def test_scene_without_gaussians_is_refused(tmp_path):
     s = synthetic.make_scene(n_objects=1, gaussians_per_object=50, n_views=2, width=16, height=12, seed=2)
-    scene = Scene(s.gaussians.subset(np.zeros(0, np.int64)), list(s.cameras), images=lambda v: np.zeros((12, 16, 3), np.uint8))
+    scene = Scene(
+        s.gaussians.subset(np.zeros(0, np.int64)), list(s.cameras), images=lambda v: np.zeros((12, 16, 3), np.uint8)
+    )
     with pytest.raises(PipelineError, match="holds no Gaussians"):
-        build_scene_index(scene, tmp_path / "out", masks=[np.zeros((1, 12, 16), np.int32)] * 2, hypotheses={}, quiet=True)
+        build_scene_index(
+            scene, tmp_path / "out", masks=[np.zeros((1, 12, 16), np.int32)] * 2, hypotheses={}, quiet=True
+        )
 
 
 def test_only_the_views_used_need_label_files(scene_root, tmp_path):
@@ -566,19 +561,23 @@ def test_a_build_folder_holds_one_scene(scene_root, tmp_path):
     assert not (out / "queries").exists() and not (out / "eval_lerf_opengaussian.json").exists()
     assert json.loads((out / "scene.json").read_text())["path"] == str(other.resolve())
     shutil.rmtree(other)  # moved away after the build
-    with pytest.raises(PipelineError, match=r"scene.json: records the scene at .*other_output, which is no longer there"):
+    with pytest.raises(
+        PipelineError, match=r"scene.json: records the scene at .*other_output, which is no longer there"
+    ):
         reopen_scene(out)
 
 
 def test_iteration_only_for_inria_output_folders(scene_root, tmp_path):
-    root, _ = scene_root
+    root, truth = scene_root
     with pytest.raises(PipelineError, match="not both"):
         load_scene(root / "output", 7000, ply=root / "output" / "point_cloud" / "iteration_7000" / "point_cloud.ply")
     folder = tmp_path / "plain"
     folder.mkdir()
     (folder / "cameras.json").write_bytes((root / "output" / "cameras.json").read_bytes())
-    (folder / "splat.ply").write_bytes((root / "output" / "point_cloud" / "iteration_30000" / "point_cloud.ply").read_bytes())
-    assert len(load_scene(folder).gaussians) > 0
+    (folder / "splat.ply").write_bytes(
+        (root / "output" / "point_cloud" / "iteration_30000" / "point_cloud.ply").read_bytes()
+    )
+    assert len(load_scene(folder).gaussians) == len(truth.gaussians)  # iteration_30000's PLY (7000's holds 10)
     with pytest.raises(PipelineError, match="an iteration applies to INRIA output folders only"):
         load_scene(folder, 7000)
 
@@ -599,4 +598,4 @@ def test_a_scene_that_is_not_the_indexed_one_is_refused_every_time(scene_root, t
     built = open_built(out)
     for _ in range(2):  # a second look (a rerun notebook cell) must not get the wrong scene
         with pytest.raises(SceneMismatchError):
-            built.scene
+            _ = built.scene

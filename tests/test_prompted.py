@@ -14,15 +14,8 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
-from extrinsplat import synthetic as sy
-from extrinsplat.masks.prompted import (
-    PromptedSelection,
-    grabcut_segment,
-    load_view_image,
-    sam_segmenter,
-    select_by_prompt,
-    selection_alpha,
-)
+from extrinsplat.testing import synthetic as sy
+from extrinsplat.masks.prompted import PromptedSelection, grabcut_segment, load_view_image, sam_segmenter, select_by_prompt, selection_alpha
 
 
 def _disk_image(h=96, w=128, centre=(60, 50), r=22, seed=0):
@@ -235,7 +228,7 @@ def draw_figure(root: Path, out: Path) -> Path:
     the boxes in yellow, next to the selection rendered alone."""
     from PIL import Image, ImageDraw
 
-    from extrinsplat.fileio import save_png
+    from extrinsplat.io.files import save_png
 
     g, cams = _snowmiku(root)
     names = [c.name for c in cams]

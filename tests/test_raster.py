@@ -5,33 +5,19 @@ from __future__ import annotations
 import numba
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from extrinsplat import raster
-from extrinsplat.cameras import Camera
-from extrinsplat.gaussians import Gaussians
-from extrinsplat.raster import api
-from extrinsplat.raster import composite
-from extrinsplat.raster import reference as ref
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import api, composite
 from extrinsplat.raster.intrinsics import float32_from_bits, prefetch
+from extrinsplat.raster.settings import kernel_params
+from extrinsplat.testing import naive as ref
+from helpers import camera, random_gaussians
 
 EXACT = raster.INRIA.with_(exact_exp=True)
-
-
-def random_gaussians(n, seed=0, log_scale=-2.5, spread=0.7, degree=1, opacity=(0.0, 1.0)):
-    rng = np.random.default_rng(seed)
-    k = (degree + 1) ** 2
-    return Gaussians(
-        rng.normal(size=(n, 3)),
-        rng.normal(size=(n, 4)),
-        np.exp(rng.normal(log_scale, spread, (n, 3))),
-        rng.uniform(*opacity, n),
-        rng.normal(size=(n, k, 3)) * 0.4,
-    )
-
-
-def camera(width=90, height=70, eye=(0.3, -5.0, 1.0), **kw):
-    return Camera.look_at(eye, (0, 0, 0), width=width, height=height, **kw)
 
 
 def assert_close_allowing_flips(actual, desired, atol=1e-5, flip_atol=2e-2, max_flip_fraction=0.01):
@@ -124,7 +110,7 @@ def _exp2_neg_all(t, lo):
 
 
 def test_fast_exp_accuracy_and_endpoints():
-    lo = api._kernel_params(raster.INRIA)[3]  # the clamp the kernels use, in natural-log units
+    lo = kernel_params(raster.INRIA)[3]  # the clamp the kernels use, in natural-log units
     x = np.linspace(lo, 0.0, 400_001, dtype=np.float32)  # every exponent the kernels evaluate
     x = np.concatenate([x, -np.logspace(-12, 0, 1000).astype(np.float32), [np.float32(-0.0)]])
     t_lo = composite.LOG2E * lo
@@ -227,7 +213,9 @@ def test_depth_ties_in_float32_keep_index_order_in_the_reference_too():
     np.testing.assert_allclose(rgb, ref.render_reference(g, cam, settings)[0], atol=1e-6)
     assert rgb[8, 8, 0] > rgb[8, 8, 1]  # the first (red) in front
     weights = ref.contributions_reference(g, cam, np.ones((16, 16), int))[0].sum(1)
-    np.testing.assert_allclose(raster.contributions(g, cam, np.ones((16, 16), np.int32), settings).total, weights, rtol=1e-6)
+    np.testing.assert_allclose(
+        raster.contributions(g, cam, np.ones((16, 16), np.int32), settings).total, weights, rtol=1e-6
+    )
 
 
 def test_alpha_clamp_and_transmittance_termination():
@@ -487,7 +475,9 @@ def test_contributions_columns_beyond_int32():
         np.testing.assert_array_equal(np.where(ka.col > 0, ka.col + base, 0), kb.col)
         np.testing.assert_array_equal(ka.data, kb.data)
     np.testing.assert_array_equal(a.total, b.total)
-    np.testing.assert_array_equal(np.where(a.centre_labels > 0, a.centre_labels + base, a.centre_labels), b.centre_labels)
+    np.testing.assert_array_equal(
+        np.where(a.centre_labels > 0, a.centre_labels + base, a.centre_labels), b.centre_labels
+    )
 
 
 def test_contributions_rejects_bad_labels():
@@ -530,10 +520,12 @@ def test_projection_log_matches_numpy():
 def test_contributions_can_leave_out_label_zero_of_the_finer_levels():
     """zero_from=1 (what group_objects asks for) drops exactly the label-0 columns of levels
     1.., with every other weight, the totals and the centre labels unchanged."""
-    from extrinsplat import synthetic
     from extrinsplat.raster.api import contributions_prepared, prepare_labels
+    from extrinsplat.testing import synthetic
 
-    scene = synthetic.make_scene(n_objects=4, gaussians_per_object=300, n_views=2, width=64, height=48, seed=5, levels=3)
+    scene = synthetic.make_scene(
+        n_objects=4, gaussians_per_object=300, n_views=2, width=64, height=48, seed=5, levels=3
+    )
     cam = scene.cameras[0]
     labels = synthetic.render_label_images(scene, cam)
     prepared, level_offsets, _ = prepare_labels(labels, cam)
@@ -553,10 +545,12 @@ def test_contributions_can_leave_out_label_zero_of_the_finer_levels():
 def test_contributions_unsorted_columns_hold_the_same_weights():
     """sort_columns=False (what group_objects asks for) leaves each row's columns unsorted but
     holds the same (column, weight) pairs, and the CSR says which it is."""
-    from extrinsplat import synthetic
     from extrinsplat.raster.api import contributions_prepared, prepare_labels
+    from extrinsplat.testing import synthetic
 
-    scene = synthetic.make_scene(n_objects=6, gaussians_per_object=300, n_views=1, width=96, height=64, seed=3, levels=3)
+    scene = synthetic.make_scene(
+        n_objects=6, gaussians_per_object=300, n_views=1, width=96, height=64, seed=3, levels=3
+    )
     cam = scene.cameras[0]
     prepared, level_offsets, _ = prepare_labels(synthetic.render_label_images(scene, cam), cam)
     ordered = contributions_prepared(scene.gaussians, cam, prepared, level_offsets)
@@ -578,9 +572,11 @@ def test_contributions_unsorted_columns_hold_the_same_weights():
 def test_projection_without_colours_changes_nothing_else():
     """project(colours=False), what contributions and label renders use, skips only the SH
     evaluation: every other column is the same, colours are 0 without a workspace."""
-    from extrinsplat import synthetic
+    from extrinsplat.testing import synthetic
 
-    scene = synthetic.make_scene(n_objects=3, gaussians_per_object=200, n_views=1, width=64, height=48, seed=2, sh_degree=3)
+    scene = synthetic.make_scene(
+        n_objects=3, gaussians_per_object=200, n_views=1, width=64, height=48, seed=2, sh_degree=3
+    )
     cam = scene.cameras[0]
     with_colours = raster.project(scene.gaussians, cam)
     without = raster.project(scene.gaussians, cam, colours=False)

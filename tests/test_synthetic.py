@@ -8,16 +8,7 @@ from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
 from extrinsplat.raster import render_labels
-from extrinsplat.synthetic import (
-    KINDS,
-    Degradations,
-    degrade_label_images,
-    make_room,
-    make_scene,
-    orbit_cameras,
-    render_all_label_images,
-    render_label_images,
-)
+from extrinsplat.testing.synthetic import KINDS, Degradations, degrade_label_images, make_room, make_scene, orbit_cameras, render_all_label_images, render_label_images
 
 
 @pytest.fixture(scope="module")

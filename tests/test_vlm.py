@@ -21,18 +21,7 @@ import pytest
 from PIL import Image
 
 from extrinsplat.semantics.hypotheses import ask_hypotheses
-from extrinsplat.semantics.vlm import (
-    GeminiVLM,
-    OllamaVLM,
-    OpenAICompatibleVLM,
-    RetryPolicy,
-    VLMCache,
-    VLMError,
-    _retry_after_seconds,
-    describe_cached,
-    encode_image,
-    vlm_from_env,
-)
+from extrinsplat.semantics.vlm import GeminiVLM, OllamaVLM, OpenAICompatibleVLM, RetryPolicy, VLMCache, VLMError, _retry_after_seconds, describe_cached, encode_image, vlm_from_env
 
 KEY = "sk-test-SECRET-0123456789abcdef"
 MODEL = "tiny-vl:1b"

@@ -5,11 +5,13 @@ found by lifting multi-view masks with the scene's own forward rendering weights
 few text hypotheses from a vision-language model. See docs/concepts.md.
 """
 
-from . import _numba_setup  # noqa: F401  (before any kernel is compiled)
-from .cameras import Camera, CameraFormatError, load_cameras, scale_cameras
-from .gaussians import Gaussians, PlyFormatError, load_ply, save_ply
-from .grouping import GroupsFormatError, ObjectGroups, group_objects, load_groups
-from .index import (
+# _numba_setup sets Numba's code-generation preference, so it is imported before any module that
+# compiles a kernel.
+from extrinsplat import _numba_setup  # noqa: F401  # isort: skip
+from extrinsplat import edit, masks, semantics
+from extrinsplat.build import build_scene_index, load_scene
+from extrinsplat.grouping import GroupsFormatError, ObjectGroups, group_objects, load_groups
+from extrinsplat.index import (
     EncoderMismatchError,
     ExtrinsicIndex,
     IndexFileError,
@@ -19,7 +21,11 @@ from .index import (
     load_index,
     query,
 )
-from .raster import (
+from extrinsplat.io.cameras import Camera, CameraFormatError, load_cameras, scale_cameras
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.ply import PlyFormatError, load_ply, save_ply
+from extrinsplat.masks.prompted import select_by_prompt
+from extrinsplat.raster import (
     GSPLAT,
     INRIA,
     Contributions,
@@ -32,11 +38,6 @@ from .raster import (
     render_labels,
 )
 
-from . import semantics  # text encoders, VLM clients, key views, hypotheses  # noqa: E402
-from . import edit, masks  # noqa: E402
-from .masks.prompted import select_by_prompt  # noqa: E402
-from .pipeline import build_scene_index, load_scene  # noqa: E402
-
 __version__ = "0.1.0"
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "GSPLAT", "INRIA", "Contributions", "LabelRender", "RasterSettings", "RenderResult",
     "contributions", "project", "render", "render_labels",
     "GroupsFormatError", "ObjectGroups", "group_objects", "load_groups",
-    "EncoderMismatchError", "ExtrinsicIndex", "IndexFileError", "SceneMismatchError", "Selection", "build_index", "load_index", "query", "semantics",
-    "edit", "masks", "select_by_prompt", "build_scene_index", "load_scene",
+    "EncoderMismatchError", "ExtrinsicIndex", "IndexFileError", "SceneMismatchError", "Selection",
+    "build_index", "load_index", "query",
+    "semantics", "edit", "masks", "select_by_prompt", "build_scene_index", "load_scene",
 ]  # fmt: skip

@@ -1,5 +1,8 @@
 """Edits of a selection of Gaussians: remove, keep, move, recolour, and highlight renders.
 
+The open-vocabulary editing of ExtrinSplat (CVPR 2026), supplementary "Open-Vocabulary 3D Object
+Editing": a query's Gaussians are removed, moved or restyled in the 3D scene itself.
+
 A selection is a set of Gaussian ids (an index array, as a query returns, or a boolean mask of
 length N). Every function returns new Gaussians and leaves its input unchanged; write the
 result with `extrinsplat.save_ply`, which writes the INRIA PLY layout that common 3DGS viewers
@@ -23,18 +26,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cameras import Camera
-from .gaussians import Gaussians
-from .raster import INRIA, RasterSettings, render
-from .raster.projection import SH_C0, SH_C1, SH_C2, SH_C3
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import INRIA, RasterSettings, render
+from extrinsplat.raster.projection import SH_C0, SH_C1, SH_C2, SH_C3
 
 # ------------------------------------------------------------------------------ selections
 
 
 def selection_ids(g: Gaussians, ids) -> np.ndarray:
-    """The selection as sorted unique int64 ids, from an index array or an (N,) boolean mask.
+    """The selection as sorted unique Gaussian ids.
 
-    Raises ValueError for ids outside 0..N-1, non-integer ids, or a mask of the wrong length."""
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n,) int64 sorted unique ids.
+
+    Raises
+    ------
+    ValueError
+        For ids outside 0..N-1, non-integer ids, a non-1-D array or a mask of the wrong length.
+    """
     ids = np.asarray(ids)
     n = len(g)
     if ids.dtype == bool:
@@ -56,11 +75,28 @@ def selection_ids(g: Gaussians, ids) -> np.ndarray:
 
 
 def selection_center(g: Gaussians, ids, method: str = "opacity_mean") -> np.ndarray:
-    """(3,) float64 centre of the selection.
+    """The centre of a selection.
 
-    method "opacity_mean": the mean of the selected means weighted by opacity (the plain mean
-    when every selected opacity is 0); "bbox": the centre of their axis-aligned bounding box.
-    Raises ValueError for an empty selection or an unknown method."""
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    method : {"opacity_mean", "bbox"}, optional
+        "opacity_mean": the mean of the selected means weighted by opacity (the plain mean when
+        every selected opacity is 0); "bbox": the centre of their axis-aligned bounding box.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3,) float64 centre, in world units.
+
+    Raises
+    ------
+    ValueError
+        For an empty selection or an unknown method.
+    """
     ids = selection_ids(g, ids)
     if ids.size == 0:
         raise ValueError("selection_center: the selection is empty")
@@ -76,14 +112,50 @@ def selection_center(g: Gaussians, ids, method: str = "opacity_mean") -> np.ndar
 
 
 def remove(g: Gaussians, ids) -> Gaussians:
-    """The scene without the selected Gaussians (the others in their order)."""
+    """The scene without the selected Gaussians.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+
+    Returns
+    -------
+    Gaussians
+        The other Gaussians, in their order.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection (see `selection_ids`).
+    """
     keep_mask = np.ones(len(g), bool)
     keep_mask[selection_ids(g, ids)] = False
     return g.subset(keep_mask)
 
 
 def keep(g: Gaussians, ids) -> Gaussians:
-    """The selected Gaussians alone, in id order."""
+    """The selected Gaussians alone.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+
+    Returns
+    -------
+    Gaussians
+        The selected Gaussians, in id order.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection (see `selection_ids`).
+    """
     return g.subset(selection_ids(g, ids))
 
 
@@ -91,7 +163,27 @@ def keep(g: Gaussians, ids) -> Gaussians:
 
 
 def translate(g: Gaussians, ids, offset) -> Gaussians:
-    """The scene with the selected Gaussians moved by `offset` (3,) in world units."""
+    """The scene with the selected Gaussians moved.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    offset : array_like
+        (3,) translation, in world units.
+
+    Returns
+    -------
+    Gaussians
+        A new scene; the input is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection or an offset that is not 3 finite numbers.
+    """
     ids = selection_ids(g, ids)
     offset = _vector3(offset, "offset")
     means = g.means.astype(np.float64)
@@ -100,12 +192,33 @@ def translate(g: Gaussians, ids, offset) -> Gaussians:
 
 
 def rotate(g: Gaussians, ids, rotation, center=None) -> Gaussians:
-    """The scene with the selected Gaussians rotated about `center` (default: selection_center).
+    """The scene with the selected Gaussians rotated about a centre.
 
-    rotation: a (3, 3) rotation matrix (orthonormal, determinant +1) acting on world
-    coordinates, or a quaternion (4,) w, x, y, z (normalised here). Means become
-    R (x - c) + c, quaternions R q, and the SH coefficients of degrees 1-3 are rotated so that
-    the colour seen along direction R d is the colour seen before along d."""
+    Means become R (x - c) + c, quaternions R q, and the SH coefficients of degrees 1-3 are
+    rotated so that the colour seen along direction R d is the colour seen before along d.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    rotation : array_like
+        A (3, 3) rotation matrix (orthonormal, determinant +1) acting on world coordinates, or a
+        (4,) quaternion w, x, y, z (normalised here).
+    center : array_like, optional
+        (3,) centre c in world units; default `selection_center` of the selection.
+
+    Returns
+    -------
+    Gaussians
+        A new scene; the input is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection, rotation or centre.
+    """
     ids = selection_ids(g, ids)
     rot = rotation_matrix(rotation)
     given = None if center is None else _vector3(center, "center")  # checked even for no selection
@@ -122,14 +235,39 @@ def rotate(g: Gaussians, ids, rotation, center=None) -> Gaussians:
 
 
 def scale(g: Gaussians, ids, factor: float, center=None) -> Gaussians:
-    """The scene with the selected Gaussians scaled by `factor` (> 0) about `center` (default:
-    selection_center): means c + f (x - c) and scales f s. Colours are unchanged (a uniform
-    scaling keeps every direction)."""
+    """The scene with the selected Gaussians scaled uniformly about a centre.
+
+    Means become c + f (x - c) and scales f s. Colours are unchanged (a uniform scaling keeps
+    every direction).
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    factor : float
+        Scale factor f > 0.
+    center : array_like, optional
+        (3,) centre c in world units; default `selection_center` of the selection.
+
+    Returns
+    -------
+    Gaussians
+        A new scene; the input is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection or centre, or a factor that is not one positive finite number.
+    """
     ids = selection_ids(g, ids)
     try:
         factor = float(factor)
     except (TypeError, ValueError):
-        raise ValueError(f"scale: factor must be one positive finite number (a uniform scale), got {factor!r}") from None
+        raise ValueError(
+            f"scale: factor must be one positive finite number (a uniform scale), got {factor!r}"
+        ) from None
     if not (np.isfinite(factor) and factor > 0):
         raise ValueError(f"scale: factor must be a positive finite number, got {factor!r}")
     given = None if center is None else _vector3(center, "center")  # checked even for no selection
@@ -144,8 +282,24 @@ def scale(g: Gaussians, ids, factor: float, center=None) -> Gaussians:
 
 
 def rotation_matrix(rotation) -> np.ndarray:
-    """(3, 3) float64 rotation matrix from a rotation matrix or a w, x, y, z quaternion; clear
-    errors for anything else (reflections, non-orthonormal matrices, zero quaternions)."""
+    """A checked rotation matrix from a rotation matrix or a quaternion.
+
+    Parameters
+    ----------
+    rotation : array_like
+        A (3, 3) rotation matrix or a (4,) quaternion w, x, y, z (any non-zero norm).
+
+    Returns
+    -------
+    numpy.ndarray
+        (3, 3) float64 rotation matrix.
+
+    Raises
+    ------
+    ValueError
+        For another shape, a zero or non-finite quaternion, a non-orthonormal matrix (to 1e-5)
+        or a reflection.
+    """
     r = np.asarray(rotation, dtype=np.float64)
     if r.shape == (4,):
         norm = np.linalg.norm(r)
@@ -180,8 +334,11 @@ def _vector3(v, name: str) -> np.ndarray:
 
 
 def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
-    """(4,) unit quaternion w, x, y, z of a rotation matrix (Shepperd's method: the largest of
-    the four squared components is taken first, so no division by a small number)."""
+    """(4,) unit quaternion w, x, y, z of a rotation matrix.
+
+    Shepperd's method: the largest of the four squared components is taken first, so there is
+    no division by a small number.
+    """
     t = np.trace(r)
     candidates = np.array([t, r[0, 0], r[1, 1], r[2, 2]])
     k = int(np.argmax(candidates))
@@ -221,8 +378,22 @@ def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def sh_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
-    """(M, (degree+1)^2) float64 real SH basis at unit directions dirs (M, 3), with the signs and
-    order of the renderer (colour = sum_k sh[k] * basis[k] + 0.5)."""
+    """The real spherical-harmonics basis of the renderer at unit directions.
+
+    Signs and order are the renderer's: colour = sum_k sh[k] * basis[k] + 0.5.
+
+    Parameters
+    ----------
+    dirs : numpy.ndarray
+        (M, 3) unit directions.
+    degree : int
+        SH degree, 0 to 3.
+
+    Returns
+    -------
+    numpy.ndarray
+        (M, (degree + 1)^2) float64 basis values.
+    """
     d = np.asarray(dirs, dtype=np.float64)
     x, y, z = d[:, 0], d[:, 1], d[:, 2]
     out = [np.full_like(x, SH_C0)]
@@ -230,7 +401,10 @@ def sh_basis(dirs: np.ndarray, degree: int) -> np.ndarray:
         out += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
     if degree > 1:
         xx, yy, zz = x * x, y * y, z * z
-        out += [SH_C2[0] * x * y, SH_C2[1] * y * z, SH_C2[2] * (2 * zz - xx - yy), SH_C2[3] * x * z, SH_C2[4] * (xx - yy)]
+        out += [
+            SH_C2[0] * x * y, SH_C2[1] * y * z, SH_C2[2] * (2 * zz - xx - yy),
+            SH_C2[3] * x * z, SH_C2[4] * (xx - yy),
+        ]  # fmt: skip
     if degree > 2:
         out += [
             SH_C3[0] * y * (3 * xx - yy), SH_C3[1] * x * y * z, SH_C3[2] * y * (4 * zz - xx - yy),
@@ -250,13 +424,31 @@ def _fibonacci_directions(n: int) -> np.ndarray:
 
 
 def sh_rotation_matrix(rotation, degree: int) -> np.ndarray:
-    """(K, K) float64 matrix T, K = (degree+1)^2, with basis(R^T d) = basis(d) @ T for every
-    unit d: for f(d) = basis(d) . c, the coefficients T c describe f'(d) = f(R^T d), the
-    function rotated by R.
+    """The matrix that rotates SH coefficients.
 
-    Each degree spans a rotation-invariant space, so T is block diagonal; it is found exactly
-    (to rounding) by least squares over 64 directions, with the renderer's own basis, so that
-    sign and order conventions cannot disagree."""
+    T satisfies basis(R^T d) = basis(d) @ T for every unit d: for f(d) = basis(d) . c, the
+    coefficients T c describe f'(d) = f(R^T d), the function rotated by R. Each degree spans a
+    rotation-invariant space, so T is block diagonal; it is found exactly (to rounding) by least
+    squares over 64 directions, with the renderer's own basis, so that sign and order
+    conventions cannot disagree.
+
+    Parameters
+    ----------
+    rotation : array_like
+        A (3, 3) rotation matrix or a (4,) quaternion w, x, y, z.
+    degree : int
+        SH degree, 0 to 3.
+
+    Returns
+    -------
+    numpy.ndarray
+        (K, K) float64 matrix T, K = (degree + 1)^2.
+
+    Raises
+    ------
+    ValueError
+        For an invalid rotation (see `rotation_matrix`).
+    """
     rot = rotation_matrix(rotation)
     dirs = _fibonacci_directions(64)
     a = sh_basis(dirs, degree)
@@ -266,15 +458,34 @@ def sh_rotation_matrix(rotation, degree: int) -> np.ndarray:
 
 
 def rotate_sh(sh: np.ndarray, rotation) -> np.ndarray:
-    """SH coefficients (N, K, 3) of colours rotated by `rotation`: the new colour along R d equals
-    the old colour along d. The DC term is unchanged."""
+    """Rotate view-dependent colours: the new colour along R d equals the old one along d.
+
+    Parameters
+    ----------
+    sh : numpy.ndarray
+        (N, K, 3) SH coefficients, K in {1, 4, 9, 16}.
+    rotation : array_like
+        A (3, 3) rotation matrix or a (4,) quaternion w, x, y, z.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N, K, 3) float32 rotated coefficients; the DC term is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid rotation (see `rotation_matrix`).
+    KeyError
+        For a K that is not a full SH degree.
+    """
     sh = np.asarray(sh, dtype=np.float32)
     k = sh.shape[1]
     if k == 1:
         return sh.copy()
     degree = {4: 1, 9: 2, 16: 3}[k]
     t = sh_rotation_matrix(rotation, degree)
-    out = t @ sh.astype(np.float64)  # out[n] = T sh[n]; measured 5x faster than np.einsum here
+    out = t @ sh.astype(np.float64)  # out[n] = T sh[n], one batched matmul (faster than np.einsum here)
     out[:, 0] = sh[:, 0]
     return out.astype(np.float32)
 
@@ -283,9 +494,32 @@ def rotate_sh(sh: np.ndarray, rotation) -> np.ndarray:
 
 
 def recolor(g: Gaussians, ids, rgb, keep_view_dependent: bool = False) -> Gaussians:
-    """The scene with the selected Gaussians' view-independent colour set to `rgb` (3,) in
-    [0, 1]: DC = (rgb - 0.5) / C0. The view-dependent SH terms are zeroed (a flat colour)
-    unless keep_view_dependent, which keeps the highlights on top of the new colour."""
+    """The scene with the selected Gaussians' view-independent colour set to `rgb`.
+
+    The DC term becomes (rgb - 0.5) / C0.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    rgb : array_like
+        (3,) colour in [0, 1].
+    keep_view_dependent : bool, optional
+        False: zero the SH terms of degree >= 1 (a flat colour); True: keep them, so the
+        highlights stay on top of the new colour.
+
+    Returns
+    -------
+    Gaussians
+        A new scene; the input is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection or an rgb that is not 3 numbers in [0, 1].
+    """
     ids = selection_ids(g, ids)
     rgb = _rgb(rgb, "rgb")
     sh = g.sh.copy()
@@ -296,9 +530,32 @@ def recolor(g: Gaussians, ids, rgb, keep_view_dependent: bool = False) -> Gaussi
 
 
 def tint(g: Gaussians, ids, rgb, strength: float) -> Gaussians:
-    """The scene with the selected Gaussians' colour blended towards `rgb` (3,) in [0, 1]:
+    """The scene with the selected Gaussians' colour blended towards `rgb`.
+
     colour' = (1 - strength) colour + strength rgb along every view direction (before the
-    renderer's clamp at 0), strength in [0, 1]. 0 leaves them as they are, 1 is recolor."""
+    renderer's clamp at 0).
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    rgb : array_like
+        (3,) colour in [0, 1].
+    strength : float
+        Blend weight in [0, 1]: 0 leaves the colours as they are, 1 is `recolor`.
+
+    Returns
+    -------
+    Gaussians
+        A new scene; the input is unchanged.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection, rgb or strength.
+    """
     ids = selection_ids(g, ids)
     sh = _tinted_sh(g.sh[ids], _rgb(rgb, "rgb"), _strength(strength))
     out = g.sh.copy()
@@ -307,8 +564,11 @@ def tint(g: Gaussians, ids, rgb, strength: float) -> Gaussians:
 
 
 def _tinted_sh(sh: np.ndarray, rgb: np.ndarray, s: float) -> np.ndarray:
-    """(n, K, 3) coefficients of (1 - s) colour + s rgb: every term scaled by 1 - s, and the DC
-    term shifted so that the constant part becomes (1 - s) 0.5 + s rgb + C0 (1 - s) dc."""
+    """(n, K, 3) coefficients of (1 - s) colour + s rgb.
+
+    Every term is scaled by 1 - s, and the DC term shifted so that the constant part becomes
+    (1 - s) 0.5 + s rgb + C0 (1 - s) dc.
+    """
     out = sh.astype(np.float64) * (1 - s)
     out[:, 0] += s * (rgb - 0.5) / SH_C0
     return out.astype(np.float32)
@@ -335,10 +595,15 @@ def _strength(s, name: str = "strength") -> float:
 class HighlightRender:
     """Pictures of a selection in one view.
 
-    highlight  (H, W, 3) float32  the scene with every other Gaussian dimmed (and the selection
-                                  optionally tinted), so the selection stands out where it is seen
-    alone      (H, W, 3) float32  the selected Gaussians alone over the background
-    alpha      (H, W)    float32  accumulated opacity of the selected Gaussians alone
+    Attributes
+    ----------
+    highlight : numpy.ndarray
+        (H, W, 3) float32 RGB: the scene with every other Gaussian dimmed (and the selection
+        optionally tinted), so the selection stands out where it is seen.
+    alone : numpy.ndarray
+        (H, W, 3) float32 RGB: the selected Gaussians alone over the background.
+    alpha : numpy.ndarray
+        (H, W) float32 accumulated opacity of the selected Gaussians alone.
     """
 
     highlight: np.ndarray
@@ -357,12 +622,42 @@ def highlight_render(
     alone_background=(1.0, 1.0, 1.0),
     settings: RasterSettings = INRIA,
 ) -> HighlightRender:
-    """The selection highlighted over the dimmed scene, and the selection alone.
+    """Render the selection highlighted over the dimmed scene, and the selection alone.
 
-    dim: brightness kept by the other Gaussians (colour x dim, in [0, 1]); color / strength:
-    tint of the selected ones (strength 0: their own colours). The highlight is one render of
-    the whole scene, so occlusion is that of the scene; `alone` and `alpha` render the
-    selection only (what the LERF protocols threshold)."""
+    The highlight is one render of the whole scene, so occlusion is that of the scene; `alone`
+    and `alpha` render the selection only (what the LERF protocols threshold).
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    ids : array_like
+        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
+    cam : Camera
+        The view.
+    dim : float, optional
+        Brightness kept by the other Gaussians (colour x dim), in [0, 1].
+    color : array_like, optional
+        (3,) RGB tint of the selected Gaussians, in [0, 1].
+    strength : float, optional
+        Tint strength in [0, 1]; 0 keeps their own colours.
+    background : array_like, optional
+        (3,) RGB background of the highlight, in [0, 1].
+    alone_background : array_like, optional
+        (3,) RGB background of the selection alone, in [0, 1].
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    HighlightRender
+        The highlight, the selection alone and its opacity, each (H, W[, 3]) float32.
+
+    Raises
+    ------
+    ValueError
+        For an invalid selection, dim, color or strength.
+    """
     ids = selection_ids(g, ids)
     dim = _strength(dim, "dim")
     others = np.ones(len(g), bool)

@@ -6,8 +6,20 @@ import numpy as np
 
 
 def label_colors(labels: np.ndarray) -> np.ndarray:
-    """(H, W) integer labels -> (H, W, 3) float32 colours; 0 is black, every other id gets a
-    fixed bright colour (the same id has the same colour in every view and every run)."""
+    """Colour a label image, one fixed bright colour per id.
+
+    Hues follow the golden ratio, so an id has the same colour in every view and every run.
+
+    Parameters
+    ----------
+    labels : numpy.ndarray
+        (H, W) integer label image; 0 is no object.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W, 3) float32 RGB in [0, 1]; label 0 is black.
+    """
     labels = np.asarray(labels, np.int64)
     ids = np.unique(labels)
     # Golden-ratio hues, full saturation, brightness varied a little between neighbours.
@@ -28,14 +40,47 @@ def _hsv_to_rgb(h: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def overlay_labels(rgb: np.ndarray, labels: np.ndarray, opacity: float = 0.55) -> np.ndarray:
-    """Colourised labels blended over an image (H, W, 3) in [0, 1]; label 0 leaves it as is."""
+    """Blend colourised labels over an image.
+
+    Parameters
+    ----------
+    rgb : numpy.ndarray
+        (H, W, 3) float image in [0, 1] (values outside are clipped).
+    labels : numpy.ndarray
+        (H, W) integer label image; label 0 leaves the pixel as it is.
+    opacity : float, optional
+        Weight of the label colour in [0, 1] where a label is present.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W, 3) float image in [0, 1].
+    """
     colours = label_colors(labels)
     blend = np.where((labels > 0)[..., None], opacity, 0.0)
     return np.clip(rgb, 0, 1) * (1 - blend) + colours * blend
 
 
 def side_by_side(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
-    """Images (H, W, 3) of one height, left to right with white gaps."""
+    """Place images of one height left to right, with white gaps.
+
+    Parameters
+    ----------
+    images : list of numpy.ndarray
+        (H, W_i, 3) float images in [0, 1], all of height H.
+    gap : int, optional
+        Width of the white gap between neighbours, in pixels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, sum W_i + gap * (n - 1), 3) image.
+
+    Raises
+    ------
+    ValueError
+        If the images differ in height.
+    """
     h = images[0].shape[0]
     spacer = np.ones((h, gap, 3), np.float32)
     parts = []
@@ -47,7 +92,20 @@ def side_by_side(images: list[np.ndarray], gap: int = 4) -> np.ndarray:
 
 
 def stack_rows(rows: list[np.ndarray], gap: int = 4) -> np.ndarray:
-    """Rows (H, W, 3) of one width, top to bottom with white gaps."""
+    """Stack images of one width top to bottom, with white gaps.
+
+    Parameters
+    ----------
+    rows : list of numpy.ndarray
+        (H_i, W, 3) float images in [0, 1], all of width W.
+    gap : int, optional
+        Height of the white gap between neighbours, in pixels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (sum H_i + gap * (n - 1), W, 3) image.
+    """
     w = rows[0].shape[1]
     spacer = np.ones((gap, w, 3), np.float32)
     parts = []

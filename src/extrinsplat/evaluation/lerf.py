@@ -1,5 +1,8 @@
 """LERF-OVS open-vocabulary segmentation, evaluated as OpenGaussian does (and two variants).
 
+ExtrinSplat (CVPR 2026), Sec. 4.1 and the supplementary "Evaluation Details" (LERF): LangSplat's
+annotations, scored with OpenGaussian's 2D protocol of rendered selections.
+
 Ground truth: LangSplat's label files, one JSON per evaluated frame (``frame_00053.json``),
 each listing objects with a category (the text query) and a polygon in pixels. Polygons of one
 category are united into one mask per (frame, category) pair.
@@ -33,9 +36,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..cameras import MAX_IMAGE_SIDE, MAX_PIXELS, Camera
-from ..gaussians import Gaussians
-from ..raster import INRIA, RasterSettings, render
+from extrinsplat.io.cameras import MAX_IMAGE_SIDE, MAX_PIXELS, Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import INRIA, RasterSettings, render
 
 PROTOCOLS = ("opengaussian", "per_frame_mean", "langsplat_2d")
 # Polygon points (pixels) beyond this are damage: cv2 takes them as int32 indices
@@ -46,7 +49,15 @@ DEFAULT_THRESHOLDS = {"opengaussian": 0.7, "per_frame_mean": 0.7, "langsplat_2d"
 # OpenGaussian's scripts/compute_lerf_iou.py.
 LERF_OVS_FRAMES = {
     "figurines": ("frame_00041", "frame_00105", "frame_00152", "frame_00195"),
-    "ramen": ("frame_00006", "frame_00024", "frame_00060", "frame_00065", "frame_00081", "frame_00119", "frame_00128"),
+    "ramen": (
+        "frame_00006",
+        "frame_00024",
+        "frame_00060",
+        "frame_00065",
+        "frame_00081",
+        "frame_00119",
+        "frame_00128",
+    ),
     "teatime": ("frame_00002", "frame_00025", "frame_00043", "frame_00107", "frame_00129", "frame_00140"),
     "waldo_kitchen": ("frame_00053", "frame_00066", "frame_00089", "frame_00140", "frame_00154"),
 }
@@ -63,11 +74,23 @@ class AnnotationFormatError(ValueError):
 class FrameAnnotation:
     """Ground truth of one evaluated frame.
 
-    name     frame name, the image file stem ("frame_00053"), matched to a camera name
-    width, height  image size in pixels the masks are given at
-    masks    {category: (height, width) bool}: the union of that category's polygons
-    n_objects  number of annotated objects (polygons) in the frame
-    source   the file it was read from, if any
+    Attributes
+    ----------
+    name : str
+        Frame name, the image file stem ("frame_00053"), matched to a camera name.
+    width, height : int
+        Image size, in pixels, the masks are given at.
+    masks : dict of str to numpy.ndarray
+        {category: (height, width) bool}: the union of that category's polygons.
+    n_objects : int
+        Number of annotated objects (polygons) in the frame.
+    source : str or None
+        The file it was read from, if any.
+
+    Raises
+    ------
+    ValueError
+        On construction, for a mask whose shape is not (height, width).
     """
 
     name: str
@@ -87,30 +110,53 @@ class FrameAnnotation:
 
     @property
     def categories(self) -> tuple[str, ...]:
+        """The annotated categories (text queries) of the frame, in file order."""
         return tuple(self.masks)
 
 
 def polygon_to_mask(points, height: int, width: int) -> np.ndarray:
-    """(height, width) bool mask of one polygon, rasterised as LangSplat does.
+    """Rasterise one polygon as LangSplat does.
 
-    points (P, 2) are x (column), y (row) in pixels. As in LangSplat's polygon_to_mask, they are
-    truncated to integers and filled with cv2.fillPoly, which takes integer coordinates as pixel
-    indices and fills every pixel inside the polygon or on its edges. (In this library's
-    convention a pixel's centre is at index + 0.5, so the label polygon is read half a pixel
-    up and to the left of where a continuous-coordinate reading would put it.)"""
+    As in LangSplat's polygon_to_mask, the points are truncated to integers and filled with
+    cv2.fillPoly, which takes integer coordinates as pixel indices and fills every pixel inside
+    the polygon or on its edges. (In this library's convention a pixel's centre is at
+    index + 0.5, so the label polygon is read half a pixel up and to the left of where a
+    continuous-coordinate reading would put it.)
+
+    Parameters
+    ----------
+    points : array_like
+        (P, 2) float x (column), y (row), in pixels.
+    height, width : int
+        Mask size, in pixels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (height, width) bool mask.
+
+    Raises
+    ------
+    ValueError
+        For points that are not (P, 2) finite numbers, or lie beyond MAX_POLYGON_COORDINATE.
+    """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 1 or not np.isfinite(pts).all():
         raise ValueError(f"polygon must be (P, 2) finite x, y points, got shape {pts.shape}")
     if np.abs(pts).max() > MAX_POLYGON_COORDINATE:  # int32 pixel indices would wrap
-        raise ValueError(f"polygon point {pts[np.abs(pts).max(axis=1).argmax()].tolist()} lies far beyond any image")
+        far = pts[np.abs(pts).max(axis=1).argmax()].tolist()
+        raise ValueError(f"polygon point {far} lies far beyond any image")
     mask = np.zeros((height, width), np.uint8)
     cv2.fillPoly(mask, [pts.astype(np.int32)], 1)  # astype truncates towards zero, as LangSplat
     return mask.astype(bool)
 
 
 def _labelme_polygon(shape: dict) -> list:
-    """The polygon points of one labelme shape: a polygon as given, a rectangle's two corners
-    as its four; a circle (centre, a point on the edge) stays (centre, edge) for _circle_mask."""
+    """The polygon points of one labelme shape.
+
+    A polygon as given, a rectangle's two corners as its four; a circle (centre, a point on the
+    edge) stays (centre, edge) for _circle_mask.
+    """
     kind = shape.get("shape_type") or "polygon"
     points = shape["points"]
     if kind == "rectangle":
@@ -122,8 +168,10 @@ def _labelme_polygon(shape: dict) -> list:
 
 
 def _circle_mask(points, height: int, width: int) -> np.ndarray:
-    """(height, width) bool disc of a labelme circle (centre, a point on its edge), drawn by
-    cv2.circle with the centre truncated as polygon points are and the radius rounded."""
+    """(height, width) bool disc of a labelme circle (centre, a point on its edge).
+
+    Drawn by cv2.circle, with the centre truncated as polygon points are and the radius rounded.
+    """
     (cx, cy), (ex, ey) = np.asarray(points, dtype=np.float64)
     radius = math.hypot(ex - cx, ey - cy)
     if not all(math.isfinite(v) for v in (cx, cy, radius)) or max(abs(cx), abs(cy), radius) > MAX_POLYGON_COORDINATE:
@@ -134,10 +182,28 @@ def _circle_mask(points, height: int, width: int) -> np.ndarray:
 
 
 def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
-    """One label file: LangSplat's layout ({"info": {name, width, height}, "objects":
-    [{category, segmentation: [[x, y], ...]}, ...]}) or labelme's ({"imagePath", "imageWidth",
+    """Read one label file.
+
+    Two layouts are read: LangSplat's ({"info": {name, width, height}, "objects": [{category,
+    segmentation: [[x, y], ...]}, ...]}) and labelme's ({"imagePath", "imageWidth",
     "imageHeight", "shapes": [{label, points, shape_type}, ...]}, with polygon, rectangle and
-    circle shapes). Raises AnnotationFormatError naming the file and the problem."""
+    circle shapes).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The JSON file.
+
+    Returns
+    -------
+    FrameAnnotation
+        The frame's masks, one per category.
+
+    Raises
+    ------
+    AnnotationFormatError
+        Naming the file and the problem, for anything that cannot be read.
+    """
     path = Path(path)
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -176,9 +242,13 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
 
 
 def _size(path: Path, width, height) -> tuple[int, int]:
-    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and float(v).is_integer()
-               and 0 < v <= MAX_IMAGE_SIDE for v in (width, height)):  # fmt: skip
-        raise AnnotationFormatError(f"{path}: image size must be whole numbers in 1..{MAX_IMAGE_SIDE}, got {width!r} x {height!r}")
+    def whole(v) -> bool:
+        return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and float(v).is_integer()
+
+    if not all(whole(v) and 0 < v <= MAX_IMAGE_SIDE for v in (width, height)):
+        raise AnnotationFormatError(
+            f"{path}: image size must be whole numbers in 1..{MAX_IMAGE_SIDE}, got {width!r} x {height!r}"
+        )
     if int(width) * int(height) > MAX_PIXELS:
         raise AnnotationFormatError(f"{path}: image size {int(width)} x {int(height)} is beyond {MAX_PIXELS:,} pixels")
     return int(width), int(height)
@@ -187,12 +257,31 @@ def _size(path: Path, width, height) -> tuple[int, int]:
 def load_lerf_annotations(
     folder: str | os.PathLike, pattern: str = "frame_*.json", scene: str | None = "auto"
 ) -> list[FrameAnnotation]:
-    """Every label file of a scene folder, sorted by frame name.
+    """Read every label file of a scene folder.
 
-    scene  the LERF-OVS scene whose evaluated frames (LERF_OVS_FRAMES) must all be there;
-           "auto" (default): the folder's name where it is one of them; None: no check.
-    Raises AnnotationFormatError when the folder holds no label file, when two files give the
-    same frame, or when an evaluated frame of the scene has no label file."""
+    Parameters
+    ----------
+    folder : str or os.PathLike
+        The folder of label files.
+    pattern : str, optional
+        Glob pattern of the label files.
+    scene : str or None, optional
+        The LERF-OVS scene whose evaluated frames (`LERF_OVS_FRAMES`) must all be there;
+        "auto": the folder's name where it is one of them; None: no check.
+
+    Returns
+    -------
+    list of FrameAnnotation
+        Sorted by frame name.
+
+    Raises
+    ------
+    AnnotationFormatError
+        When the folder holds no label file, a file cannot be read, two files give the same
+        frame, or an evaluated frame of the scene has no label file.
+    ValueError
+        For an unknown scene name.
+    """
     folder = Path(folder)
     paths = sorted(folder.glob(pattern))
     if not paths:
@@ -220,8 +309,23 @@ def load_lerf_annotations(
 
 
 def mask_iou(pred, gt) -> float:
-    """Intersection over union of two boolean masks of one shape; 0 when both are empty (as
-    OpenGaussian's script counts it)."""
+    """Intersection over union of two boolean masks.
+
+    Parameters
+    ----------
+    pred, gt : array_like
+        Boolean masks of one shape, e.g. (H, W).
+
+    Returns
+    -------
+    float
+        IoU in [0, 1]; 0 when both are empty (as OpenGaussian's script counts it).
+
+    Raises
+    ------
+    ValueError
+        If the shapes differ.
+    """
     pred, gt = np.asarray(pred, bool), np.asarray(gt, bool)
     if pred.shape != gt.shape:
         raise ValueError(f"mask_iou: shapes differ, {pred.shape} vs {gt.shape}")
@@ -230,15 +334,47 @@ def mask_iou(pred, gt) -> float:
 
 
 def opengaussian_mask(alpha: np.ndarray, threshold: float = 0.7) -> np.ndarray:
-    """OpenGaussian's predicted mask: rendered opacity of the selected Gaussians > threshold."""
+    """OpenGaussian's predicted mask: rendered opacity of the selected Gaussians above a threshold.
+
+    Parameters
+    ----------
+    alpha : numpy.ndarray
+        (H, W) float accumulated opacity in [0, 1].
+    threshold : float, optional
+        Opacity threshold (strictly above).
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool mask.
+    """
     return np.asarray(alpha) > threshold
 
 
 def langsplat_mask(relevance: np.ndarray, threshold: float = 0.4) -> np.ndarray:
-    """LangSplat's 2D mask from a relevance map (H, W): smoothed with a 30 x 30 box filter
-    (cv2.filter2D, reflected borders) as r' = (r + box(r)) / 2, normalised to [0, 1] by its
-    minimum and maximum, mapped to [-1, 1], clipped to [0, 1], thresholded (> threshold), then
-    `majority_filter`."""
+    """LangSplat's 2D mask from a relevance map.
+
+    The map is smoothed with a 30 x 30 box filter (cv2.filter2D, reflected borders) as
+    r' = (r + box(r)) / 2, normalised to [0, 1] by its minimum and maximum, mapped to [-1, 1],
+    clipped to [0, 1], thresholded (> threshold), then passed through `majority_filter`.
+
+    Parameters
+    ----------
+    relevance : numpy.ndarray
+        (H, W) float relevance map, H, W >= 2.
+    threshold : float, optional
+        Threshold on the clipped [0, 1] scale.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool mask.
+
+    Raises
+    ------
+    ValueError
+        For an image smaller than 2 x 2 pixels.
+    """
     r = np.asarray(relevance, np.float32)
     box = cv2.filter2D(r, -1, np.full((30, 30), 1.0 / 900.0, np.float32))
     r = 0.5 * (box + r)
@@ -249,10 +385,28 @@ def langsplat_mask(relevance: np.ndarray, threshold: float = 0.4) -> np.ndarray:
 
 
 def majority_filter(mask: np.ndarray) -> np.ndarray:
-    """LangSplat's `smooth`: pixel (i, j) becomes 1 when ones outnumber zeros in the window
-    rows max(0, i-3) .. min(i+4, H-1) - 1, columns max(0, j-3) .. min(j+4, W-1) - 1 (the last row
-    and column never enter a window, as in LangSplat's slicing; ties give 0). Vectorised with an
-    integral image. Needs H, W >= 2."""
+    """LangSplat's `smooth`: a 7 x 7 majority vote, with LangSplat's window bounds.
+
+    Pixel (i, j) becomes 1 when ones outnumber zeros in the window rows
+    max(0, i-3) .. min(i+4, H-1) - 1, columns max(0, j-3) .. min(j+4, W-1) - 1 (the last row and
+    column never enter a window, as in LangSplat's slicing; ties give 0). Vectorised with an
+    integral image.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool mask, H, W >= 2.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool mask.
+
+    Raises
+    ------
+    ValueError
+        For an image smaller than 2 x 2 pixels.
+    """
     m = np.asarray(mask, bool)
     h, w = m.shape
     if h < 2 or w < 2:
@@ -272,7 +426,19 @@ def majority_filter(mask: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class PairScore:
-    """One (frame, category) pair: IoU, selected Gaussians, predicted and true mask areas (px)."""
+    """The score of one (frame, category) pair.
+
+    Attributes
+    ----------
+    frame, category : str
+        The pair.
+    iou : float
+        Mask IoU in [0, 1].
+    n_selected : int
+        Gaussians the category's query selected.
+    predicted_pixels, true_pixels : int
+        Areas of the predicted and the true mask, in pixels.
+    """
 
     frame: str
     category: str
@@ -286,10 +452,21 @@ class PairScore:
 class LerfResult:
     """Scores of one scene under one protocol.
 
-    pairs      every (frame, category) pair, frames in the order given
-    miou       mean IoU (over pairs, or over frames of per-frame means for "per_frame_mean")
-    acc_25, acc_50  fraction of pairs with IoU > 0.25 / > 0.5 (per-frame fractions averaged
-               over frames for "per_frame_mean")
+    Attributes
+    ----------
+    protocol : str
+        One of `PROTOCOLS`.
+    threshold : float
+        The mask threshold used, in [0, 1].
+    pairs : tuple of PairScore
+        Every (frame, category) pair, frames in the order given.
+    miou : float
+        Mean IoU (over pairs, or over frames of per-frame means for "per_frame_mean").
+    acc_25, acc_50 : float
+        Fraction of pairs with IoU > 0.25 / > 0.5 (per-frame fractions averaged over frames for
+        "per_frame_mean").
+    per_frame : dict of str to float
+        {frame: mean IoU of its pairs}.
     """
 
     protocol: str
@@ -302,11 +479,17 @@ class LerfResult:
 
     @property
     def ious(self) -> np.ndarray:
+        """(n_pairs,) float64 IoU of every pair, in order."""
         return np.array([p.iou for p in self.pairs], np.float64)
 
     def summary(self) -> dict:
-        """JSON-ready figures: protocol, threshold, mIoU, Acc@0.25, Acc@0.5, pair count,
-        per-frame mean IoU, and every pair."""
+        """The figures as a JSON-ready dict.
+
+        Returns
+        -------
+        dict
+            protocol, threshold, mIoU, Acc@0.25, Acc@0.5, n_pairs, per_frame_mIoU and pairs.
+        """
         return {
             "protocol": self.protocol,
             "threshold": self.threshold,
@@ -319,8 +502,30 @@ class LerfResult:
         }
 
 
-def summarize_pairs(pairs: Sequence[PairScore], protocol: str = "opengaussian", threshold: float | None = None) -> LerfResult:
-    """Scene figures from per-pair IoUs (pure: no rendering). Empty input gives NaN figures."""
+def summarize_pairs(
+    pairs: Sequence[PairScore], protocol: str = "opengaussian", threshold: float | None = None
+) -> LerfResult:
+    """Scene figures from per-pair IoUs (pure: no rendering).
+
+    Parameters
+    ----------
+    pairs : sequence of PairScore
+        The scored pairs.
+    protocol : str, optional
+        One of `PROTOCOLS`; "per_frame_mean" averages per frame first.
+    threshold : float, optional
+        The mask threshold to record; default the protocol's (`DEFAULT_THRESHOLDS`).
+
+    Returns
+    -------
+    LerfResult
+        The figures; NaN when there are no pairs.
+
+    Raises
+    ------
+    ValueError
+        For an unknown protocol or a threshold outside [0, 1].
+    """
     threshold = _checked_threshold(protocol, threshold)
     frames: dict[str, list[float]] = {}
     for p in pairs:
@@ -346,14 +551,42 @@ def evaluate_lerf(
     threshold: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> LerfResult:
-    """LERF-OVS scores of a scene: for every annotated frame and every category in it, the ids
-    select(category) (called once per distinct category) are rendered alone from the frame's
-    camera and the predicted mask compared with the true one (see the module docstring).
+    """LERF-OVS scores of a scene.
 
-    cameras_by_frame: {frame name: Camera} (see `cameras_for_frames`); a camera whose size is
-    not the annotation's is rescaled to it when the aspect ratios agree within 1 %.
-    threshold: default 0.7 (opacity) for "opengaussian" and "per_frame_mean", 0.4 (on
-    LangSplat's [-1, 1] scale) for "langsplat_2d"."""
+    For every annotated frame and every category in it, the Gaussians ``select(category)``
+    (called once per distinct category) are rendered alone from the frame's camera and the
+    predicted mask compared with the true one (see the module docstring).
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cameras_by_frame : Mapping of str to Camera
+        {frame name: camera} (see `cameras_for_frames`); a camera whose size is not the
+        annotation's is rescaled to it when the aspect ratios agree within 1 %.
+    annotations : sequence of FrameAnnotation
+        The ground truth.
+    select : callable
+        ``select(category) -> ids``: (n,) int Gaussian ids in 0..N-1 or an (N,) bool mask.
+    protocol : str, optional
+        One of `PROTOCOLS`.
+    threshold : float, optional
+        Default 0.7 (opacity) for "opengaussian" and "per_frame_mean", 0.4 (on LangSplat's
+        clipped [0, 1] scale) for "langsplat_2d".
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    LerfResult
+        The scene's scores.
+
+    Raises
+    ------
+    ValueError
+        For an unknown protocol, a bad threshold, a frame without a (compatible) camera or an
+        invalid selection.
+    """
     threshold = _checked_threshold(protocol, threshold)
     selections: dict[str, np.ndarray] = {}
     pairs = []
@@ -369,14 +602,33 @@ def evaluate_lerf(
             else:
                 pred = opengaussian_mask(alpha, threshold)
             pairs.append(
-                PairScore(ann.name, category, mask_iou(pred, gt), int(ids.size), int(pred.sum()), int(np.count_nonzero(gt)))
+                PairScore(
+                    ann.name, category, mask_iou(pred, gt), int(ids.size), int(pred.sum()), int(np.count_nonzero(gt))
+                )
             )
     return summarize_pairs(pairs, protocol, threshold)
 
 
 def cameras_for_frames(cameras: Sequence[Camera], annotations: Sequence[FrameAnnotation]) -> dict[str, Camera]:
-    """{frame name: camera} for the annotated frames, matched by camera name (image stem).
-    Raises ValueError naming the frames that have no camera."""
+    """Match the annotated frames to cameras by name (image stem).
+
+    Parameters
+    ----------
+    cameras : sequence of Camera
+        The scene's cameras.
+    annotations : sequence of FrameAnnotation
+        The annotated frames.
+
+    Returns
+    -------
+    dict of str to Camera
+        {frame name: camera}.
+
+    Raises
+    ------
+    ValueError
+        Naming the frames that have no camera.
+    """
     by_name = {c.name: c for c in cameras}
     missing = [a.name for a in annotations if a.name not in by_name]
     if missing:
@@ -390,8 +642,10 @@ def _check_protocol(protocol: str) -> None:
 
 
 def _checked_threshold(protocol: str, threshold: float | None) -> float:
-    """The mask threshold of a protocol (its default for None), in [0, 1]: an opacity, or a
-    relevance clipped to [0, 1] (NaN fails too)."""
+    """The mask threshold of a protocol (its default for None), in [0, 1].
+
+    An opacity, or a relevance clipped to [0, 1] (NaN fails too).
+    """
     _check_protocol(protocol)
     threshold = DEFAULT_THRESHOLDS[protocol] if threshold is None else float(threshold)
     if not 0.0 <= threshold <= 1.0:

@@ -1,5 +1,8 @@
 """ScanNet 3D semantic segmentation, evaluated as OpenGaussian does.
 
+ExtrinSplat (CVPR 2026), Sec. 4.2 and the supplementary "Evaluation Details" (ScanNet): the same
+10 scenes and the 19 / 15 / 10 class subsets as OpenGaussian.
+
 OpenGaussian trains its ScanNet scenes with the points of the ground-truth mesh as the fixed
 Gaussian centres, so Gaussian i is point i of ``<scene>_vh_clean_2.labels.ply``, whose vertex
 property ``label`` holds an NYU40 class id (0 = unlabelled). The protocol (OpenGaussian's
@@ -30,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import plyfile
 
-from ..gaussians import Gaussians
+from extrinsplat.io.gaussians import Gaussians
 
 # NYU40 class names as OpenGaussian's scripts/eval_scannet.py spells them (the text queries).
 NYU40_NAMES = {
@@ -65,7 +68,23 @@ class ScanNetFormatError(ValueError):
 
 
 def class_names(n_classes: int = 19) -> tuple[str, ...]:
-    """The text queries of a subset, in evaluation order (label c + 1 is name c)."""
+    """The text queries of a class subset, in evaluation order.
+
+    Parameters
+    ----------
+    n_classes : {19, 15, 10}, optional
+        The subset (`SCANNET_CLASSES`).
+
+    Returns
+    -------
+    tuple of str
+        C class names; label c + 1 is name c.
+
+    Raises
+    ------
+    ValueError
+        For another n_classes.
+    """
     return tuple(NYU40_NAMES[i] for i in _subset(n_classes))
 
 
@@ -76,7 +95,25 @@ def _subset(n_classes: int) -> tuple[int, ...]:
 
 
 def remap_nyu40(nyu40_labels, n_classes: int = 19) -> np.ndarray:
-    """(N,) int64 labels 1..C for the NYU40 ids of the subset (in its order), 0 elsewhere."""
+    """Renumber NYU40 ids to the labels of a class subset.
+
+    Parameters
+    ----------
+    nyu40_labels : array_like
+        (N,) integer NYU40 ids (0 = unlabelled).
+    n_classes : {19, 15, 10}, optional
+        The subset (`SCANNET_CLASSES`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) int64 labels 1..C for the subset's ids (in its order), 0 elsewhere.
+
+    Raises
+    ------
+    ValueError
+        For a non-1-D or non-integer array, negative ids or another n_classes.
+    """
     labels = np.asarray(nyu40_labels)
     if labels.ndim != 1 or not np.issubdtype(labels.dtype, np.integer):
         raise ValueError(f"NYU40 labels must be a 1-D integer array, got {labels.dtype} of shape {labels.shape}")
@@ -89,7 +126,23 @@ def remap_nyu40(nyu40_labels, n_classes: int = 19) -> np.ndarray:
 
 
 def load_scannet_labels(path: str | os.PathLike) -> np.ndarray:
-    """(N,) int64 NYU40 labels of a ``*_vh_clean_2.labels.ply`` file (vertex property 'label')."""
+    """Read the NYU40 labels of a ScanNet ``*_vh_clean_2.labels.ply`` file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The PLY file; its vertex property ``label`` holds the ids.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) int64 NYU40 ids in 0..40, one per vertex (Gaussian i = vertex i).
+
+    Raises
+    ------
+    ScanNetFormatError
+        For a missing or unparsable file, no ``label`` property, or labels outside 0..40.
+    """
     path = Path(path)
     if not path.is_file():
         raise ScanNetFormatError(f"{path}: no such file")
@@ -107,7 +160,9 @@ def load_scannet_labels(path: str | os.PathLike) -> np.ndarray:
         raise ScanNetFormatError(f"{path}: 'label' must be integers, got {labels.dtype}")
     bad = (labels < 0) | (labels > 40)
     if bad.any():
-        raise ScanNetFormatError(f"{path}: {int(bad.sum()):,} labels are not NYU40 ids 0..40 (the first: {labels[bad][0]})")
+        raise ScanNetFormatError(
+            f"{path}: {int(bad.sum()):,} labels are not NYU40 ids 0..40 (the first: {labels[bad][0]})"
+        )
     return labels.astype(np.int64)
 
 
@@ -115,9 +170,26 @@ def load_scannet_labels(path: str | os.PathLike) -> np.ndarray:
 
 
 def labels_from_scores(scores, min_score: float | None = None) -> np.ndarray:
-    """(N,) int64 predicted labels 1..C from a score matrix (N, C) (e.g. the cosine similarity of
-    each Gaussian's features to each class query): the argmax, ties to the lower class. NaN
-    means "not scored"; a row with no score (or none >= min_score) is predicted 0."""
+    """Predicted labels as the argmax of a score matrix, ties to the lower class.
+
+    Parameters
+    ----------
+    scores : array_like
+        (N, C) float scores (e.g. the cosine similarity of each Gaussian's features to each class
+        query); NaN means "not scored".
+    min_score : float, optional
+        Scores below this do not count.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) int64 labels 1..C; 0 for a row with no (counting) score.
+
+    Raises
+    ------
+    ValueError
+        If scores is not a 2-D matrix with at least one column.
+    """
     s = np.asarray(scores, np.float64)
     if s.ndim != 2 or s.shape[1] == 0:
         raise ValueError(f"scores must be an (N, C) matrix with C >= 1, got shape {s.shape}")
@@ -130,12 +202,31 @@ def labels_from_scores(scores, min_score: float | None = None) -> np.ndarray:
 
 
 def labels_from_selections(selections: Sequence, n_gaussians: int, scores: Sequence | None = None) -> np.ndarray:
-    """(N,) int64 predicted labels from one selection per class (class c + 1 is selections[c]:
-    Gaussian ids, e.g. the answer to the query class_names()[c]).
+    """Predicted labels from one selection of Gaussians per class.
 
-    scores: per class, the selection's match score (a number) or one score per selected id;
-    a Gaussian selected by several classes takes the highest score (ties: the lower class).
-    Without scores, the first class that selects a Gaussian wins. Unselected Gaussians get 0."""
+    A Gaussian selected by several classes takes the highest score (ties: the lower class);
+    without scores, the first class that selects it wins. Unselected Gaussians get 0.
+
+    Parameters
+    ----------
+    selections : sequence of array_like
+        C selections; class c + 1 is selections[c]: (n_c,) unique int Gaussian ids or an (N,)
+        bool mask (e.g. the answer to the query ``class_names()[c]``).
+    n_gaussians : int
+        N, the number of Gaussians.
+    scores : sequence, optional
+        Per class, the selection's match score (a float) or (n_c,) floats, one per selected id.
+
+    Returns
+    -------
+    numpy.ndarray
+        (N,) int64 labels in 0..C.
+
+    Raises
+    ------
+    ValueError
+        For a selection with invalid or repeated ids, or scores that do not match the selections.
+    """
     n_classes = len(selections)
     if scores is not None and len(scores) != n_classes:
         raise ValueError(f"scores has {len(scores)} entries for {n_classes} selections")
@@ -181,12 +272,23 @@ def _ids(ids, n: int, c: int) -> np.ndarray:
 class ScanNetResult:
     """Scores of one scene.
 
-    miou, macc   means over the present classes (NaN when none is present)
-    overall_acc  fraction of evaluated Gaussians predicted right (NaN when none is evaluated)
-    class_iou, class_acc  {class name: value} for the present classes
-    present      names of the classes present in the evaluated ground truth
-    n_evaluated  Gaussians with a subset label and opacity >= the threshold
-    n_ignored    Gaussians ignored for low opacity (whatever their label)
+    Attributes
+    ----------
+    n_classes : int
+        The class subset, 19, 15 or 10.
+    miou, macc : float
+        Mean IoU and mean accuracy (recall) over the present classes, in [0, 1] (NaN when none
+        is present).
+    overall_acc : float
+        Fraction of evaluated Gaussians predicted right (NaN when none is evaluated).
+    class_iou, class_acc : dict of str to float
+        {class name: value} for the present classes.
+    present : tuple of str
+        Names of the classes present in the evaluated ground truth.
+    n_evaluated : int
+        Gaussians with a subset label and opacity >= the threshold.
+    n_ignored : int
+        Gaussians ignored for low opacity (whatever their label).
     """
 
     n_classes: int
@@ -200,11 +302,18 @@ class ScanNetResult:
     n_ignored: int = 0
 
     def summary(self) -> dict:
+        """The scores as a JSON-ready dict (keys n_classes, mIoU, mAcc, overall_acc, class_iou, ...)."""
         return {
-            "n_classes": self.n_classes, "mIoU": self.miou, "mAcc": self.macc, "overall_acc": self.overall_acc,
-            "class_iou": dict(self.class_iou), "class_acc": dict(self.class_acc), "present": list(self.present),
-            "n_evaluated": self.n_evaluated, "n_ignored": self.n_ignored,
-        }  # fmt: skip
+            "n_classes": self.n_classes,
+            "mIoU": self.miou,
+            "mAcc": self.macc,
+            "overall_acc": self.overall_acc,
+            "class_iou": dict(self.class_iou),
+            "class_acc": dict(self.class_acc),
+            "present": list(self.present),
+            "n_evaluated": self.n_evaluated,
+            "n_ignored": self.n_ignored,
+        }
 
 
 def evaluate_scannet(
@@ -216,8 +325,29 @@ def evaluate_scannet(
 ) -> ScanNetResult:
     """OpenGaussian's ScanNet scores of one scene (see the module docstring).
 
-    pred_labels (N,) int in 0..C (class c + 1 = class_names(n_classes)[c], 0 = none);
-    gt_nyu40 (N,) NYU40 ids of the points (Gaussian i = point i); opacities (N,) or Gaussians."""
+    Parameters
+    ----------
+    pred_labels : array_like
+        (N,) int labels in 0..C; class c + 1 is ``class_names(n_classes)[c]``, 0 is none.
+    gt_nyu40 : array_like
+        (N,) int NYU40 ids of the mesh points (Gaussian i = point i).
+    opacities : array_like or Gaussians
+        (N,) float opacities in [0, 1], or the Gaussians that hold them.
+    n_classes : {19, 15, 10}, optional
+        The class subset.
+    opacity_threshold : float, optional
+        Gaussians with a lower opacity are not evaluated.
+
+    Returns
+    -------
+    ScanNetResult
+        The scene's scores.
+
+    Raises
+    ------
+    ValueError
+        For arrays of different lengths or predicted labels outside 0..C.
+    """
     if isinstance(opacities, Gaussians):
         opacities = opacities.opacities
     pred = np.asarray(pred_labels)
@@ -256,8 +386,18 @@ def evaluate_scannet(
 
 
 def mean_over_scenes(results: Sequence[ScanNetResult]) -> dict:
-    """{'mIoU', 'mAcc'}: the plain means of the scenes' figures (as OpenGaussian reports them),
-    skipping scenes whose figures are NaN."""
+    """The plain means of the scenes' figures, as OpenGaussian reports them.
+
+    Parameters
+    ----------
+    results : sequence of ScanNetResult
+        One per scene; scenes whose figures are NaN are skipped.
+
+    Returns
+    -------
+    dict
+        {"mIoU": float, "mAcc": float}, NaN when no scene has a figure.
+    """
     miou = [r.miou for r in results if not math.isnan(r.miou)]
     macc = [r.macc for r in results if not math.isnan(r.macc)]
     return {"mIoU": float(np.mean(miou)) if miou else math.nan, "mAcc": float(np.mean(macc)) if macc else math.nan}

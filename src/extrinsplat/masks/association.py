@@ -46,10 +46,10 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linear_sum_assignment
 
-from ..cameras import Camera
-from ..gaussians import Gaussians
-from ..grouping import mask_getter, resolve_views, view_labels
-from ..raster import INRIA, Contributions, RasterSettings, contributions
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.views import mask_getter, resolve_views, view_labels
+from extrinsplat.raster import INRIA, Contributions, RasterSettings, contributions
 
 __all__ = [
     "AssociatedMasks",
@@ -71,12 +71,32 @@ MIN_AREA = 8  # pixels: smaller masks do not start objects
 
 
 def proximity_order(cams: Sequence[Camera], start: int = 0, direction_weight: float = 1.0) -> np.ndarray:
-    """A greedy nearest-neighbour tour (V,) int64 over the cameras, beginning at `start`.
+    """A greedy nearest-neighbour tour over the cameras.
 
     Distance between views i and j: |c_i - c_j| / s + direction_weight * angle(d_i, d_j), with
     c the camera centres, d the viewing directions (radians between them) and s the median
     distance of the centres to their mean (so that one radian of orbit around the scene costs
-    about as much in position as in direction)."""
+    about as much in position as in direction).
+
+    Parameters
+    ----------
+    cams : sequence of Camera
+        V cameras.
+    start : int, optional
+        The first view of the tour, in 0..V-1.
+    direction_weight : float, optional
+        Cost of one radian between viewing directions, in units of s.
+
+    Returns
+    -------
+    numpy.ndarray
+        (V,) int64 camera indices in tour order, beginning with `start`; (0,) for no camera.
+
+    Raises
+    ------
+    ValueError
+        If `start` is out of range.
+    """
     n = len(cams)
     if n == 0:
         return np.zeros(0, np.int64)
@@ -106,14 +126,23 @@ def proximity_order(cams: Sequence[Camera], start: int = 0, direction_weight: fl
 class ViewRecord:
     """What happened to the masks of one view at one level.
 
-    view, level      camera index and level
-    n_masks          local masks present (label > 0)
-    new              masks that started a new object
-    matched          masks joined to an existing object by the assignment
-    pieces           extra masks joined to an object as pieces of it (split masks)
-    explained        masks labelled with an existing object without updating its Gaussians
-                     (merged masks: other objects' renders lie inside them too)
-    ignored          masks below min_area that matched nothing (left unlabelled)
+    Attributes
+    ----------
+    view, level : int
+        Camera index and mask level.
+    n_masks : int
+        Local masks present (label > 0).
+    new : int
+        Masks that started a new object.
+    matched : int
+        Masks joined to an existing object by the assignment.
+    pieces : int
+        Extra masks joined to an object as pieces of it (split masks).
+    explained : int
+        Masks labelled with an existing object without updating its Gaussians (merged masks:
+        other objects' renders lie inside them too).
+    ignored : int
+        Masks below min_area that matched nothing (left unlabelled).
     """
 
     view: int
@@ -160,8 +189,11 @@ class _LevelColumns:
 
 
 class _LevelState:
-    """What the two implementations of the object state share: per object the views where it
-    labels pixels, and per view which object each local mask labels."""
+    """Object state shared by the two implementations of one level.
+
+    What the two implementations of the object state share: per object the views where it
+    labels pixels, and per view which object each local mask labels.
+    """
 
     def __init__(self, n_gaussians: int):
         self.n_gaussians = n_gaussians
@@ -174,16 +206,18 @@ class _LevelState:
 
 
 class _Level(_LevelState):
-    """Association state of one level, stored by Gaussian so that a view touches only the
-    Gaussians it sees.
+    """Association state of one level, stored by Gaussian.
+
+    It is stored by Gaussian so that a view touches only the Gaussians it sees.
 
     Each object o has an evidence row E_o = W1 - W0 (the weight of a Gaussian inside the
     object's masks minus outside them, summed over the views it was matched in), stored where
     the Gaussian ever received weight from one of its masks; its Gaussians are the positive
     entries. The entries are kept as a csr matrix (N, O) (indptr, obj, value): for Gaussian g,
-    the objects whose rows hold it (in no particular order: every sum over them runs over g). A view changes only the entries
-    of the Gaussians it sees (for the others total = W1 = 0, so E + 2 W1 - total = E); the
-    arrays are rewritten into a second buffer to make room for new entries.
+    the objects whose rows hold it (in no particular order: every sum over them runs over g). A
+    view changes only the entries of the Gaussians it sees (for the others total = W1 = 0, so
+    E + 2 W1 - total = E); the arrays are rewritten into a second buffer to make room for new
+    entries.
     """
 
     def __init__(self, n_gaussians: int):
@@ -206,15 +240,37 @@ class _Level(_LevelState):
         """(footprint (O,): each object's visible weight, overlap (O, P): its weight on each mask)."""
         w, p = view.weights, len(view.local)
         slot = view.slots(np.arange(p), np.arange(p))
-        return _overlap_kernel(self.indptr, self.obj, self.value, view.starts, view.level, w.indices, w.data,
-                               view.lo, slot, view.total, self.n_objects, p)  # fmt: skip
+        return _overlap_kernel(
+            self.indptr,
+            self.obj,
+            self.value,
+            view.starts,
+            view.level,
+            w.indices,
+            w.data,
+            view.lo,
+            slot,
+            view.total,
+            self.n_objects,
+            p,
+        )
 
-    def add(self, objects: np.ndarray, masks: np.ndarray, slot: np.ndarray, new: np.ndarray, view: _LevelColumns,
-            view_index: int) -> np.ndarray:  # fmt: skip
-        """Add one view's evidence: the masks at positions `masks` (n,) of view.local belong to
+    def add(
+        self,
+        objects: np.ndarray,
+        masks: np.ndarray,
+        slot: np.ndarray,
+        new: np.ndarray,
+        view: _LevelColumns,
+        view_index: int,
+    ) -> np.ndarray:
+        """Add one view's evidence to matched objects and start the new ones.
+
+        The masks at positions `masks` (n,) of view.local belong to
         objects[slot] (objects (k,) sorted; W1 of an object = the sum of its masks' weights, and
         E += 2 W1 - total on the union of its row's support and W1's); the masks at positions
-        `new` start new objects (E = 2 W1 - total). Returns the new objects' indices."""
+        `new` start new objects (E = 2 W1 - total). Returns the new objects' indices.
+        """
         first = self.n_objects
         target_obj = np.concatenate([objects, first + np.arange(len(new))]).astype(np.int64)
         target = view.slots(np.concatenate([masks, new]), np.concatenate([slot, len(objects) + np.arange(len(new))]))
@@ -226,10 +282,28 @@ class _Level(_LevelState):
             out_obj, out_value = np.empty(need + need // 2, np.int64), np.empty(need + need // 2)
         w = view.weights
         m = _apply_view(
-            self.indptr, self.obj, self.value, view.starts, view.level, w.indices, w.data, view.lo, target,
-            target_obj, first, updated, view.total, out_ptr, out_obj, out_value,
-        )  # fmt: skip
-        self._spare = self.indptr, self.obj.base if self.obj.base is not None else self.obj, self.value.base if self.value.base is not None else self.value
+            self.indptr,
+            self.obj,
+            self.value,
+            view.starts,
+            view.level,
+            w.indices,
+            w.data,
+            view.lo,
+            target,
+            target_obj,
+            first,
+            updated,
+            view.total,
+            out_ptr,
+            out_obj,
+            out_value,
+        )
+        self._spare = (
+            self.indptr,
+            self.obj.base if self.obj.base is not None else self.obj,
+            self.value.base if self.value.base is not None else self.value,
+        )
         self.indptr, self.obj, self.value = out_ptr, out_obj[:m], out_value[:m]
         self.views.extend({view_index} for _ in range(len(new)))
         return np.arange(first, first + len(new))
@@ -237,8 +311,11 @@ class _Level(_LevelState):
 
 @numba.njit(cache=True)
 def _level_starts(w_indptr, w_indices, offsets):
-    """(N, L + 1) int64: the entries of level l in row g of a csr matrix with sorted columns are
-    starts[g, l] : starts[g, l + 1] (level l = columns offsets[l] : offsets[l + 1])."""
+    """Where each level's entries start in every row of a csr matrix.
+
+    (N, L + 1) int64: the entries of level l in row g of a csr matrix with sorted columns are
+    starts[g, l] : starts[g, l + 1] (level l = columns offsets[l] : offsets[l + 1]).
+    """
     n, n_levels = w_indptr.shape[0] - 1, offsets.shape[0] - 1
     starts = np.empty((n, n_levels + 1), np.int64)
     for g in range(n):
@@ -253,10 +330,13 @@ def _level_starts(w_indptr, w_indices, offsets):
 
 @numba.njit(cache=True)
 def _overlap_kernel(indptr, obj, value, starts, level, w_indices, w_data, lo, slot, total, n_obj, n_masks):
-    """footprint[o] = sum of total[g] over the Gaussians g of object o (value > 0);
+    """Each object's visible footprint and its weight on each mask of one view.
+
+    footprint[o] = sum of total[g] over the Gaussians g of object o (value > 0);
     overlap[o, p] = sum of the view's weight W[g, lo + local[p]] over them (slot[k] = p for
     local id k, -1 for none); g in increasing order, as scipy's csr products add them. A
-    Gaussian without weight at this level has total 0 and adds nothing."""
+    Gaussian without weight at this level has total 0 and adds nothing.
+    """
     footprint = np.zeros(n_obj)
     overlap = np.zeros((n_obj, n_masks))
     for g in range(indptr.shape[0] - 1):
@@ -275,15 +355,34 @@ def _overlap_kernel(indptr, obj, value, starts, level, w_indices, w_data, lo, sl
 
 
 @numba.njit(cache=True)
-def _apply_view(indptr, obj, value, starts, level, w_indices, w_data, lo, target, target_obj, first_new, updated,
-                total, out_ptr, out_obj, out_value):  # fmt: skip
-    """Write the evidence entries (indptr, obj, value) after one view into out_*; returns their
+def _apply_view(
+    indptr,
+    obj,
+    value,
+    starts,
+    level,
+    w_indices,
+    w_data,
+    lo,
+    target,
+    target_obj,
+    first_new,
+    updated,
+    total,
+    out_ptr,
+    out_obj,
+    out_value,
+):
+    """Rewrite the evidence entries after one view.
+
+    Write the evidence entries (indptr, obj, value) after one view into out_*; returns their
     count. target[k] (-1: none) is the target of local mask k (column lo + k), target_obj[t]
     its object; objects >= first_new are new. Per Gaussian g, W1 of each target object = its
     masks' weights added in column order; an updated object's entry becomes (E + 2 W1) -
     total[g], dropped when E + 2 W1 is exactly 0 (as scipy's sparse add drops it); a new
     object's entry is 2 W1 - total[g]. Gaussians without weight at this level are copied. The
-    objects of a Gaussian are in no particular order."""
+    objects of a Gaussian are in no particular order.
+    """
     n = indptr.shape[0] - 1
     longest = 0
     for g in range(n):
@@ -330,7 +429,9 @@ def _apply_view(indptr, obj, value, starts, level, w_indices, w_data, lo, target
 
 
 class _ReferenceLevel(_LevelState):
-    """The same state in plain scipy.sparse, every row rewritten each view (slower; kept to
+    """The object state of one level in plain scipy.sparse.
+
+    The same state in plain scipy.sparse, every row rewritten each view (slower; kept to
     check _Level: Associator(..., reference=True)).
 
     evidence  (O, N) csr float64: W1 - W0 of each object (see _Level)
@@ -396,7 +497,8 @@ def _grow_pieces(r_row, a_o, areas, start, candidates, tau_iou) -> list[int]:
     r_row (P,) the object's rendered weight on each mask, a_o its visible weight, areas (P,)
     the masks' pixel counts, start: the mask already matched to it or None, candidates: masks
     it covers. Candidates join largest overlap first while the IoU of the union rises; the
-    union must reach tau_iou."""
+    union must reach tau_iou.
+    """
     chosen = [] if start is None else [int(start)]
     inter, area = float(r_row[chosen].sum()), float(areas[chosen].sum())
     best = inter / (a_o + area - inter) if chosen else 0.0
@@ -417,7 +519,8 @@ def _match_masks(r, a, area, tau_iou: float, tau_contain: float) -> tuple[np.nda
     r (O', P) each object's rendered weight on each mask, a (O',) its whole visible weight,
     area (P,) the masks' pixel counts. Returns (row (P,) int64: the object (row of r) each mask
     labels, -1 for none; kind (P,) int8: _MATCHED / _PIECE update that object, _EXPLAINED only
-    labels it, _NEW starts an object)."""
+    labels it, _NEW starts an object).
+    """
     n_masks = r.shape[1]
     row = np.full(n_masks, -1, np.int64)
     kind = np.full(n_masks, _NEW, np.int8)
@@ -462,22 +565,41 @@ def _match_masks(r, a, area, tau_iou: float, tau_contain: float) -> tuple[np.nda
 class Associator:
     """Incremental association: feed views one by one, then call ``result``.
 
-        assoc = Associator(len(g), n_levels=2)
-        for v in order:
-            c = contributions(g, cams[v], labels[v])
-            assoc.add_view(v, c, labels[v])
-        out = assoc.result(masks, n_views=len(cams))
+    A step beyond ExtrinSplat (CVPR 2026): the paper's data preparation (Sec. 3.2) tracks masks
+    through the image sequence with DAM2SAM; this matches them through the scene instead.
 
-    Thresholds (all in [0, 1]):
-    tau_iou      rendered IoU an object and a mask (or a union of masks) need to join
-    tau_contain  share of a mask's pixels an object's render must cover for the mask to be a
-                 piece of it (split) or explained by objects inside it (merge)
-    tau_merge    Gaussian-set IoU for the final pass to join two objects never labelled in the
-                 same view
-    min_area     masks of fewer pixels do not start objects (they still join matching ones)
-    reference    True: keep the object state in plain scipy.sparse, every object's row rewritten
-                 each view, as first written (slower, the same result; kept to check the
-                 default, which touches only the rows of the objects matched in a view)
+    Parameters
+    ----------
+    n_gaussians : int
+        N, the number of Gaussians of the scene.
+    n_levels : int
+        L, the mask levels of every view.
+    tau_iou : float, optional
+        Rendered IoU in (0, 1] an object and a mask (or a union of masks) need to join.
+    tau_contain : float, optional
+        Share in (0, 1] of a mask's pixels an object's render must cover for the mask to be a
+        piece of it (split) or explained by objects inside it (merge).
+    tau_merge : float, optional
+        Gaussian-set IoU in (0, 1] for the final pass to join two objects never labelled in the
+        same view.
+    min_area : int, optional
+        Masks of fewer pixels do not start objects (they still join matching ones).
+    reference : bool, optional
+        True: keep the object state in plain scipy.sparse, every object's row rewritten each
+        view (slower, the same result; kept to check the default, which touches only the rows
+        of the objects matched in a view).
+
+    Raises
+    ------
+    ValueError
+        For a threshold outside (0, 1] or a negative min_area.
+
+    Examples
+    --------
+    >>> assoc = Associator(len(g), n_levels=2)  # doctest: +SKIP
+    >>> for v in order:  # doctest: +SKIP
+    ...     assoc.add_view(v, contributions(g, cams[v], labels[v]), labels[v])
+    >>> out = assoc.result(masks, n_views=len(cams))  # doctest: +SKIP
     """
 
     def __init__(
@@ -505,8 +627,23 @@ class Associator:
         self.order: list[int] = []
 
     def add_view(self, view: int, contrib: Contributions, labels: np.ndarray) -> None:
-        """Associate the masks of one view: labels (L, H, W) int (local ids, 0 = none) and the
-        view's contributions computed from exactly these labels."""
+        """Associate the masks of one view.
+
+        Parameters
+        ----------
+        view : int
+            The camera index; each view is added once.
+        contrib : Contributions
+            The view's contributions, computed from exactly these labels.
+        labels : numpy.ndarray
+            (L, H, W) or (H, W) int local ids (0 = no mask).
+
+        Raises
+        ------
+        ValueError
+            For a view already added, or labels or contributions that do not match the
+            associator or each other.
+        """
         labels = np.asarray(labels)
         if labels.ndim == 2:
             labels = labels[None]
@@ -515,7 +652,9 @@ class Associator:
                 f"view {view} ({contrib.view!r}) has {labels.shape[0]} mask levels, expected {self.n_levels}"
             )
         if contrib.total.shape[0] != self.n_gaussians:
-            raise ValueError(f"view {view}: contributions of {contrib.total.shape[0]} Gaussians, expected {self.n_gaussians}")
+            raise ValueError(
+                f"view {view}: contributions of {contrib.total.shape[0]} Gaussians, expected {self.n_gaussians}"
+            )
         if view in self.order:
             raise ValueError(f"view {view} was already associated")
         self.order.append(view)
@@ -555,8 +694,11 @@ class Associator:
         self.records.append(ViewRecord(view, level, len(local), *(int(counts[k]) for k in range(5))))
 
     def _final_ids(self, level: int) -> tuple[np.ndarray, sp.csr_matrix]:
-        """Final merge pass of one level: (global id of each object (O,) int32, 1-based, in order
-        of first appearance; (n_global, N) bool csr of their Gaussians)."""
+        """Final merge pass of one level.
+
+        Returns (global id of each object (O,) int32, 1-based, in order
+        of first appearance; (n_global, N) bool csr of their Gaussians).
+        """
         state = self.levels[level]
         n_obj = state.n_objects
         parent = np.arange(n_obj)
@@ -589,10 +731,21 @@ class Associator:
         pool = sp.csr_matrix((np.ones(n_obj), (global_id - 1, np.arange(n_obj))), shape=(len(first), n_obj))
         return global_id, _positive(pool @ evidence).astype(bool)
 
-    def result(self, masks, n_views: int) -> "AssociatedMasks":
-        """The association so far: scene-wide label images over `masks` (a callable view index
-        -> the same local label images given to add_view) for n_views views (views never
-        added read as no object)."""
+    def result(self, masks, n_views: int) -> AssociatedMasks:
+        """The association so far, as scene-wide label images.
+
+        Parameters
+        ----------
+        masks : callable
+            ``masks(view) -> (L, H, W)`` int: the same local label images given to `add_view`.
+        n_views : int
+            Number of cameras; views never added read as no object.
+
+        Returns
+        -------
+        AssociatedMasks
+            Lazy label images with scene-wide ids.
+        """
         luts = [[np.zeros(1, np.int32) for _ in range(self.n_levels)] for _ in range(n_views)]
         members = []
         for level in range(self.n_levels):
@@ -604,10 +757,13 @@ class Associator:
                 luts[view][level] = lut
             members.append(level_members)
         return AssociatedMasks(
-            masks=masks, luts=tuple(tuple(v) for v in luts),
-            n_objects=np.array([m.shape[0] for m in members], np.int64), members=tuple(members),
-            order=np.array(self.order, np.int64), records=tuple(self.records),
-        )  # fmt: skip
+            masks=masks,
+            luts=tuple(tuple(v) for v in luts),
+            n_objects=np.array([m.shape[0] for m in members], np.int64),
+            members=tuple(members),
+            order=np.array(self.order, np.int64),
+            records=tuple(self.records),
+        )
 
 
 # -- result -------------------------------------------------------------------------------
@@ -615,17 +771,27 @@ class Associator:
 
 @dataclass(frozen=True, eq=False)
 class AssociatedMasks(Sequence):
-    """Label images with scene-wide ids: result[i] -> (L, H, W) int32 of camera i, computed on
-    access from the local masks, usable as the masks of ``group_objects``.
+    """Label images with scene-wide ids, usable as the masks of ``group_objects``.
 
-    masks      callable view index -> the local label images (L, H, W) of that view
-    luts       luts[i][l] (max local id + 1,) int32: global id of each local id of view i at
-               level l (0 = background, or a view that was not associated)
-    n_objects  (L,) int64 number of scene objects per level; ids run 1..n_objects[l]
-    members    L csr_matrix (n_objects[l], N) bool: row k-1 = the Gaussians of object k
-               (W1 > W0 over its matched views; grouping recomputes this exactly)
-    order      (V',) int64 the views in the order they were associated
-    records    ViewRecord per (view, level), in that order
+    ``result[i]`` is the (L, H, W) int32 label image of camera i, computed on access from the
+    local masks.
+
+    Attributes
+    ----------
+    masks : callable
+        ``masks(view) -> (L, H, W)`` int: the local label images of that view.
+    luts : tuple
+        ``luts[i][l]``: (max local id + 1,) int32 global id of each local id of view i at level l
+        (0 = background, or a view that was not associated).
+    n_objects : numpy.ndarray
+        (L,) int64 number of scene objects per level; ids run 1..n_objects[l].
+    members : tuple of scipy.sparse.csr_matrix
+        L bool matrices (n_objects[l], N): row k-1 holds the Gaussians of object k (W1 > W0
+        over its matched views; grouping recomputes this exactly).
+    order : numpy.ndarray
+        (V',) int64 the views in the order they were associated.
+    records : tuple of ViewRecord
+        One per (view, level), in that order.
     """
 
     masks: object
@@ -639,7 +805,20 @@ class AssociatedMasks(Sequence):
         return len(self.luts)
 
     def local_to_global(self, view: int, level: int = 0) -> dict[int, int]:
-        """{local id: global id} of one view and level (local ids that were present)."""
+        """The scene-wide id of each local id of one view and level.
+
+        Parameters
+        ----------
+        view : int
+            Camera index.
+        level : int, optional
+            Mask level.
+
+        Returns
+        -------
+        dict of int to int
+            {local id: global id} for the local ids that were present.
+        """
         lut = self.luts[view][level]
         return {int(k): int(lut[k]) for k in np.flatnonzero(lut)}
 
@@ -657,7 +836,13 @@ class AssociatedMasks(Sequence):
         return out
 
     def to_array(self) -> np.ndarray:
-        """All views as one (V, L, H, W) int32 array (small scenes; needs equal image sizes)."""
+        """All views as one array (for small scenes).
+
+        Returns
+        -------
+        numpy.ndarray
+            (V, L, H, W) int32 scene-wide ids; all views must have one image size.
+        """
         return np.stack([self[i] for i in range(len(self))])
 
 
@@ -688,14 +873,44 @@ def associate_masks(
 ) -> AssociatedMasks:
     """Give the per-view masks of `cams` scene-wide ids, level by level (see the module docstring).
 
-    masks     (V, L, H, W) array, a sequence of per-view (L, H, W) / (H, W) int label images, or a
-              callable f(view_index, camera), with local ids (any numbering per view; 0 = no
-              object); the same L in every view
-    views     None (all), an int stride or a sequence of camera indices; the others read as
-              no object
-    order     "proximity": visit the views in a nearest-neighbour tour from the first of
-              `views` (see proximity_order); None: in the order given
-    One contributions pass per view. Returns AssociatedMasks (a lazy sequence over all cameras)."""
+    A step beyond ExtrinSplat (CVPR 2026): the paper's data preparation (Sec. 3.2) tracks the
+    masks of the first frame through the sequence with DAM2SAM; here independent per-view masks
+    are matched through the scene's forward weights (Eq. (2)), which also works for unordered
+    photo collections. One contributions pass per view.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cams : sequence of Camera
+        V cameras.
+    masks : array_like, sequence or callable
+        (V, L, H, W) array, a sequence of per-view (L, H, W) / (H, W) int label images, or a
+        callable ``f(view_index, camera)``, with local ids (any numbering per view; 0 = no
+        object); the same L in every view.
+    views : int or sequence of int, optional
+        None (all), an int stride or a sequence of camera indices; the others read as no object.
+    order : {"proximity", None}, optional
+        "proximity": visit the views in a nearest-neighbour tour from the first of `views` (see
+        `proximity_order`); None: in the order given.
+    tau_iou, tau_contain, tau_merge : float, optional
+        Thresholds in (0, 1] (see `Associator`).
+    min_area : int, optional
+        Masks of fewer pixels do not start objects.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    AssociatedMasks
+        A lazy sequence over all V cameras of (L, H, W) int32 scene-wide ids.
+
+    Raises
+    ------
+    ValueError
+        For no views, an unknown order, invalid thresholds or masks that are not integer label
+        images with one L.
+    """
     cams = list(cams)
     get = _with_small_ids(mask_getter(masks, cams))
     views = [int(v) for v in resolve_views(views, len(cams))]
@@ -715,22 +930,27 @@ def associate_masks(
     return assoc.result(get, len(cams))
 
 
-# Local ids above this are renumbered before the association, whose tables grow with the
-# largest id (ids of 1e8 took 28 s and 2e9 asked for 15 GB).
+# Local ids above this are renumbered before the association: its lookup tables have one entry
+# per id up to the largest, so memory and time grow with the largest id, not with the mask count.
 MAX_LOCAL_ID = 1 << 16
 
 
 def _with_small_ids(get):
-    """The mask getter, with each level of a view whose ids pass MAX_LOCAL_ID renumbered by rank
+    """Renumber very large local ids by rank.
+
+    The mask getter, with each level of a view whose ids pass MAX_LOCAL_ID renumbered by rank
     (0 stays 0, the order of the ids is kept, so the association comes out the same); applied
-    again whenever the result reads the view."""
+    again whenever the result reads the view.
+    """
 
     def small(v):
         labels = np.asarray(get(v))
         if not np.issubdtype(labels.dtype, np.integer) or labels.size == 0 or int(labels.max()) <= MAX_LOCAL_ID:
             return labels
         levels = labels[None] if labels.ndim == 2 else labels
-        ranks = [np.unique(np.concatenate([[0], lv.ravel()]), return_inverse=True)[1][1:].reshape(lv.shape) for lv in levels]
+        ranks = [
+            np.unique(np.concatenate([[0], lv.ravel()]), return_inverse=True)[1][1:].reshape(lv.shape) for lv in levels
+        ]
         out = np.stack(ranks).astype(np.int32)
         return out[0] if labels.ndim == 2 else out
 
@@ -741,8 +961,23 @@ def _with_small_ids(get):
 
 
 def adjusted_rand_index(truth, predicted) -> float:
-    """Adjusted Rand index (Hubert and Arabie) between two labellings of the same items
-    (flattened int arrays of one shape): 1 = the same partition up to renaming, about 0 = chance."""
+    """Adjusted Rand index (Hubert and Arabie) between two labellings of the same items.
+
+    Parameters
+    ----------
+    truth, predicted : array_like
+        Integer labels of one size (flattened).
+
+    Returns
+    -------
+    float
+        1 for the same partition up to renaming, about 0 for chance; 1 for fewer than 2 items.
+
+    Raises
+    ------
+    ValueError
+        If the labellings differ in size.
+    """
     truth, predicted = np.asarray(truth).ravel(), np.asarray(predicted).ravel()
     if truth.shape != predicted.shape:
         raise ValueError(f"labellings differ in size: {truth.shape} vs {predicted.shape}")

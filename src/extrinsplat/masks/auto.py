@@ -1,6 +1,12 @@
 """Automatic masks at three granularities from a SAM-family model (masks.sam.SamOnnx).
 
+The multi-granularity masks of ExtrinSplat (CVPR 2026), Sec. 3.2 (data preparation): SAM with
+grid point prompts gives masks at three levels (whole, part, subpart) for every view::
+
     labels = generate_label_images(model, rgb)            # (3, H, W) int32, local ids per level
+
+The paper then tracks the first frame's masks with DAM2SAM; here every view is segmented on its
+own and `extrinsplat.masks.association` gives the masks scene-wide ids.
 
 The steps follow Segment Anything's automatic mask generator (no crops):
 
@@ -43,14 +49,41 @@ import cv2
 import numba
 import numpy as np
 
-from .sam import ImageEmbedding, SamOnnx
+from extrinsplat.masks.sam import ImageEmbedding, SamOnnx
 
 N_LEVELS = 3
 
 
 @dataclass(frozen=True)
 class AutoMaskSettings:
-    """Parameters of the automatic mask generator (SAM's defaults where SAM has one)."""
+    """Parameters of the automatic mask generator (SAM's defaults where SAM has one).
+
+    Attributes
+    ----------
+    points_per_side : int
+        Grid of points_per_side^2 point prompts.
+    points_per_batch : int
+        Prompts per decoder call (when the decoder takes batches).
+    pred_iou_thresh : float
+        Keep masks whose predicted IoU is above this, in [0, 1].
+    stability_score_thresh : float
+        ... and whose stability score is at least this, in [0, 1].
+    stability_score_offset : float
+        Logit offset (>= 0) of the stability score.
+    box_nms_thresh : float
+        Box IoU in [0, 1] above which the lower-scored mask is dropped.
+    min_region_area : int
+        Holes and islands below this many pixels are removed (0: off).
+    min_label_area : int
+        Masks with fewer visible pixels after overlap resolution are dropped.
+    mask_threshold : float
+        Logit threshold of a mask.
+
+    Raises
+    ------
+    ValueError
+        On construction, for a value outside its range.
+    """
 
     points_per_side: int = 32  # grid of points_per_side^2 point prompts
     points_per_batch: int = 64  # prompts per decoder call (when the decoder takes batches)
@@ -80,7 +113,19 @@ class AutoMaskSettings:
 
 @dataclass(frozen=True)
 class MaskCandidate:
-    """One mask, stored as its bounding-box crop: crop (h, w) bool placed at (y0, x0)."""
+    """One mask, stored as its bounding-box crop.
+
+    Attributes
+    ----------
+    y0, x0 : int
+        Top-left pixel of the crop in the image.
+    crop : numpy.ndarray
+        (h, w) bool mask within its bounding box.
+    score : float
+        The decoder's predicted IoU.
+    stability : float
+        Stability score in [0, 1].
+    """
 
     y0: int
     x0: int
@@ -96,6 +141,7 @@ class MaskCandidate:
 
     @property
     def area(self) -> int:
+        """The mask's area, in pixels."""
         return int(self.crop.sum())
 
     def full(self, shape: tuple[int, int]) -> np.ndarray:
@@ -107,7 +153,22 @@ class MaskCandidate:
 
 
 def candidate_from_mask(mask: np.ndarray, score: float, stability: float) -> MaskCandidate | None:
-    """Crop an (H, W) bool mask to its bounding box; None when it is empty."""
+    """Crop a mask to its bounding box.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool mask.
+    score : float
+        Predicted IoU.
+    stability : float
+        Stability score.
+
+    Returns
+    -------
+    MaskCandidate or None
+        The cropped mask; None when it is empty.
+    """
     rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
     if len(rows) == 0:
         return None
@@ -119,21 +180,58 @@ def candidate_from_mask(mask: np.ndarray, score: float, stability: float) -> Mas
 
 
 def point_grid(points_per_side: int) -> np.ndarray:
-    """(n^2, 2) points (x, y) in [0, 1], cell centres of an n x n grid, row by row."""
+    """The point prompts of SAM's automatic generator: the cell centres of an n x n grid.
+
+    Parameters
+    ----------
+    points_per_side : int
+        n, points per side.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n^2, 2) float64 points (x, y) in [0, 1] of the image's width and height, row by row.
+    """
     c = (np.arange(points_per_side) + 0.5) / points_per_side
     x, y = np.meshgrid(c, c)
     return np.stack([x.ravel(), y.ravel()], 1)
 
 
 def stability_score(logits: np.ndarray, threshold: float = 0.0, offset: float = 1.0) -> np.ndarray:
-    """(..., H, W) logits -> (...,) |logits > t + offset| / |logits > t - offset| (0 if empty)."""
+    """SAM's stability score: the IoU of a mask thresholded above and below its threshold.
+
+    Parameters
+    ----------
+    logits : numpy.ndarray
+        (..., H, W) float mask logits.
+    threshold : float, optional
+        Logit threshold t of the mask.
+    offset : float, optional
+        Logit offset.
+
+    Returns
+    -------
+    numpy.ndarray
+        (...,) float64 |logits > t + offset| / |logits > t - offset|, 0 where the latter is empty.
+    """
     inter = np.count_nonzero(logits > threshold + offset, axis=(-2, -1))
     union = np.count_nonzero(logits > threshold - offset, axis=(-2, -1))
     return np.where(union > 0, inter / np.maximum(union, 1), 0.0)
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(n, 4) and (m, 4) boxes (x0, y0, x1, y1), exclusive ends -> (n, m) IoU."""
+    """Pairwise IoU of two sets of boxes.
+
+    Parameters
+    ----------
+    a, b : numpy.ndarray
+        (n, 4) and (m, 4) boxes (x0, y0, x1, y1) in pixels, exclusive ends.
+
+    Returns
+    -------
+    numpy.ndarray
+        (n, m) float64 IoU in [0, 1]; 0 for two empty boxes.
+    """
     a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     lo = np.maximum(a[:, None, :2], b[None, :, :2])
     hi = np.minimum(a[:, None, 2:], b[None, :, 2:])
@@ -145,8 +243,24 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def box_nms(boxes: np.ndarray, scores: np.ndarray, iou_thresh: float) -> np.ndarray:
-    """Greedy NMS: indices kept, highest score first (ties: earlier index first). A box is dropped
-    when its IoU with a kept higher-scored box is above iou_thresh."""
+    """Greedy non-maximum suppression of boxes.
+
+    A box is dropped when its IoU with a kept higher-scored box is above `iou_thresh`.
+
+    Parameters
+    ----------
+    boxes : numpy.ndarray
+        (n, 4) boxes (x0, y0, x1, y1), exclusive ends.
+    scores : numpy.ndarray
+        (n,) float scores.
+    iou_thresh : float
+        IoU above which the lower-scored box is dropped.
+
+    Returns
+    -------
+    numpy.ndarray
+        int64 indices of the kept boxes, highest score first (ties: earlier index first).
+    """
     boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     order = np.argsort(-np.asarray(scores, np.float64), kind="stable")
     keep = []
@@ -160,8 +274,29 @@ def box_nms(boxes: np.ndarray, scores: np.ndarray, iou_thresh: float) -> np.ndar
 
 
 def remove_small_regions(mask: np.ndarray, min_area: int, mode: str) -> tuple[np.ndarray, bool]:
-    """Fill holes ('holes') or drop islands ('islands') of fewer than min_area pixels
-    (8-connected). Returns (mask, changed). If every island is small, the largest is kept."""
+    """Fill small holes or drop small islands of a mask (8-connected regions).
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool mask.
+    min_area : int
+        Regions of fewer pixels are removed; if every island is small, the largest is kept.
+    mode : {"holes", "islands"}
+        What to remove.
+
+    Returns
+    -------
+    mask : numpy.ndarray
+        (H, W) bool cleaned mask.
+    changed : bool
+        Whether anything was removed.
+
+    Raises
+    ------
+    ValueError
+        For an unknown mode.
+    """
     if mode not in ("holes", "islands"):
         raise ValueError(f"mode must be 'holes' or 'islands', got {mode!r}")
     holes = mode == "holes"
@@ -180,9 +315,11 @@ def remove_small_regions(mask: np.ndarray, min_area: int, mode: str) -> tuple[np
 
 
 def _largest_region(regions: np.ndarray, sizes: np.ndarray) -> int:
-    """Label (>= 1) of the largest region, sizes[k] being region k + 1's area; ties: the region
-    whose first pixel comes first in raster order (cv2's label order depends on its scan blocks,
-    this rule does not, so a mask and its bounding-box crop agree)."""
+    """Label (>= 1) of the largest region, sizes[k] being region k + 1's area.
+
+    Ties go to the region whose first pixel comes first in raster order (cv2's label order
+    depends on its scan blocks, this rule does not, so a mask and its bounding-box crop agree).
+    """
     best = np.flatnonzero(sizes == sizes.max()) + 1
     if len(best) == 1:
         return int(best[0])
@@ -191,11 +328,26 @@ def _largest_region(regions: np.ndarray, sizes: np.ndarray) -> int:
 
 
 def label_image(candidates: list[MaskCandidate], shape: tuple[int, int], min_label_area: int = 0) -> np.ndarray:
-    """Non-overlapping (H, W) int32 labels: largest mask painted first, smaller ones on top; a
-    mask left with fewer than max(min_label_area, 1) visible pixels is dropped and the picture
-    repainted without it (so what it covered shows again), until every mask left is big enough;
-    ids 1..K largest first."""
-    order = sorted(range(len(candidates)), key=lambda i: -candidates[i].area)  # stable: ties keep input order
+    """Paint masks into one non-overlapping label image, largest first and smaller ones on top.
+
+    A mask left with fewer than max(min_label_area, 1) visible pixels is dropped and the picture
+    repainted without it (so what it covered shows again), until every mask left is big enough.
+
+    Parameters
+    ----------
+    candidates : list of MaskCandidate
+        The masks of one level.
+    shape : tuple of int
+        (H, W) image size.
+    min_label_area : int, optional
+        Least visible area of a mask, in pixels.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) int32 labels; ids 1..K, largest mask first; 0 for no mask.
+    """
+    order = sorted(range(len(candidates)), key=lambda i: -candidates[i].area)  # stable: ties keep order
     kept = [candidates[i] for i in order]
     while True:
         labels = np.zeros(shape, np.int32)
@@ -214,10 +366,11 @@ def label_image(candidates: list[MaskCandidate], shape: tuple[int, int], min_lab
 # The reference path upscales every mask that passes the IoU filter to the full image (two
 # sparse products per mask), then counts and crops it. The fast path reads the same linear map
 # (SamOnnx.upscale_maps: each full-resolution logit is a convex combination of a few low-res
-# logits) tile by tile: a tile of TILE x TILE pixels whose low-res support (counted in summed-area tables) lies entirely above
-# a threshold by a margin is entirely above it, entirely below likewise, and only the tiles in
-# between (along the mask's edges) are computed, with the float32 operations of
-# SamOnnx.upscale in the same order, so every pixel gets the reference's value bit for bit.
+# logits) tile by tile: a tile of TILE x TILE pixels whose low-res support (counted in summed-area
+# tables) lies entirely above a threshold by a margin is entirely above it, entirely below
+# likewise, and only the tiles in between (along the mask's edges) are computed, with the float32
+# operations of SamOnnx.upscale in the same order, so every pixel gets the reference's value bit
+# for bit.
 #
 # The margin: with weights w_i >= 0 summing to 1 up to float32 rounding, sum w_i L_i - tau =
 # sum w_i (L_i - tau) + tau (sum w_i - 1), and the two-pass float32 evaluation errs by at most
@@ -233,11 +386,20 @@ MARGIN = 1e-4  # relative margin m / (1 + |threshold|) of a tile decided without
 class UpscaleTiles:
     """SamOnnx.upscale's linear map as CSR arrays, with the image cut into tiles.
 
-    my_*, mx_*       CSR (indptr, indices, float32 data) of my (H, rows) and mx (W, cols)
-    y_edges, x_edges (n_tiles + 1,) int64 pixel edges of the tile rows / columns
-    y_support        (n_tile_rows, 2) int64 first and last low-res row read by a tile row
-    x_support        (n_tile_cols, 2) likewise for the low-res columns
-    rows, cols       the low-res extent the map reads
+    Attributes
+    ----------
+    my_ptr, my_idx, my_val : numpy.ndarray
+        CSR (int64 indptr, int64 indices, float32 data) of my (H, rows).
+    mx_ptr, mx_idx, mx_val : numpy.ndarray
+        CSR likewise of mx (W, cols).
+    y_edges, x_edges : numpy.ndarray
+        (n_tiles + 1,) int64 pixel edges of the tile rows / columns.
+    y_support : numpy.ndarray
+        (n_tile_rows, 2) int64 first and last low-res row read by a tile row.
+    x_support : numpy.ndarray
+        (n_tile_cols, 2) int64 likewise for the low-res columns.
+    rows, cols : int
+        The low-res extent the map reads.
     """
 
     my_ptr: np.ndarray
@@ -255,8 +417,20 @@ class UpscaleTiles:
 
 
 def upscale_tiles(my, mx, tile: int = TILE) -> UpscaleTiles | None:
-    """The tiles of the sparse maps (my (H, rows), mx (W, cols)) of SamOnnx.upscale_maps; None
-    when a row reads nothing (then the fast path's bounds would not hold)."""
+    """Cut the sparse upscale maps of `SamOnnx.upscale_maps` into tiles.
+
+    Parameters
+    ----------
+    my, mx : scipy.sparse matrix
+        (H, rows) and (W, cols) float maps from low-res rows / columns to image rows / columns.
+    tile : int, optional
+        Tile side, in pixels.
+
+    Returns
+    -------
+    UpscaleTiles or None
+        The tiles; None when a row reads nothing (then the fast path's bounds would not hold).
+    """
     parts = []
     for m in (my, mx):
         m = m.tocsr().astype(np.float32)
@@ -274,8 +448,11 @@ def upscale_tiles(my, mx, tile: int = TILE) -> UpscaleTiles | None:
 
 @numba.njit(cache=True)
 def _count_tables(lk, below, above, n_below, n_above):
-    """Summed-area tables of the low-res logits lk (rows, cols): n_below[r, c] = how many of
-    lk[:r, :c] are <= below, n_above likewise > above ((rows + 1, cols + 1) int32, row/col 0 zero)."""
+    """Summed-area tables of the low-res logits lk (rows, cols).
+
+    n_below[r, c] = how many of lk[:r, :c] are <= below, n_above likewise > above
+    ((rows + 1, cols + 1) int32, row/col 0 zero).
+    """
     for r in range(lk.shape[0]):
         run_b, run_a = 0, 0
         for c in range(lk.shape[1]):
@@ -288,8 +465,11 @@ def _count_tables(lk, below, above, n_below, n_above):
 
 @numba.njit(cache=True)
 def _tile_state(n_below, n_above, r0, r1, c0, c1):
-    """0 when every low-res logit of rows r0..r1, cols c0..c1 is below, 2 when every one is
-    above, 1 otherwise (then the tile is computed)."""
+    """Whether a tile is decided without computing it.
+
+    0 when every low-res logit of rows r0..r1, cols c0..c1 is below, 2 when every one is above,
+    1 otherwise (then the tile is computed).
+    """
     area = (r1 - r0 + 1) * (c1 - c0 + 1)
     if n_below[r1 + 1, c1 + 1] - n_below[r0, c1 + 1] - n_below[r1 + 1, c0] + n_below[r0, c0] == area:
         return 0
@@ -300,9 +480,12 @@ def _tile_state(n_below, n_above, r0, r1, c0, c1):
 
 @numba.njit(cache=True)
 def _upscale_block(low, ya, yb, xa, xb, r0, r1, my_ptr, my_idx, my_val, mx_ptr, mx_idx, mx_val, tmp, out):
-    """out[:yb-ya, :xb-xa] = upscaled logits of pixels [ya, yb) x [xa, xb) (low-res rows r0..r1
+    """Upscale one block of pixels exactly as SamOnnx.upscale does.
+
+    out[:yb-ya, :xb-xa] = upscaled logits of pixels [ya, yb) x [xa, xb) (low-res rows r0..r1
     hold their support): along x, then along y, each sum accumulated in float32 from 0 in the
-    order of the CSR entries, as scipy's product in SamOnnx.upscale does."""
+    order of the CSR entries, as scipy's product in SamOnnx.upscale does.
+    """
     for r in range(r0, r1 + 1):
         for x in range(xa, xb):
             acc = np.float32(0.0)
@@ -318,13 +501,32 @@ def _upscale_block(low, ya, yb, xa, xb, r0, r1, my_ptr, my_idx, my_val, mx_ptr, 
 
 
 @numba.njit(cache=True)
-def _mask_kernel(low, my_ptr, my_idx, my_val, mx_ptr, mx_idx, mx_val, y_edges, y_support, x_edges, x_support,
-                 thresholds, margins, counts, boxes, bits):  # fmt: skip
-    """For each mask k of low (n, rows, cols): counts[k, j] = pixels of the upscaled logits >
+def _mask_kernel(
+    low,
+    my_ptr,
+    my_idx,
+    my_val,
+    mx_ptr,
+    mx_idx,
+    mx_val,
+    y_edges,
+    y_support,
+    x_edges,
+    x_support,
+    thresholds,
+    margins,
+    counts,
+    boxes,
+    bits,
+):
+    """Counts, boxes and packed bits of the upscaled masks, tile by tile.
+
+    For each mask k of low (n, rows, cols): counts[k, j] = pixels of the upscaled logits >
     thresholds[j] (ascending), boxes[k] = (x0, y0, x1, y1) exclusive box of those > thresholds[1]
     (untouched when there are none), bits[k] (H, ceil(W / 8)) uint8 = that mask packed as
     np.packbits does (byte b holds pixels 8b..8b+7, the first in the highest bit): tile columns
-    are 8 pixels wide, so one tile row is one byte."""
+    are 8 pixels wide, so one tile row is one byte.
+    """
     max_rows = 0
     for ty in range(len(y_edges) - 1):
         max_rows = max(max_rows, y_support[ty, 1] - y_support[ty, 0] + 1)
@@ -387,31 +589,79 @@ def _popcount8(byte):
 
 
 def _thresholds(threshold: float, offset: float):
-    """float32 (t - offset, t, t + offset) as the reference compares float32 logits with them,
-    and the margins of tiles decided without computing them."""
+    """The float32 thresholds (t - offset, t, t + offset) and their tile margins.
+
+    The thresholds are rounded as the reference compares float32 logits with them; the margins
+    bound the tiles decided without computing them.
+    """
     t = np.array([threshold - offset, threshold, threshold + offset], np.float64).astype(np.float32)
     return t, (MARGIN * (1.0 + np.abs(t))).astype(np.float32)
 
 
 def upscaled_masks(low: np.ndarray, tiles: UpscaleTiles, threshold: float = 0.0, offset: float = 1.0):
-    """(n, >= rows, >= cols) float32 low-res logits -> what SamOnnx.upscale's logits give, without
-    forming them: counts (n, 3) int64 of pixels > threshold - offset, > threshold, > threshold +
-    offset; boxes (n, 4) int64 (x0, y0, x1, y1), exclusive ends, of the mask > threshold (zeros
-    when empty); bits (n, H, ceil(W / 8)) uint8, the masks packed along x (np.packbits)."""
+    """What SamOnnx.upscale's logits give, without forming them.
+
+    Parameters
+    ----------
+    low : numpy.ndarray
+        (n, >= rows, >= cols) float32 low-res logits.
+    tiles : UpscaleTiles
+        The tiled upscale map (see `upscale_tiles`).
+    threshold : float, optional
+        Logit threshold of a mask.
+    offset : float, optional
+        Logit offset of the stability score.
+
+    Returns
+    -------
+    counts : numpy.ndarray
+        (n, 3) int64 pixels > threshold - offset, > threshold, > threshold + offset.
+    boxes : numpy.ndarray
+        (n, 4) int64 (x0, y0, x1, y1), exclusive ends, of the mask > threshold (zeros when empty).
+    bits : numpy.ndarray
+        (n, H, ceil(W / 8)) uint8, the masks packed along x (as np.packbits).
+    """
     low = np.ascontiguousarray(low[:, : tiles.rows, : tiles.cols], np.float32)
     t, m = _thresholds(threshold, offset)
     n, height = len(low), int(tiles.y_edges[-1])
     counts, boxes = np.zeros((n, 3), np.int64), np.zeros((n, 4), np.int64)
     bits = np.empty((n, height, len(tiles.x_edges) - 1), np.uint8)
-    _mask_kernel(low, tiles.my_ptr, tiles.my_idx, tiles.my_val, tiles.mx_ptr, tiles.mx_idx, tiles.mx_val,
-                 tiles.y_edges, tiles.y_support, tiles.x_edges, tiles.x_support, t, m, counts, boxes, bits)  # fmt: skip
+    _mask_kernel(
+        low,
+        tiles.my_ptr,
+        tiles.my_idx,
+        tiles.my_val,
+        tiles.mx_ptr,
+        tiles.mx_idx,
+        tiles.mx_val,
+        tiles.y_edges,
+        tiles.y_support,
+        tiles.x_edges,
+        tiles.x_support,
+        t,
+        m,
+        counts,
+        boxes,
+        bits,
+    )
     return counts, boxes, bits
 
 
 @dataclass(frozen=True)
 class PackedMask:
-    """A mask candidate whose box crop is kept packed 8 pixels a byte (1/8 of the memory) until
-    NMS has chosen it: bits (h, n_bytes) uint8 covers columns 8 * (x0 // 8) onwards."""
+    """A mask candidate whose box crop is kept packed 8 pixels a byte until NMS has chosen it.
+
+    Attributes
+    ----------
+    box_ : tuple of int
+        (x0, y0, x1, y1) in pixels, exclusive ends.
+    bits : numpy.ndarray
+        (h, n_bytes) uint8 packed crop, covering columns 8 * (x0 // 8) onwards.
+    score : float
+        Predicted IoU.
+    stability : float
+        Stability score.
+    """
 
     box_: tuple[int, int, int, int]  # (x0, y0, x1, y1), exclusive ends
     bits: np.ndarray
@@ -420,9 +670,11 @@ class PackedMask:
 
     @property
     def box(self) -> np.ndarray:
+        """(4,) int64 box (x0, y0, x1, y1), exclusive ends."""
         return np.array(self.box_, np.int64)
 
     def unpack(self) -> MaskCandidate:
+        """The same mask as a MaskCandidate with a bool crop."""
         x0, y0, x1, _ = self.box_
         skip = x0 - TILE * (x0 // TILE)
         crop = np.unpackbits(self.bits, axis=1, count=skip + x1 - x0)[:, skip:].view(bool)
@@ -430,17 +682,48 @@ class PackedMask:
 
 
 def packed_crop(bits: np.ndarray, box, score: float, stability: float) -> PackedMask:
-    """The box (x0, y0, x1, y1) of one mask's bits (H, ceil(W / 8)) from upscaled_masks."""
+    """Cut one mask's box out of its packed bits.
+
+    Parameters
+    ----------
+    bits : numpy.ndarray
+        (H, ceil(W / 8)) uint8 packed mask from `upscaled_masks`.
+    box : array_like
+        (4,) int box (x0, y0, x1, y1), exclusive ends.
+    score : float
+        Predicted IoU.
+    stability : float
+        Stability score.
+
+    Returns
+    -------
+    PackedMask
+        The packed crop.
+    """
     x0, y0, x1, y1 = (int(v) for v in box)
-    return PackedMask((x0, y0, x1, y1), bits[y0:y1, x0 // TILE : -(-x1 // TILE)].copy(), float(score), float(stability))
+    crop = bits[y0:y1, x0 // TILE : -(-x1 // TILE)].copy()
+    return PackedMask((x0, y0, x1, y1), crop, float(score), float(stability))
 
 
 # -- the generator --------------------------------------------------------------------------
 
 
 def granularity_ranks(low_res_logits: np.ndarray, threshold: float = 0.0) -> np.ndarray:
-    """(B, 3, h, w) multimask logits -> (B, 3) level of each output: 0 for the largest area,
-    2 for the smallest (ties: the later output is the larger)."""
+    """The granularity level of each multimask output, ranked by area.
+
+    Parameters
+    ----------
+    low_res_logits : numpy.ndarray
+        (B, 3, h, w) float multimask logits.
+    threshold : float, optional
+        Logit threshold of a mask.
+
+    Returns
+    -------
+    numpy.ndarray
+        (B, 3) int64 level of each output: 0 for the largest area, 2 for the smallest (ties:
+        the later output is the larger).
+    """
     area = (low_res_logits > threshold).sum((-2, -1), dtype=np.int64)
     m = area.shape[1]
     key = area * m + np.arange(m)  # the token index breaks ties
@@ -450,11 +733,28 @@ def granularity_ranks(low_res_logits: np.ndarray, threshold: float = 0.0) -> np.
     return ranks
 
 
-def generate_candidates(model: SamOnnx, image_or_embedding, settings: AutoMaskSettings = AutoMaskSettings(), *,
-                        reference: bool = False):  # fmt: skip
-    """Steps 1-5: per level, the kept MaskCandidates (list of 3 lists), after filtering, NMS
-    and small-region cleanup. reference=True takes the plain NumPy path (every mask upscaled to
-    the full image, cleanup on full images); the default fast path gives the same candidates."""
+def generate_candidates(
+    model: SamOnnx, image_or_embedding, settings: AutoMaskSettings = AutoMaskSettings(), *, reference: bool = False
+):
+    """Steps 1-5 of the module docstring: per level, the masks kept after filtering, NMS and cleanup.
+
+    Parameters
+    ----------
+    model : SamOnnx
+        The SAM-family model.
+    image_or_embedding : numpy.ndarray or ImageEmbedding
+        (H, W, 3) uint8 RGB image, or its embedding.
+    settings : AutoMaskSettings, optional
+        Generator parameters.
+    reference : bool, optional
+        True: the plain NumPy path (every mask upscaled to the full image, cleanup on full
+        images); the default fast path gives the same candidates.
+
+    Returns
+    -------
+    list of list of MaskCandidate
+        Three lists, levels 0 (whole), 1 (part), 2 (subpart).
+    """
     emb = image_or_embedding if isinstance(image_or_embedding, ImageEmbedding) else model.embed(image_or_embedding)
     height, width = emb.image_size
     points = point_grid(settings.points_per_side) * np.array([width, height], np.float64)
@@ -465,7 +765,11 @@ def generate_candidates(model: SamOnnx, image_or_embedding, settings: AutoMaskSe
         keep = model.multimask_slice(low.shape[1])
         low, iou = low[:, keep], iou[:, keep]
         tiles = None if reference else _tiles_for(model, emb, low.shape[-2:])
-        found = _filtered(model, emb, low, iou, settings) if tiles is None else _filtered_fast(model, emb, low, iou, settings, tiles)
+        found = (
+            _filtered(model, emb, low, iou, settings)
+            if tiles is None
+            else _filtered_fast(model, emb, low, iou, settings, tiles)
+        )
         for level, candidate in found:
             per_level[level].append(candidate)
     shape = (height, width)
@@ -483,7 +787,7 @@ def _tiles_for(model: SamOnnx, emb: ImageEmbedding, low_shape) -> UpscaleTiles |
 
 
 def _filtered(model: SamOnnx, emb: ImageEmbedding, low: np.ndarray, iou: np.ndarray, settings: AutoMaskSettings):
-    """Yield (level, MaskCandidate) for the masks of one batch that pass the IoU and stability filters."""
+    """Yield (level, MaskCandidate) for the masks of one batch that pass the IoU and stability tests."""
     rows, cols = model.low_res_extent(low.shape[-2:], emb)
     ranks = granularity_ranks(low[..., :rows, :cols], settings.mask_threshold)
     b_idx, m_idx = np.nonzero(iou > settings.pred_iou_thresh)  # cheap filter first, on all outputs
@@ -522,12 +826,30 @@ def _filtered_fast(model: SamOnnx, emb: ImageEmbedding, low, iou, settings: Auto
 
 
 def clean_candidate(c: MaskCandidate, shape: tuple[int, int], min_area: int) -> tuple[MaskCandidate | None, bool]:
-    """remove_small_regions(holes, then islands) of c.full(shape), computed on c's box: returns
-    (the cleaned candidate or None when nothing is left, changed). The holes are the background
-    components of the box padded with one row/column of background where it is inside the image;
-    the image beyond that padding is background too and joins the components on the padding, so
-    their areas get its pixels added. A hole to fill that reaches the padding (only when the
-    image is small) is done on the full image."""
+    """Small-region cleanup of one candidate, computed on its box.
+
+    The same as `remove_small_regions` (holes, then islands) of ``c.full(shape)``. The holes are
+    the background components of the box padded with one row/column of background where it is
+    inside the image; the image beyond that padding is background too and joins the components
+    on the padding, so their areas get its pixels added. A hole to fill that reaches the padding
+    (only when the image is small) is done on the full image.
+
+    Parameters
+    ----------
+    c : MaskCandidate
+        The mask.
+    shape : tuple of int
+        (H, W) image size.
+    min_area : int
+        Holes and islands of fewer pixels are removed.
+
+    Returns
+    -------
+    candidate : MaskCandidate or None
+        The cleaned mask; None when nothing is left.
+    changed : bool
+        Whether anything was removed.
+    """
     (H, W), (h, w) = shape, c.crop.shape
     py0, px0, py1, px1 = max(c.y0 - 1, 0), max(c.x0 - 1, 0), min(c.y0 + h + 1, H), min(c.x0 + w + 1, W)
     inner = (slice(c.y0 - py0, c.y0 - py0 + h), slice(c.x0 - px0, c.x0 - px0 + w))
@@ -566,7 +888,10 @@ def _clean_full(c: MaskCandidate, shape, min_area: int) -> tuple[MaskCandidate |
     return (candidate_from_mask(mask, c.score, c.stability) if changed else c), changed
 
 
-def _clean_level(candidates: list[MaskCandidate], shape, settings: AutoMaskSettings, in_box: bool = True) -> list[MaskCandidate]:
+def _clean_level(
+    candidates: list[MaskCandidate], shape, settings: AutoMaskSettings, in_box: bool = True
+) -> list[MaskCandidate]:
+    """NMS, small-region cleanup, then a second NMS that prefers untouched masks (step 5)."""
     kept = _nms(candidates, [c.score for c in candidates], settings.box_nms_thresh)
     kept = [c.unpack() if isinstance(c, PackedMask) else c for c in kept]
     if settings.min_region_area <= 0 or not kept:
@@ -581,11 +906,40 @@ def _clean_level(candidates: list[MaskCandidate], shape, settings: AutoMaskSetti
     return _nms(cleaned, unchanged, settings.box_nms_thresh)
 
 
-def generate_label_images(model: SamOnnx, image_or_embedding, settings: AutoMaskSettings = AutoMaskSettings(), *,
-                          reference: bool = False, **overrides) -> np.ndarray:  # fmt: skip
-    """(H, W, 3) RGB image (or its ImageEmbedding) -> (3, H, W) int32 label images with local ids:
-    level 0 whole objects, 1 parts, 2 subparts; 0 = no mask. Keyword overrides change settings,
-    e.g. points_per_side=16; reference=True takes the plain NumPy path (same labels, slower)."""
+def generate_label_images(
+    model: SamOnnx,
+    image_or_embedding,
+    settings: AutoMaskSettings = AutoMaskSettings(),
+    *,
+    reference: bool = False,
+    **overrides,
+) -> np.ndarray:
+    """Label images of one view at three granularities (ExtrinSplat, CVPR 2026, Sec. 3.2).
+
+    Parameters
+    ----------
+    model : SamOnnx
+        The SAM-family model.
+    image_or_embedding : numpy.ndarray or ImageEmbedding
+        (H, W, 3) uint8 RGB image, or its embedding.
+    settings : AutoMaskSettings, optional
+        Generator parameters.
+    reference : bool, optional
+        True: the plain NumPy path (the same labels, slower).
+    **overrides
+        Fields of `AutoMaskSettings` to change, e.g. ``points_per_side=16``.
+
+    Returns
+    -------
+    numpy.ndarray
+        (3, H, W) int32 label images with local ids: level 0 whole objects, 1 parts,
+        2 subparts; 0 = no mask.
+
+    Raises
+    ------
+    ValueError
+        For an invalid setting.
+    """
     if overrides:
         settings = replace(settings, **overrides)
     emb = image_or_embedding if isinstance(image_or_embedding, ImageEmbedding) else model.embed(image_or_embedding)

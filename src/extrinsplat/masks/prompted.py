@@ -1,5 +1,9 @@
 """Prompted selection: the Gaussians of object X in your own scene, from a box or a few clicks.
 
+A step beyond ExtrinSplat (CVPR 2026): instead of automatic masks (Sec. 3.2) and a text query,
+one object is picked by a prompt in one view, propagated to the others and lifted with the
+paper's grouping (Sec. 3.3)::
+
     sel = select_by_prompt(g, cams, None, view=3, box=(56, 18, 190, 162))
     sel.gaussians                   # sorted Gaussian ids of the object
     g.subset(sel.gaussians)         # the object alone
@@ -37,10 +41,11 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
-from ..cameras import Camera
-from ..gaussians import Gaussians
-from ..grouping import group_objects, resolve_views
-from ..raster import INRIA, RasterSettings, render
+from extrinsplat.grouping.group import group_objects
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.views import resolve_views
+from extrinsplat.raster import INRIA, RasterSettings, render
 
 __all__ = [
     "PromptRound",
@@ -59,8 +64,11 @@ SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
 
 
 def _as_uint8_rgb(image) -> np.ndarray:
-    """(H, W, 3) uint8 from uint8 or float [0, 1] RGB; other types, or floats beyond [0, 1]
-    (0-255 values in a float array), are refused: they would all read as white."""
+    """(H, W, 3) uint8 from uint8 or float [0, 1] RGB.
+
+    Other types, or floats beyond [0, 1] (0-255 values in a float array), are refused: they would
+    all read as white.
+    """
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"image must be (H, W, 3) RGB, got shape {image.shape}")
@@ -75,8 +83,10 @@ def _as_uint8_rgb(image) -> np.ndarray:
 
 
 def _box_pixels(box, width: int, height: int) -> tuple[int, int, int, int]:
-    """(x0, y0, x1, y1) integer pixel bounds (x1, y1 exclusive) of a box (x0, y0, x1, y1) in
-    pixels, clipped to the image; a clear error when it is empty or not four numbers."""
+    """Integer pixel bounds (x0, y0, x1, y1), x1 and y1 exclusive, of a box clipped to the image.
+
+    A clear error when it is empty or not four numbers.
+    """
     b = np.asarray(box, dtype=np.float64).ravel()
     if b.shape != (4,) or not np.all(np.isfinite(b)):
         raise ValueError(f"box must be four numbers (x0, y0, x1, y1) in pixels, got {box!r}")
@@ -110,17 +120,38 @@ def grabcut_segment(
     iterations: int = 5,
     band_px: int | None = None,
 ) -> np.ndarray:
-    """Object mask (H, W) bool by OpenCV GrabCut from a box, points and/or an initial mask.
+    """Object mask by OpenCV GrabCut from a box, points and/or an initial mask.
 
-    image      (H, W, 3) RGB, uint8 or float in [0, 1]
-    box        (x0, y0, x1, y1) pixels: outside is background (alone: GC_INIT_WITH_RECT)
-    points     (n, 2) (x, y) pixels with labels (n,) 1 = object, 0 = background (default all 1):
-               small disks of sure object / background; points alone stand for the box
-               around the object points padded by 20 % of the image's larger side
-    init_mask  (H, W) bool or float in [0, 1] (>= 0.5 = object): the object's likely pixels,
-               all probable object (none sure: a wrong part of it can still be dropped), a
-               band of band_px around it probable background, the rest background
-    band_px    width of that band; default 20 % of the square root of the mask's area (>= 2)
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (H, W, 3) RGB, uint8 or float in [0, 1].
+    box : array_like, optional
+        (x0, y0, x1, y1) in pixels: outside is background (alone: GC_INIT_WITH_RECT).
+    points : array_like, optional
+        (n, 2) float (x, y) in pixels: small disks of sure object / background; points alone
+        stand for the box around the object points padded by 20 % of the image's larger side.
+    labels : array_like, optional
+        (n,) int, 1 = object, 0 = background (default all 1).
+    init_mask : numpy.ndarray, optional
+        (H, W) bool or float in [0, 1] (>= 0.5 = object): the object's likely pixels, all
+        probable object (none sure: a wrong part of it can still be dropped), a band of
+        band_px around it probable background, the rest background.
+    iterations : int, optional
+        GrabCut iterations.
+    band_px : int, optional
+        Width of that band, in pixels; default 20 % of the square root of the mask's area (>= 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool object mask.
+
+    Raises
+    ------
+    ValueError
+        For an image that is not RGB, no box, init_mask or object point, or prompts that do
+        not fit the image.
     """
     rgb = _as_uint8_rgb(image)
     h, w = rgb.shape[:2]
@@ -157,7 +188,7 @@ def grabcut_segment(
     if is_fg.all() or not is_fg.any():  # nothing to separate
         return is_fg
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global generator: the same call, the same mask
+    cv2.setRNGSeed(0)  # GrabCut's k-means draws from OpenCV's global generator: same call, same mask
     if box is not None and init_mask is None and len(points) == 0:
         x0, y0, x1, y1 = _box_pixels(box, w, h)
         cv2.grabCut(bgr, mask, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
@@ -167,10 +198,22 @@ def grabcut_segment(
 
 
 def sam_segmenter(model) -> Callable:
-    """A segmenter for select_by_prompt from a SAM-family model with ``segment(image, box=,
-    points=, point_labels=) -> (masks, scores)`` (extrinsplat.masks.sam.SamOnnx): box and points
-    go to the decoder; the rendered silhouette (init_mask) is only used through its box and
-    interior points, which select_by_prompt derives from it."""
+    """A segmenter for `select_by_prompt` from a SAM-family model.
+
+    Box and points go to the decoder; the rendered silhouette (init_mask) is only used through
+    its box and interior points, which `select_by_prompt` derives from it.
+
+    Parameters
+    ----------
+    model : SamOnnx or object
+        Anything with ``segment(image, box=, points=, point_labels=) -> (masks, scores)``, such
+        as `extrinsplat.masks.sam.SamOnnx`.
+
+    Returns
+    -------
+    callable
+        ``segment(image, box=None, points=None, labels=None, init_mask=None) -> (masks, scores)``.
+    """
 
     def segment(image, box=None, points=None, labels=None, init_mask=None):
         return model.segment(image, box=box, points=points, point_labels=labels)
@@ -184,8 +227,10 @@ def _disk(r: int) -> np.ndarray:
 
 
 def _segment(segmenter, image, **prompt) -> np.ndarray:
-    """Call a segmenter and return its mask (H, W) bool: it may answer a mask, or (masks (K, H,
-    W), scores (K,)) of which the best-scoring is taken."""
+    """Call a segmenter and return its mask (H, W) bool.
+
+    It may answer a mask, or (masks (K, H, W), scores (K,)) of which the best-scoring is taken.
+    """
     out = segmenter(image, **prompt)
     if isinstance(out, tuple):
         masks, scores = out
@@ -204,8 +249,28 @@ def _segment(segmenter, image, **prompt) -> np.ndarray:
 
 
 def selection_alpha(g: Gaussians, cam: Camera, ids, settings: RasterSettings = INRIA) -> np.ndarray:
-    """(H, W) float32: the selected Gaussians' share sum T*alpha of every pixel's weight, with the
-    rest of the scene in front of them occluding (one render with indicator colours)."""
+    """The selected Gaussians' share of every pixel's weight, occlusion by the scene included.
+
+    One render with indicator colours: the share is sum T * alpha over the selected Gaussians
+    (the forward weight of ExtrinSplat, CVPR 2026, Sec. 3.3, Eq. (2)), with the rest of the
+    scene in front of them occluding.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cam : Camera
+        The view.
+    ids : array_like
+        (n,) int Gaussian ids in 0..N-1, or an (N,) bool mask.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) float32 share in [0, 1].
+    """
     inside = np.zeros(len(g), np.float32)
     inside[np.asarray(ids, np.int64)] = 1.0
     sh = np.zeros((len(g), 1, 3), np.float32)
@@ -215,8 +280,11 @@ def selection_alpha(g: Gaussians, cam: Camera, ids, settings: RasterSettings = I
 
 
 def _prompt_from_alpha(alpha: np.ndarray, n_points: int = 3):
-    """(box (x0, y0, x1, y1), points (k, 2) (x, y), labels (k,)) from a rendered selection share:
-    the silhouette's box, and interior points far from its edge and from each other."""
+    """A prompt from a rendered selection share.
+
+    Returns (box (x0, y0, x1, y1), points (k, 2) (x, y), labels (k,)): the silhouette's box, and
+    interior points far from its edge and from each other.
+    """
     fg = alpha >= 0.5
     rows, cols = np.nonzero(fg)
     box = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
@@ -236,9 +304,27 @@ def _prompt_from_alpha(alpha: np.ndarray, n_points: int = 3):
 
 
 def load_view_image(cam: Camera, source=None) -> np.ndarray:
-    """(H, W, 3) uint8 RGB photo of a camera at the camera's size: from `source` (an array or a
-    path) or cam.image_path, resized (PIL LANCZOS) when the photo is larger or smaller with the
-    same aspect ratio; a clear error naming the file otherwise."""
+    """The photo of a camera at the camera's size.
+
+    Parameters
+    ----------
+    cam : Camera
+        The camera.
+    source : numpy.ndarray or str or pathlib.Path, optional
+        An (H, W, 3) RGB array (uint8 or float in [0, 1]) or an image path; default
+        ``cam.image_path``. Resized (PIL LANCZOS) when larger or smaller with the same aspect
+        ratio (within 1 %).
+
+    Returns
+    -------
+    numpy.ndarray
+        (cam.height, cam.width, 3) uint8 RGB.
+
+    Raises
+    ------
+    ValueError
+        Naming the file, when there is no image, it cannot be read, or its aspect ratio differs.
+    """
     if source is None:
         source = cam.image_path
         if source is None:
@@ -256,7 +342,9 @@ def load_view_image(cam: Camera, source=None) -> np.ndarray:
         return image
     if abs(w / h - cam.width / cam.height) > 0.01 * cam.width / cam.height:
         where = source if isinstance(source, (str, Path)) else "the given image"
-        raise ValueError(f"{where}: {w}x{h} does not have the aspect ratio of camera {cam.name!r} ({cam.width}x{cam.height})")
+        raise ValueError(
+            f"{where}: {w}x{h} does not have the aspect ratio of camera {cam.name!r} ({cam.width}x{cam.height})"
+        )
     return np.asarray(Image.fromarray(image).resize((cam.width, cam.height), Image.LANCZOS))
 
 
@@ -267,11 +355,18 @@ def load_view_image(cam: Camera, source=None) -> np.ndarray:
 class PromptRound:
     """One round of prompted selection.
 
-    round         0 = the prompt view alone, then one per propagation
-    n_gaussians   size of the selection after the round
-    jaccard       Jaccard index with the previous round's selection (nan in round 0)
-    mask_areas    {view index: mask area in pixels} of the masks lifted in this round
-    seconds       wall time of the round
+    Attributes
+    ----------
+    round : int
+        0 = the prompt view alone, then one per propagation.
+    n_gaussians : int
+        Size of the selection after the round.
+    jaccard : float
+        Jaccard index with the previous round's selection (NaN in round 0).
+    mask_areas : dict of int to int
+        {view index: mask area in pixels} of the masks lifted in this round.
+    seconds : float
+        Wall time of the round, in seconds.
     """
 
     round: int
@@ -302,15 +397,23 @@ class _LabelImages(Sequence):
 
 @dataclass(frozen=True, eq=False)
 class PromptedSelection:
-    """The result of select_by_prompt.
+    """The result of `select_by_prompt`.
 
-    gaussians     (M,) int64 sorted ids of the selected Gaussians
-    view          the prompt view (camera index)
-    views         (V',) int64 camera indices that took part (the prompt view first)
-    masks         {view index: (H, W) bool} the final mask of each of those views
-    history       PromptRound per round
-    label_images  sequence over all cameras of (1, H, W) int32 label images (1 = the object),
-                  usable as group_objects' masks
+    Attributes
+    ----------
+    gaussians : numpy.ndarray
+        (M,) int64 sorted ids of the selected Gaussians.
+    view : int
+        The prompt view (camera index).
+    views : numpy.ndarray
+        (V',) int64 camera indices that took part (the prompt view first).
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool} the final mask of each of those views.
+    history : tuple of PromptRound
+        One per round.
+    label_images : Sequence
+        Over all cameras, (1, H, W) int32 label images (1 = the object), usable as
+        ``group_objects``' masks.
     """
 
     gaussians: np.ndarray
@@ -330,9 +433,14 @@ def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings) -> np.ndarr
     """Sorted ids of the Gaussians of one object given its masks {view: (H, W) bool}."""
     order = sorted(masks)
     groups = group_objects(
-        g, [cams[v] for v in order], [masks[v][None].astype(np.int32) for v in order],
-        tau_h, tau_alpha, neutral=neutral, settings=settings,
-    )  # fmt: skip
+        g,
+        [cams[v] for v in order],
+        [masks[v][None].astype(np.int32) for v in order],
+        tau_h,
+        tau_alpha,
+        neutral=neutral,
+        settings=settings,
+    )
     return groups.gaussians(0).astype(np.int64) if len(groups) else np.zeros(0, np.int64)
 
 
@@ -356,18 +464,50 @@ def select_by_prompt(
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
 
-    images      None (read each camera's image_path), or a sequence over cams of (H, W, 3)
-                arrays or paths; resized to the cameras' sizes when needed
-    view        the prompt view: camera index or name
-    box         (x0, y0, x1, y1) in pixels of cams[view]; points (n, 2) (x, y) pixels, labels
-                (n,) 1 = object / 0 = background
-    segmenter   callable segment(image, box=, points=, labels=, init_mask=) -> mask (H, W) or
-                (masks (K, H, W), scores (K,)); default grabcut_segment
-    rounds      propagation rounds after the prompt view's own (0 = lift the prompt mask only)
-    views       the views to propagate into: None (all), an int stride or indices; the prompt
-                view is always used
-    min_jaccard stop early once a round changes the selection less than this (Jaccard index)
-    tau_h, tau_alpha, neutral   neutral points, as in group_objects
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cams : sequence of Camera
+        V cameras.
+    images : sequence or None
+        None (read each camera's image_path), or a sequence over cams of (H, W, 3) arrays or
+        paths; resized to the cameras' sizes when needed.
+    view : int or str
+        The prompt view: camera index or name.
+    box : array_like, optional
+        (x0, y0, x1, y1) in pixels of ``cams[view]``.
+    points : array_like, optional
+        (n, 2) float (x, y) in pixels of ``cams[view]``.
+    labels : array_like, optional
+        (n,) int, 1 = object / 0 = background (default all 1).
+    segmenter : callable, optional
+        ``segment(image, box=, points=, labels=, init_mask=)`` -> mask (H, W) or
+        (masks (K, H, W), scores (K,)); default `grabcut_segment`.
+    rounds : int, optional
+        Propagation rounds after the prompt view's own (0 = lift the prompt mask only).
+    views : int or sequence of int, optional
+        The views to propagate into: None (all), an int stride or indices; the prompt view is
+        always used.
+    min_jaccard : float, optional
+        Stop early once a round changes the selection less than this (Jaccard index).
+    tau_h, tau_alpha : float, optional
+        Entropy and opacity thresholds of neutral points, as in ``group_objects``.
+    neutral : str, optional
+        Neutral-point mode, as in ``group_objects``.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    PromptedSelection
+        The selected Gaussians, the masks and the history of the rounds.
+
+    Raises
+    ------
+    ValueError
+        For an unknown view, no or invalid prompt, negative rounds, images that do not match the
+        cameras, or a prompt whose mask is empty or holds no Gaussian.
     """
     cams = list(cams)
     view = _view_index(cams, view)
@@ -397,8 +537,10 @@ def select_by_prompt(
         raise ValueError(f"the prompt gives an empty mask in view {view} ({cam.name!r})")
     ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings)
     if len(ids) == 0:
-        raise ValueError(f"the prompt's mask in view {view} ({cam.name!r}) holds no Gaussian of the scene: "
-                         "does this camera see the scene, and is it the photo's camera?")  # fmt: skip
+        raise ValueError(
+            f"the prompt's mask in view {view} ({cam.name!r}) holds no Gaussian of the scene: "
+            "does this camera see the scene, and is it the photo's camera?"
+        )
     history = [PromptRound(0, len(ids), float("nan"), {view: int(masks[view].sum())}, time.perf_counter() - start)]
     for r in range(1, rounds + 1):
         if not others or len(ids) == 0:

@@ -1,4 +1,6 @@
-"""Tile binning: every projected Gaussian is listed in each 16x16 tile where it can contribute,
+"""Tile binning: each Gaussian listed in the tiles it can reach, front to back.
+
+Tile binning: every projected Gaussian is listed in each 16x16 tile where it can contribute,
 and every tile's list is in front-to-back depth order.
 
 "Can contribute" is exact: a Gaussian's alpha reaches alpha_min only inside the ellipse
@@ -21,8 +23,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from .intrinsics import prefetch
-from .projection import PACKED_WIDTH, Projection, packed_views
+from extrinsplat.raster.intrinsics import prefetch
+from extrinsplat.raster.projection import PACKED_WIDTH, Projection, packed_views
 
 GATHER_AHEAD = 16  # rows ahead that _gather_sorted prefetches
 STRIP_BLOCK = 256  # Gaussians per block of _block_strip_rows
@@ -31,7 +33,9 @@ DEGENERATE_ROWS = 1 << 30  # strip rows meaning "every row" (degenerate ellipse)
 
 @dataclass
 class DepthSorted:
-    """The per-Gaussian inputs of the compositing kernels, gathered in depth order (row i is
+    """The per-Gaussian inputs of the compositing kernels, in depth order.
+
+    The per-Gaussian inputs of the compositing kernels, gathered in depth order (row i is
     the i-th visible Gaussian front to back), so that a tile's front-to-back list reads them
     at increasing addresses instead of scattered ones.
 
@@ -75,6 +79,7 @@ class TileBins:
 
     @property
     def n_intersections(self) -> int:
+        """Number of (tile, Gaussian) entries."""
         return int(self.entries.shape[0])
 
     @property
@@ -87,20 +92,23 @@ def depth_order(proj: Projection) -> np.ndarray:
     """Indices of the visible Gaussians sorted front to back (ties keep index order), int32."""
     n = proj.depths.shape[0]
     # Two chunks a thread, of 32768 Gaussians at least: a chunk's scatter writes to all 2048
-    # digits, and it fills their cache lines only with 16 or more Gaussians a digit (measured
-    # on the room, 520k visible: 14.2 ms with 62 chunks, 8.8 with 4).
+    # digits, and it fills their cache lines only with 16 or more Gaussians a digit (more,
+    # smaller chunks are slower).
     n_chunks = max(1, min(2 * numba.get_num_threads(), n // 32768 + 1))
     return _radix_depth_order(proj.radii[:, 0] > 0, proj.depths, n_chunks)
 
 
 @numba.njit(parallel=True, cache=True)
 def _radix_depth_order(visible, depths, n_chunks):
-    """Stable LSD radix sort (3 passes of 11 bits) of the visible Gaussians by depth, in
+    """Stable LSD radix sort of the visible Gaussians by depth.
+
+    Stable LSD radix sort (3 passes of 11 bits) of the visible Gaussians by depth, in
     parallel over chunks: each chunk counts its digits, the counts are prefix-summed digit by
     digit and chunk by chunk (which keeps the sort stable), and each chunk scatters its own.
 
     Depths of visible Gaussians are positive (beyond the near plane), and the bit patterns of
-    positive float32 numbers sort like the numbers, so the sort runs on those 32-bit keys."""
+    positive float32 numbers sort like the numbers, so the sort runs on those 32-bit keys.
+    """
     n_all = visible.shape[0]
     # Compact the visible Gaussians (ids, keys), in index order.
     chunk_visible = np.zeros(n_chunks + 1, np.int64)
@@ -142,15 +150,18 @@ def _radix_depth_order(visible, depths, n_chunks):
 
 @numba.njit(cache=True, inline="always")
 def _strip_rows(g, x0, means2d, conics, ellipse):
-    """Pixel rows [lo, hi] (inclusive) where Gaussian g can contribute among the pixel columns
-    x0 .. x0 + 15 (hi < lo: none). The readable, one-strip-at-a-time form of _block_strip_rows,
-    which the binning uses (the tests compare the two on every strip).
+    """Pixel rows where Gaussian g can contribute in one 16-pixel column strip.
+
+    Rows [lo, hi] (inclusive) among the pixel columns x0 .. x0 + 15 (hi < lo: none). The readable,
+    one-strip-at-a-time form of _block_strip_rows, which the binning uses (the tests compare the two
+    on every strip).
 
     g's alpha reaches alpha_min only inside its ellipse a dx^2 + 2 b dx dy + c dy^2 <= r2. The
     ellipse's part inside the column strip is convex, so those rows are one interval, from its
     lowest to its highest point: the ellipse's own top point when it lies in the strip, else the
     top of the chord on the strip edge nearest to it; the bottom point (the top one mirrored)
-    likewise."""
+    likewise.
+    """
     r2, y_ext, x_top, inv_c = ellipse[g, 0], ellipse[g, 1], ellipse[g, 2], ellipse[g, 3]
     if r2 < 0.0:
         return 0, -1
@@ -180,7 +191,9 @@ def _strip_rows(g, x0, means2d, conics, ellipse):
 
 @numba.njit(cache=True, inline="always")
 def _block_strip_rows(g0, g1, means2d, conics, ellipse, tile_rects, strip_start, strips):
-    """strips[:, strip_start[g] + k] = _strip_rows(g, 16 (tile_rects[g, 0] + k), ...) for the
+    """The strip rows of every column strip of a block of Gaussians.
+
+    strips[:, strip_start[g] + k] = _strip_rows(g, 16 (tile_rects[g, 0] + k), ...) for the
     Gaussians g0 <= g < g1 and every tile column k of their rectangles: strips (2, n_strips)
     int32 holds (lo, hi) as two rows (with (n_strips, 2) the int32 stores kept LLVM from
     vectorising the loop).
@@ -188,8 +201,9 @@ def _block_strip_rows(g0, g1, means2d, conics, ellipse, tile_rects, strip_start,
     The same float64 arithmetic as _strip_rows, without its branches: a scalar loop lays out
     the block's strips as columns (one row per input), then one loop over the strips computes
     both the "point inside the strip" and the chord value of each end and selects, so that
-    LLVM vectorises it (the square roots above all; measured: the branchy per-strip version
-    was most of the binning's count pass)."""
+    LLVM vectorises it (the square roots above all: branchy, per strip, they would dominate the
+    binning's count pass).
+    """
     BIG = np.float64(DEGENERATE_ROWS)
     k0, n_strips = strip_start[g0], strip_start[g1] - strip_start[g0]
     cols = np.empty((10, n_strips))  # xa, xb, mean y, a, b, c, r2, y_ext, x_top, 1 / c
@@ -241,10 +255,13 @@ def _all_strip_rows(means2d, conics, ellipse, tile_rects, strip_start, strips):
 
 @numba.njit(parallel=True, cache=True)
 def _count_per_chunk(tile_rects, strip_start, strips, grid_x, n_tiles, n_chunks):
-    """counts[c, t] = number of entries chunk c of the depth-sorted Gaussians puts in tile t,
+    """Entries per (chunk of the depth order, tile).
+
+    counts[c, t] = number of entries chunk c of the depth-sorted Gaussians puts in tile t,
     from each (Gaussian, tile column) strip's rows strips[:, strip_start[g] + k]
-    (_all_strip_rows). All arrays are in depth order. (Computing the strips block by block
-    inside this pass was no faster: 17-21 vs 16 ms per room view.)"""
+    (_all_strip_rows). All arrays are in depth order. (The strips are computed in a pass of their
+    own: computing them block by block inside this one is no faster.)
+    """
     counts = np.zeros((n_chunks, n_tiles), np.int64)
     m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
@@ -258,7 +275,7 @@ def _count_per_chunk(tile_rects, strip_start, strips, grid_x, n_tiles, n_chunks)
                     continue
                 ty0, ty1 = max(y0, lo >> 4), min(y1, (hi >> 4) + 1)  # >> 4: floor(/ 16), also below 0
                 t = ty0 * grid_x + tx
-                for ty in range(ty0, ty1):
+                for _ in range(ty0, ty1):
                     chunk_counts[t] += 1
                     t += grid_x
     return counts
@@ -266,10 +283,13 @@ def _count_per_chunk(tile_rects, strip_start, strips, grid_x, n_tiles, n_chunks)
 
 @numba.njit(parallel=True, cache=True)
 def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, out_rows):
-    """Write each chunk's entries (depth ranks) at its own cursors (cursor[c, t] = first free
+    """Write each chunk's entries at its own cursors.
+
+    Write each chunk's entries (depth ranks) at its own cursors (cursor[c, t] = first free
     slot of chunk c in tile t). In the same form as _count_per_chunk: the chunk's row of
-    cursors as a view, tiles stepped by grid_x (measured on the room: 17.6 -> 15.1 ms against
-    two-dimensional indexing and a division per tile)."""
+    cursors as a view, tiles stepped by grid_x (faster than two-dimensional indexing and a
+    division per tile).
+    """
     n_chunks = cursor.shape[0]
     m = tile_rects.shape[0]
     for c in numba.prange(n_chunks):
@@ -294,9 +314,11 @@ def _fill_per_chunk(tile_rects, strip_start, strips, grid_x, cursor, out_ids, ou
 
 @numba.njit(cache=True)
 def _strip_starts(tile_rects, grid_x, grid_y, out):
-    """out[g] = first strip of Gaussian g: one strip per tile column of its rectangle. Returns
-    how many rectangles leave the grid [0, grid_x] x [0, grid_y] or are inverted (must be 0:
-    the kernels index tiles by them)."""
+    """out[g] = first strip of Gaussian g: one strip per tile column of its rectangle.
+
+    Returns how many rectangles leave the grid [0, grid_x] x [0, grid_y] or are inverted (must
+    be 0: the kernels index tiles by them).
+    """
     out[0] = 0
     bad = 0
     for g in range(tile_rects.shape[0]):
@@ -308,9 +330,12 @@ def _strip_starts(tile_rects, grid_x, grid_y, out):
 
 @numba.njit(parallel=True, cache=True)
 def _gather_sorted(order, rows, opacities, depths, out_rows, out_opacities, out_depths):
-    """out_rows[i], out_opacities[i], out_depths[i] = rows[order[i]], opacities[order[i]],
+    """Gather the kernels' per-Gaussian inputs in depth order.
+
+    out_rows[i], out_opacities[i], out_depths[i] = rows[order[i]], opacities[order[i]],
     depths[order[i]], in parallel. rows are the packed kernel inputs (projection.PACKED_COLUMNS)
-    viewed as int32, so that the copy moves bits: one or two cache lines per Gaussian."""
+    viewed as int32, so that the copy moves bits: one or two cache lines per Gaussian.
+    """
     m = order.shape[0]
     for i in numba.prange(m):
         if i + GATHER_AHEAD < m:  # scattered reads: ask for a later row now (intrinsics.py)
@@ -334,11 +359,36 @@ def _checked_order(order, n: int) -> np.ndarray:
     return np.ascontiguousarray(order, dtype=np.int32)
 
 
-def bin_tiles(
-    proj: Projection, width: int, height: int, order: np.ndarray | None = None, workspace=None
-) -> TileBins:
-    """Build the per-tile front-to-back lists of the visible Gaussians of `proj`. With a
-    `workspace` (raster.workspace.Workspace) the arrays are its reused buffers."""
+def bin_tiles(proj: Projection, width: int, height: int, order: np.ndarray | None = None, workspace=None) -> TileBins:
+    """Build the per-tile front-to-back lists of the visible Gaussians of `proj`.
+
+    A Gaussian is listed in a tile only where its alpha >= alpha_min ellipse reaches it, with
+    the tile rows it reaches there; every tile list is in depth order, as the compositing of
+    ExtrinSplat (CVPR 2026), Sec. 2.1, Eq. (1) needs.
+
+    Parameters
+    ----------
+    proj : Projection
+        The view's projection (N Gaussians).
+    width, height : int
+        The image size in pixels, that of the camera `proj` was projected with.
+    order : (M,) integer array, optional
+        The visible Gaussians front to back (depth_order(proj), computed when not given).
+    workspace : raster.workspace.Workspace, optional
+        Where given, the arrays are its reused buffers (valid until its next use); else fresh.
+
+    Returns
+    -------
+    TileBins
+        grid (tiles_x, tiles_y) of 16 x 16 tiles, order (M,) int32, tile_start
+        (tiles_x * tiles_y + 1,) int64, entries (n_intersections,) int32 depth ranks, rows
+        (n_intersections, 2) uint8 and the depth-sorted kernel inputs (see TileBins).
+
+    Raises
+    ------
+    ValueError
+        For an order that is not Gaussian ids, or tile rectangles beyond a width x height image.
+    """
     grid_x, grid_y = (width + 15) // 16, (height + 15) // 16
     n_tiles = grid_x * grid_y
     if order is None:
@@ -359,7 +409,9 @@ def bin_tiles(
     n_chunks = max(1, min(numba.get_num_threads() * 4, order.shape[0] // 4096 + 1))
     strip_start = array("strip_start", m + 1, np.int64)
     if _strip_starts(rects, grid_x, grid_y, strip_start):
-        raise ValueError(f"tile rectangles reach beyond a {width}x{height} image: bin with the size of the projection's camera")
+        raise ValueError(
+            f"tile rectangles reach beyond a {width}x{height} image: bin with the size of the projection's camera"
+        )
     strips = array("strips", (2, int(strip_start[-1])), np.int32)
     _all_strip_rows(means2d, conics, ellipse, rects, strip_start, strips)
     counts = _count_per_chunk(rects, strip_start, strips, grid_x, n_tiles, n_chunks)

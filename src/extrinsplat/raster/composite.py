@@ -11,7 +11,11 @@ no array of its own, and |T| its final transmittance. The kernels differ in what
   _contrib_kernel        per (Gaussian, level, label) sums of w over the pixels with that label
   _label_render_kernel   per pixel, the label whose Gaussians accumulated the most w
 
-Loop order (measured, see docs/performance.md): for each Gaussian of a tile, front to back,
+This is the alpha compositing of ExtrinSplat (CVPR 2026), Sec. 2.1, Eq. (1),
+C(p) = sum_i c_i alpha_i prod_{j<i} (1 - alpha_j), the product being the transmittance T, and
+w = T * alpha is the forward weight of Sec. 3.3, Eq. (2).
+
+Loop order (the fastest found, see docs/performance.md): for each Gaussian of a tile, front to back,
 loop over the tile's pixels with per-pixel state, branch-free so that LLVM vectorises; only the
 tile rows that the Gaussian's alpha >= alpha_min ellipse reaches there are visited (the rows the
 binning stored with the entry, TileBins.rows), and a tile stops as soon as every pixel is done.
@@ -22,73 +26,66 @@ opacities and depths), and `order` maps a rank back to the Gaussian's index.
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
 
-from .intrinsics import float32_from_bits, prefetch
-from .projection import BLUE, CONIC_A, CONIC_B, CONIC_C, GREEN, MEAN_U, MEAN_V, RED
+from extrinsplat.raster import _math
+from extrinsplat.raster._math import HALF, LOG2E, ONE, P1, P2, P3, P4, P5, ZERO  # noqa: F401  (P1..P5: public here)
+from extrinsplat.raster.intrinsics import float32_from_bits, prefetch
+from extrinsplat.raster.projection import BLUE, CONIC_A, CONIC_B, CONIC_C, GREEN, MEAN_U, MEAN_V, RED
 
-# Entries ahead whose packed row is prefetched (see intrinsics.py): room render kernel,
-# 1 thread, 215 -> 167 ms with 4, 177 ms with 2; biker alike for 1 to 4, slower with 8.
+# Entries ahead whose packed row is prefetched (see intrinsics.py): a few rows ahead hide the
+# latency of the scattered reads; many more evict rows before they are used.
 PREFETCH_AHEAD = 4
 F32 = np.float32
-HALF = np.float32(0.5)
-ONE = np.float32(1.0)
-ZERO = np.float32(0.0)
-LOG2E = np.float32(1.0 / math.log(2.0))
-# Kernels may fuse a * b + c into one FMA instruction (13 % faster, measured); no other
-# fast-math liberty is taken, so comparisons and NaN/inf behave as written.
+# Kernels may fuse a * b + c into one FMA instruction (measurably faster); no other fast-math
+# liberty is taken, so comparisons and NaN/inf behave as written.
 FMA = {"contract"}
-# 2^f ~ 1 + P1 f + ... + P5 f^5 on [0, 1): a relative-error minimax fit with both ends held,
-# 2^0 = 1 and 2^1 = 2 exactly (in float32 too), so that 2^t is continuous across integers and
-# 2^-tiny is 1 as libm's is (the free fit gave 0.99999988 there, which dropped Gaussians of
-# opacity exactly 1/255); evaluated in float32, relative error < 2.1e-7.
-P1, P2, P3, P4, P5 = (
-    np.float32(c) for c in (0.6931517124176025, 0.240159273147583, 0.05581867694854736, 0.008990994654595852, 0.001879318617284298)
-)  # fmt: skip
+
+# The scalar arithmetic shared with the CUDA kernels (raster/_math.py), compiled for the CPU.
+_exp2_fraction = numba.njit(cache=True, inline="always")(_math.exp2_fraction)
+_alpha = numba.njit(cache=True, inline="always")(_math.alpha_exact)
 
 
 @numba.njit(cache=True, inline="always")
 def exp2_neg(t, lo):
-    """2^t for lo <= t <= 0 (t below lo is clamped to lo; lo > -126), float32, vectorisable
+    """2^t for lo <= t <= 0 in float32, vectorisable: the fast exp.
+
+    2^t for lo <= t <= 0 (t below lo is clamped to lo; lo > -126), float32, vectorisable
     (libm's exp is one scalar call per lane).
 
-    2^t = 2^n 2^f with n = floor(t) and f = t - n in [0, 1): 2^f by the polynomial above, in
-    Estrin's scheme (a shorter chain of dependent instructions than Horner's, and these loops
-    are bound by that chain), 2^n written straight into the exponent bits."""
+    2^t = 2^n 2^f with n = floor(t) and f = t - n in [0, 1): 2^f by the polynomial P1..P5
+    (_math.exp2_fraction), 2^n written straight into the exponent bits. This scaling stays
+    apart from the CUDA twin (kernels._exp2_neg, which uses ldexp): the bit write is an LLVM
+    intrinsic that the CUDA simulator, running the device functions as Python, cannot call.
+    """
     t = max(t, lo)
     n = np.floor(t)
-    f = t - n
-    f2 = f * f
-    p = (ONE + P1 * f) + f2 * ((P2 + P3 * f) + f2 * (P4 + P5 * f))
+    p = _exp2_fraction(t - n)
     return p * float32_from_bits((np.int32(n) + 127) << 23)
 
 
 @numba.njit(cache=True, inline="always")
-def _alpha(dx, dy, ca, cb, cc, opacity, alpha_max):
-    """alpha = min(alpha_max, o exp(power)) at offset (dx, dy) from the mean, by libm's exp;
-    0 where power > 0 (INRIA skips those, and alpha = 0 is always skipped). The exact mode."""
-    power = -HALF * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
-    return min(alpha_max, opacity * F32(math.exp(power))) if power <= ZERO else ZERO
-
-
-@numba.njit(cache=True, inline="always")
 def _alpha_base2(dx, dy, qa, qb, qc, opacity, alpha_max, t_lo):
-    """The same in base 2 (the fast mode): o 2^t with t = log2(e) power = dx (qa dx + qb dy) +
+    """The alpha of one Gaussian at one pixel in base 2 (the fast mode).
+
+    _math.alpha_exact in base 2 (the fast mode): o 2^t with t = log2(e) power = dx (qa dx + qb dy) +
     qc dy^2, the conic scaled by the caller (qa = -log2(e) a / 2, qb = -log2(e) b,
-    qc = -log2(e) c / 2): two FMAs on the dependency chain instead of five operations."""
+    qc = -log2(e) c / 2): two FMAs on the dependency chain instead of five operations.
+    """
     t = dx * (qa * dx + qb * dy) + (qc * dy) * dy
     return min(alpha_max, opacity * exp2_neg(t, t_lo)) if t <= ZERO else ZERO
 
 
 @numba.njit(cache=True, inline="always")
 def _alpha_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, e, params, exact):
-    """e[0 : p1 - p0] = alpha of one Gaussian (mean mx, my, conic ca, cb, cc) at the tile pixels
+    """The alphas of one Gaussian over a span of a tile's pixels.
+
+    e[0 : p1 - p0] = alpha of one Gaussian (mean mx, my, conic ca, cb, cc) at the tile pixels
     p0 <= p < p1. px, py (256,): pixel-centre coordinates of the tile; e (256,): output.
     params = (alpha_max, alpha_min, t_stop, exp_lo) as float32: exponents below exp_lo give
-    alpha < alpha_min and are clamped there."""
+    alpha < alpha_min and are clamped there.
+    """
     alpha_max, exp_lo = params[0], params[3]
     # Views indexed from 0: LLVM then knows the indices are non-negative (no wraparound
     # selects) and vectorises the loops. alpha gets a loop of its own: in exact mode it holds a
@@ -107,8 +104,12 @@ def _alpha_span(p0, p1, mx, my, ca, cb, cc, opacity, px, py, e, params, exact):
 
 @numba.njit(cache=True, inline="always")
 def _step(alpha, t_here, alpha_min, t_stop):
-    """One front-to-back step at one pixel: (weight T alpha, new T, stopped). t_here < 0: the
-    pixel is done (its transmittance is -t_here); a pixel that stops now keeps -t_here."""
+    """One front-to-back step at one pixel: (weight T alpha, new T, stopped).
+
+    One term of ExtrinSplat (CVPR 2026), Sec. 2.1, Eq. (1): the weight T * alpha (Sec. 3.3, Eq. (2))
+    and the transmittance T (1 - alpha) left for the Gaussians behind. t_here < 0: the pixel is done
+    (its transmittance is -t_here); a pixel that stops now keeps -t_here.
+    """
     t_next = t_here * (ONE - alpha)
     ok = (alpha >= alpha_min) & (t_here > ZERO)
     stop = ok & (t_next < t_stop)
@@ -117,14 +118,17 @@ def _step(alpha, t_here, alpha_min, t_stop):
 
 
 # The stop counts below are int32: Numba widens int arithmetic to int64, which would make LLVM
-# run the loops with 4 lanes instead of 8 (measured: compositing 15 % slower).
+# run the loops with half the vector lanes.
 
 
 @numba.njit(cache=True, inline="always")
 def _weights_span(p0, p1, T, w, e, params):
-    """Composite the alphas e[0 : p1 - p0] of one Gaussian into the tile pixels p0 <= p < p1:
+    """Composite one Gaussian's alphas into a span of pixels, keeping the weights.
+
+    Composite the alphas e[0 : p1 - p0] of one Gaussian into the tile pixels p0 <= p < p1:
     w[p] = its weight T * alpha, T updated; returns how many pixels stopped.
-    T, w (256,): transmittance (negated once the pixel is done, see _step) and weights."""
+    T, w (256,): transmittance (negated once the pixel is done, see _step) and weights.
+    """
     alpha_min, t_stop = params[1], params[2]
     T_s, w_s = T[p0:p1], w[p0:p1]
     stopped = np.int32(0)
@@ -136,8 +140,11 @@ def _weights_span(p0, p1, T, w, e, params):
 
 @numba.njit(cache=True, inline="always")
 def _weights_accumulate_span(p0, p1, T, e, params, acc_r, acc_g, acc_b, acc_z, r, g, b, z):
-    """_weights_span that adds w * (r, g, b, z) to acc_* (256,) instead of storing w: one loop
-    instead of two (render kernel 13 % faster, measured)."""
+    """Composite one Gaussian's alphas into a span of pixels, accumulating colour and depth.
+
+    _weights_span that adds w * (r, g, b, z) to acc_* (256,) instead of storing w: one loop
+    instead of two, over the same span (faster: the span is read once).
+    """
     alpha_min, t_stop = params[1], params[2]
     T_s = T[p0:p1]
     r_s, g_s, b_s, z_s = acc_r[p0:p1], acc_g[p0:p1], acc_b[p0:p1], acc_z[p0:p1]
@@ -154,9 +161,12 @@ def _weights_accumulate_span(p0, p1, T, e, params, acc_r, acc_g, acc_b, acc_z, r
 
 @numba.njit(cache=True, inline="always")
 def _init_tile(t, grid_x, width, height, px, py, T):
-    """Reset the per-pixel state of tile t and its pixel-centre coordinates px, py (256,);
+    """Reset the per-pixel state of one tile.
+
+    Reset the per-pixel state of tile t and its pixel-centre coordinates px, py (256,);
     returns (x0, y0, number of pixels inside the image). Pixels outside the image start done
-    (T = -1)."""
+    (T = -1).
+    """
     x0 = (t % grid_x) * 16
     y0 = (t // grid_x) * 16
     n_live = 0
@@ -172,15 +182,20 @@ def _init_tile(t, grid_x, width, height, px, py, T):
 @numba.njit(cache=True, inline="always")
 def _tile_state():
     """Fresh per-tile arrays (256,): pixel centres px, py, transmittance T and the alphas e.
-    (The kernels that keep the weights w make their own array: the render kernel does not.)"""
+
+    (The kernels that keep the weights w make their own array: the render kernel does not.)
+    """
     return np.empty(256, F32), np.empty(256, F32), np.empty(256, F32), np.empty(256, F32)
 
 
 @numba.njit(cache=True, inline="always")
 def _entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact):
-    """The alphas of tile-list entry j over its rows, into e (see _alpha_span); returns
+    """The alphas of one tile-list entry over its rows.
+
+    The alphas of tile-list entry j over its rows, into e (see _alpha_span); returns
     (depth rank g, first pixel p0, end pixel p1). packed (M, 16): the depth-sorted kernel
-    inputs (columns as projection.PACKED_COLUMNS)."""
+    inputs (columns as projection.PACKED_COLUMNS).
+    """
     g = ids[j]  # depth rank: row of the depth-sorted arrays
     if j + PREFETCH_AHEAD < ids.shape[0]:
         prefetch(packed, ids[j + PREFETCH_AHEAD])
@@ -196,9 +211,13 @@ def _render_kernel(
     tile_start, ids, rows, grid_x, width, height, packed, opacities, depths,
     params, exact, background, out_rgb, out_alpha, out_depth, out_evaluated,
 ):  # fmt: skip
-    """out_rgb (H,W,3) = sum of w * colour + T * background; out_alpha (H,W) = 1 - T;
+    """Colour, alpha and depth of every tile by front-to-back alpha compositing.
+
+    ExtrinSplat (CVPR 2026), Sec. 2.1, Eq. (1), with w = T * alpha:
+    out_rgb (H,W,3) = sum of w * colour + T * background; out_alpha (H,W) = 1 - T;
     out_depth (H,W) = sum of w * depth / alpha (0 where alpha = 0); out_evaluated (n_tiles,) =
-    the Gaussian-pixel pairs evaluated in each tile."""
+    the Gaussian-pixel pairs evaluated in each tile.
+    """
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):
         px, py, T, e = _tile_state()
@@ -233,8 +252,11 @@ def _render_kernel(
 
 @numba.njit(cache=True, inline="always")
 def _tile_is_uniform(labels, lv, x0, y0, n_x, n_y):
-    """Whether the n_y x n_x pixels of level lv from (x0, y0) all hold the same label (no early
-    exit, so that each row's comparisons vectorise)."""
+    """Whether a tile's pixels of one level all hold the same label.
+
+    Whether the n_y x n_x pixels of level lv from (x0, y0) all hold the same label (no early
+    exit, so that each row's comparisons vectorise).
+    """
     first = labels[lv, y0, x0]
     same = True
     for r in range(n_y):
@@ -251,7 +273,8 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
     labels (L,H,W); fills slot_label (L,256) with each slot's label, n_slots (L,) with their
     number and, for the levels with more than one slot, slot_of_pixel (L,256) with the slot of
     each pixel's label (-1 outside the image; the rows of single-slot levels are left as they
-    were: every pixel inside the image has slot 0)."""
+    were: every pixel inside the image has slot 0).
+    """
     n_levels, height, width = labels.shape
     x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
     n_x, n_y = min(16, width - x0), min(16, height - y0)  # columns and rows inside the image
@@ -262,7 +285,7 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
             continue
         slot_of_pixel[lv, :] = -1
         n = 0
-        prev_label, prev_slot = np.int32(-1), 0  # labels are >= 0 (check_labels)
+        prev_label, prev_slot = np.int32(-1), 0  # labels are >= 0 (labels.check_labels)
         for r in range(n_y):
             row = labels[lv, y0 + r, x0 : x0 + n_x]
             out = slot_of_pixel[lv, 16 * r : 16 * r + n_x]
@@ -270,8 +293,7 @@ def _tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots):
                 k = row[i]
                 if k != prev_label:  # most pixels continue their left neighbour's label: no search
                     # The same small linear search as in _label_render_kernel, written out in
-                    # both: as a shared helper (inlined or not) this loop ran 13x slower
-                    # (measured, 2.4 -> 31 ms).
+                    # both: as a shared helper (inlined or not) this loop is many times slower.
                     s = 0
                     while s < n and slot_label[lv, s] != k:
                         s += 1
@@ -344,9 +366,12 @@ def _is_left_out(lv, label, zero_from):
 
 @numba.njit(cache=True, inline="always")
 def _tile_slot_order(lv, n_slot, zero_from, slot_label, slot_of_pixel):
-    """Per slot s of level lv (n_slot > 1 of them): its place among the level's slots in the
+    """The order in which the contributions kernel sums a level's slots.
+
+    Per slot s of level lv (n_slot > 1 of them): its place among the level's slots in the
     kernel's order (the REST slot, if any, goes last), and whether that last one is REST: the
-    slot covering the most pixels, where the level has no left-out slot."""
+    slot covering the most pixels, where the level has no left-out slot.
+    """
     place = np.arange(n_slot)
     for s in range(n_slot):
         if _is_left_out(lv, slot_label[lv, s], zero_from):  # every other sum is needed exactly
@@ -367,12 +392,16 @@ def _contrib_kernel(
     tiles, tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed,
     opacities, params, exact, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
 ):  # fmt: skip
-    """For every (Gaussian, tile) pair of the tiles `tiles`, write one record (depth rank,
-    column, sum of w) per label slot of the tile that received weight; column =
+    """Forward weights T * alpha per (Gaussian, label slot) of every tile, as records.
+
+    w = T * alpha is the forward weight of ExtrinSplat (CVPR 2026), Sec. 3.3, Eq. (2); its sums
+    per label are the per-view terms of Eq. (3). For every (Gaussian, tile) pair of the tiles
+    `tiles`, write one record (depth rank, column, sum of w) per label slot of the tile that received weight; column =
     level_offsets[level] + label. The levels from zero_from on leave out their label-0 slots
     (zero_from = L: none left out). Tile t writes its records in increasing rank order from
     rec_start[t] and sets rec_count[t] to their number, or to -1 if they would pass rec_end[t]
-    (the tile is then to be run again with more room)."""
+    (the tile is then to be run again with more room).
+    """
     n_levels = labels.shape[0]
     for i_tile in numba.prange(tiles.shape[0]):
         t = tiles[i_tile]
@@ -460,8 +489,12 @@ def _label_render_kernel(
     tile_start, ids, rows, order, grid_x, width, height, gaussian_labels, packed, opacities,
     params, exact, out_labels, out_weights, out_alpha,
 ):  # fmt: skip
-    """Per level, per pixel: the label with the largest summed w among the Gaussians' labels
-    (gaussian_labels (L,N)); ties go to the label met first front to back."""
+    """Per pixel and level, the label of the largest summed forward weight.
+
+    Per level, per pixel: the label with the largest summed w = T * alpha (ExtrinSplat (CVPR 2026),
+    Sec. 3.3, Eq. (2)) among the Gaussians' labels (gaussian_labels (L,N)); ties go to the label met
+    first front to back.
+    """
     n_tiles = tile_start.shape[0] - 1
     n_levels = gaussian_labels.shape[0]
     for t in numba.prange(n_tiles):

@@ -1,13 +1,13 @@
 """Two LLVM operations for the Numba kernels that Numba does not offer.
 
-`prefetch(array, index)` asks the CPU to start loading the cache line of array[index] (index:
-an integer, or a tuple of integers for an N-d array; for rows, the row's first element) and
-returns at once. It changes no result and never faults, even for an index outside the array,
-so callers need not bound-check it (they usually do, to avoid wasting a load).
-The compositing kernels read one packed row per tile-list entry, at depth ranks that increase
-within a tile but skip: the hardware prefetchers cannot guess those addresses, and each entry
-waited for its row (measured: about 15 % of the render kernel's time on biker stalled on that
-load). Asking for the row of the entry a few places ahead hides it.
+`prefetch(array, index)` asks the CPU to start loading the cache line of array[index] (index: an
+integer, or a tuple of integers for an N-d array; for rows, the row's first element) and returns at
+once. It changes no result and never faults, even for an index outside the array, so callers need
+not bound-check it (they usually do, to avoid wasting a load). The compositing kernels read one
+packed row per tile-list entry, at depth ranks that increase within a tile but skip: the hardware
+prefetchers cannot guess those addresses, and each entry waited for its row (a large share of the
+render kernel's time stalled on that load). Asking for the row of the entry a few places ahead hides
+it.
 
 `float32_from_bits(bits)` is the float32 whose bit pattern is the low 32 bits of the integer
 `bits` (a reinterpretation, like ndarray.view, for one value): the vectorised exp builds its

@@ -18,25 +18,31 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from ..cameras import Camera
-from ..gaussians import Gaussians
-from .settings import INRIA, RasterSettings
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import _math
+from extrinsplat.raster._math import SH_C0, SH_C1, SH_C2, SH_C3  # noqa: F401  (public here: the SH constants)
+from extrinsplat.raster.settings import INRIA, RasterSettings
 
-# Real spherical-harmonics constants (degree 0..3), as in the INRIA code.
-SH_C0 = 0.28209479177387814
-SH_C1 = 0.4886025119029199
-SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
-SH_C3 = (
-    -0.5900435899266435, 2.890611442640554, -0.4570457994644658, 0.3731763325901154,
-    -0.4570457994644658, 1.445305721320277, -0.5900435899266435,
-)  # fmt: skip
-
+# The scalar arithmetic shared with the CUDA kernels (raster/_math.py), compiled for the CPU.
+_sh_to_rgb = numba.njit(cache=True, inline="always")(_math.sh_to_rgb)
+_cov3d = numba.njit(cache=True, inline="always")(_math.cov3d)
+_cov2d = numba.njit(cache=True, inline="always")(_math.cov2d)
+_conic = numba.njit(cache=True, inline="always")(_math.conic)
+_footprint_radii = numba.njit(cache=True, inline="always")(_math.footprint_radii)
+_r2_margin = numba.njit(cache=True, inline="always")(_math.r2_margin)
 
 # The binning gathers each visible Gaussian's kernel inputs in depth order. Kept side by side in
-# one row per Gaussian, they are one or two cache lines to fetch instead of one per array
-# (measured on the 1M room: 12 ms instead of 56 ms for the gather, 1 thread). The Projection's
-# arrays are views of these columns; tile_rects are int32 columns of the same rows.
-PACKED_COLUMNS = {"means2d": (0, 2), "conics": (2, 5), "alpha_ellipse": (5, 9), "colors": (9, 12), "tile_rects": (12, 16)}
+# one row per Gaussian, they are one or two cache lines to fetch instead of one per array, a
+# much faster gather. The Projection's arrays are views of these columns; tile_rects are int32
+# columns of the same rows.
+PACKED_COLUMNS = {
+    "means2d": (0, 2),
+    "conics": (2, 5),
+    "alpha_ellipse": (5, 9),
+    "colors": (9, 12),
+    "tile_rects": (12, 16),
+}
 PACKED_WIDTH = 16  # 64 bytes
 # Single columns, and the first columns of the ellipse and of the rectangle.
 MEAN_U, MEAN_V, CONIC_A, CONIC_B, CONIC_C, RED, GREEN, BLUE = 0, 1, 2, 3, 4, 9, 10, 11
@@ -46,9 +52,7 @@ ELLIPSE, RECT = 5, 12
 def packed_views(packed: np.ndarray) -> dict[str, np.ndarray]:
     """The named column views of a (N, PACKED_WIDTH) float32 array (tile_rects as int32)."""
     ints = packed.view(np.int32)
-    return {
-        name: (ints if name == "tile_rects" else packed)[:, lo:hi] for name, (lo, hi) in PACKED_COLUMNS.items()
-    }
+    return {name: (ints if name == "tile_rects" else packed)[:, lo:hi] for name, (lo, hi) in PACKED_COLUMNS.items()}
 
 
 @dataclass
@@ -82,9 +86,12 @@ class Projection:
     packed: np.ndarray | None = None  # (N, PACKED_WIDTH) float32 whose columns the arrays above view
 
     def packed_rows(self) -> np.ndarray:
-        """(N, PACKED_WIDTH) float32 rows of means2d, conics, alpha_ellipse, colors and tile_rects
+        """The kernels' packed per-Gaussian rows.
+
+        (N, PACKED_WIDTH) float32 rows of means2d, conics, alpha_ellipse, colors and tile_rects
         (int32 bits), see PACKED_COLUMNS: `packed` itself when those arrays are still its views,
-        else a fresh copy of them (a Projection built or changed by hand)."""
+        else a fresh copy of them (a Projection built or changed by hand).
+        """
         views = packed_views(self.packed) if self.packed is not None else {}
         if views and all(_same_view(getattr(self, name), view) for name, view in views.items()):
             return self.packed
@@ -99,53 +106,6 @@ class Projection:
         return self.radii[:, 0] > 0
 
 
-@numba.njit(cache=True, inline="always")
-def _sh_to_rgb(sh, g, degree, dx, dy, dz, c):
-    """Colour channel c of Gaussian g for unit view direction (dx, dy, dz): SH + 0.5, >= 0."""
-    v = SH_C0 * sh[g, 0, c]
-    if degree > 0:
-        v += -SH_C1 * dy * sh[g, 1, c] + SH_C1 * dz * sh[g, 2, c] - SH_C1 * dx * sh[g, 3, c]
-    if degree > 1:
-        xx, yy, zz = dx * dx, dy * dy, dz * dz
-        v += (
-            SH_C2[0] * dx * dy * sh[g, 4, c]
-            + SH_C2[1] * dy * dz * sh[g, 5, c]
-            + SH_C2[2] * (2.0 * zz - xx - yy) * sh[g, 6, c]
-            + SH_C2[3] * dx * dz * sh[g, 7, c]
-            + SH_C2[4] * (xx - yy) * sh[g, 8, c]
-        )
-        if degree > 2:
-            v += (
-                SH_C3[0] * dy * (3.0 * xx - yy) * sh[g, 9, c]
-                + SH_C3[1] * dx * dy * dz * sh[g, 10, c]
-                + SH_C3[2] * dy * (4.0 * zz - xx - yy) * sh[g, 11, c]
-                + SH_C3[3] * dz * (2.0 * zz - 3.0 * xx - 3.0 * yy) * sh[g, 12, c]
-                + SH_C3[4] * dx * (4.0 * zz - xx - yy) * sh[g, 13, c]
-                + SH_C3[5] * dz * (xx - yy) * sh[g, 14, c]
-                + SH_C3[6] * dx * (xx - 3.0 * yy) * sh[g, 15, c]
-            )
-    return max(v + 0.5, 0.0)
-
-
-@numba.njit(cache=True, inline="always")
-def _cov3d(w, x, y, z, s0, s1, s2):
-    """World-space covariance R diag(s^2) R^T for quaternion (w, x, y, z) and scales s, as its
-    6 unique entries."""
-    inv_n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w * inv_n, x * inv_n, y * inv_n, z * inv_n
-    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    s0, s1, s2 = s0 * s0, s1 * s1, s2 * s2
-    c00 = r00 * r00 * s0 + r01 * r01 * s1 + r02 * r02 * s2
-    c01 = r00 * r10 * s0 + r01 * r11 * s1 + r02 * r12 * s2
-    c02 = r00 * r20 * s0 + r01 * r21 * s1 + r02 * r22 * s2
-    c11 = r10 * r10 * s0 + r11 * r11 * s1 + r12 * r12 * s2
-    c12 = r10 * r20 * s0 + r11 * r21 * s1 + r12 * r22 * s2
-    c22 = r20 * r20 * s0 + r21 * r21 * s1 + r22 * r22 * s2
-    return c00, c01, c02, c11, c12, c22
-
-
 BLOCK = 256  # Gaussians per block of the projection kernel
 RADIUS_MAX = 2**31 - 1  # radii are stored as int32; a footprint this wide covers any image anyway
 # Rows of the per-block arrays of _screen_shapes: inputs (SoA copies of the block's rows) and outputs.
@@ -155,8 +115,11 @@ OUT_ROWS = 25
 
 @numba.njit(cache=True, inline="always")
 def _block_inputs(means, quats, scales, g0, g1, inp):
-    """inp[:, i] = (mean, quaternion, scale) of Gaussian g0 + i, as float64 columns, so that
-    _screen_shapes reads unit-stride rows (strided rows kept LLVM from vectorising it)."""
+    """The inputs of a block of Gaussians as float64 columns.
+
+    inp[:, i] = (mean, quaternion, scale) of Gaussian g0 + i, as float64 columns, so that
+    _screen_shapes reads unit-stride rows (strided rows kept LLVM from vectorising it).
+    """
     for i in range(g1 - g0):
         g = g0 + i
         inp[0, i], inp[1, i], inp[2, i] = means[g, 0], means[g, 1], means[g, 2]
@@ -166,17 +129,19 @@ def _block_inputs(means, quats, scales, g0, g1, inp):
 
 @numba.njit(cache=True, inline="always")
 def _screen_shapes(n, inp, viewmat, intr, consts, lims, gsplat_rules, out):
-    """The branch-free arithmetic of the projection for the n Gaussians of a block (columns of
-    inp, see _block_inputs). Per Gaussian i, out[:, i] holds:
+    """The branch-free arithmetic of the projection for the n Gaussians of a block.
+
+    The inputs are the columns of inp (see _block_inputs). Per Gaussian i, out[:, i] holds:
 
       0 view depth z          1, 2 pixel centre u, v     3, 4, 5 2D covariance xx, xy, yy
       6 its determinant       7, 8 radii rx, ry (pixels, integral values)
       9, 10, 11 the conic a, b, c rounded to float32 (what the kernels evaluate)
       12 c / det, 13 a / det of that conic (-1 in row 12 when its det <= 0: degenerate)
-      14 -b / a               15 the rounding margin of r2 (below)
+      14 -b / a               15 the rounding margin of r2 (see _math.r2_margin)
 
     Written without branches so that LLVM vectorises it; the culling decisions are taken
-    afterwards from these values (culled Gaussians may hold inf or NaN here)."""
+    afterwards from these values (culled Gaussians may hold inf or NaN here).
+    """
     near, far, eps2d, extent_sigma, eig_floor, alpha_min = consts
     fx, fy, cx, cy = intr
     lim_x_pos, lim_x_neg, lim_y_pos, lim_y_neg = lims
@@ -200,38 +165,16 @@ def _screen_shapes(n, inp, viewmat, intr, consts, lims, gsplat_rules, out):
         t00, t01, t02 = j00 * v00 + j02 * v20, j00 * v01 + j02 * v21, j00 * v02 + j02 * v22
         t10, t11, t12 = j11 * v10 + j12 * v20, j11 * v11 + j12 * v21, j11 * v12 + j12 * v22
         c00, c01, c02, c11, c12, c22 = _cov3d(qw[i], qx[i], qy[i], qz[i], sx[i], sy[i], sz[i])
-        # (T Sigma) rows, then (T Sigma T^T).
-        a0 = t00 * c00 + t01 * c01 + t02 * c02
-        a1 = t00 * c01 + t01 * c11 + t02 * c12
-        a2 = t00 * c02 + t01 * c12 + t02 * c22
-        b0 = t10 * c00 + t11 * c01 + t12 * c02
-        b1 = t10 * c01 + t11 * c11 + t12 * c12
-        b2 = t10 * c02 + t11 * c12 + t12 * c22
-        sxx = a0 * t00 + a1 * t01 + a2 * t02 + eps2d
-        sxy = a0 * t10 + a1 * t11 + a2 * t12
-        syy = b0 * t10 + b1 * t11 + b2 * t12 + eps2d
-        det = sxx * syy - sxy * sxy
+        sxx, sxy, syy, det = _cov2d(t00, t01, t02, t10, t11, t12, c00, c01, c02, c11, c12, c22, eps2d)
         out[0, i], out[1, i], out[2, i] = tz, fx * tx * inv_z + cx, fy * ty * inv_z + cy
         out[3, i], out[4, i], out[5, i], out[6, i] = sxx, sxy, syy, det
-        if gsplat_rules:  # per-axis radii from the diagonal
-            out[7, i], out[8, i] = math.ceil(extent_sigma * math.sqrt(sxx)), math.ceil(extent_sigma * math.sqrt(syy))
-        else:  # one radius from the largest eigenvalue
-            mid = 0.5 * (sxx + syy)
-            r = math.ceil(extent_sigma * math.sqrt(mid + math.sqrt(max(eig_floor, mid * mid - det))))
-            out[7, i], out[8, i] = r, r
-        inv_det = 1.0 / det
-        ca = np.float64(np.float32(syy * inv_det))
-        cb = np.float64(np.float32(-sxy * inv_det))
-        cc = np.float64(np.float32(sxx * inv_det))
+        out[7, i], out[8, i] = _footprint_radii(sxx, syy, det, extent_sigma, eig_floor, gsplat_rules)
+        a, b, c = _conic(sxx, sxy, syy, det)
+        ca, cb, cc = np.float64(np.float32(a)), np.float64(np.float32(b)), np.float64(np.float32(c))
         det_c = ca * cc - cb * cb
         out[9, i], out[10, i], out[11, i] = ca, cb, cc
         out[12, i], out[13, i], out[14, i] = cc / det_c if det_c > 0.0 else -1.0, ca / det_c, -cb / ca
-        # A factor >= 1 for r2 that covers the kernels' float32 rounding of the power
-        # -(a dx^2 + c dy^2) / 2 - b dx dy. It cancels for elongated Gaussians: its error is about
-        # 2^-24 (a + c) |d|^2, and on the ellipse |d|^2 <= r2 (sxx + syy), so the error relative
-        # to r2 is about 2^-24 (a + c)(sxx + syy), large when the footprint is a needle. A factor
-        # 16 on that, and 0.2 % for the exp polynomial and the comparisons.
-        out[15, i] = 1.002 + 16.0 * 2.0**-24 * (abs(ca) + abs(cc)) * (sxx + syy)
+        out[15, i] = _r2_margin(ca, cc, sxx, syy)
 
 
 LN2 = 0.6931471805599453
@@ -243,9 +186,12 @@ ATANH_COEFFS = tuple(1.0 / (2 * k + 1) for k in range(9))
 
 @numba.njit(cache=True, inline="always")
 def _log_opacities(opacities, out):
-    """out[i] = ln(max(opacities[i], 1e-30)) for a block, in float64 to about 1e-14, vectorised
+    """Vectorised natural logarithm of a block's opacities.
+
+    out[i] = ln(max(opacities[i], 1e-30)) for a block, in float64 to about 1e-14, vectorised
     (libm's log is one scalar call per value): ln(2^e m) = e ln 2 + 2 atanh((m - 1) / (m + 1))
-    with the mantissa m in [sqrt(1/2), sqrt(2))."""
+    with the mantissa m in [sqrt(1/2), sqrt(2)).
+    """
     n = opacities.shape[0]
     values = np.empty(n)
     for i in range(n):
@@ -269,7 +215,9 @@ def _log_opacities(opacities, out):
 
 @numba.njit(cache=True, inline="always")
 def _footprints(n, log_ratio, width, height, consts, gsplat_rules, out):
-    """The branch-free rest of the projection for the n Gaussians of a block, from the rows
+    """The branch-free culling and footprint arithmetic of a block.
+
+    The branch-free rest of the projection for the n Gaussians of a block, from the rows
     _screen_shapes filled and log_ratio[i] = 2 ln(o / alpha_min). Per Gaussian i, out[:, i]:
 
       16 kept: 1.0 when the Gaussian is in the depth range, has a 2D covariance and a
@@ -283,7 +231,8 @@ def _footprints(n, log_ratio, width, height, consts, gsplat_rules, out):
          top point, 1 / c); r2 = -1 when alpha never reaches alpha_min; (r2, inf, 0, 0) when
          rounding made the conic degenerate (then the rectangle is not tightened)
 
-    Values are integral floats; they are only meaningful where kept."""
+    Values are integral floats; they are only meaningful where kept.
+    """
     near, far = consts[0], consts[1]
     grid_x, grid_y = float((width + 15) // 16), float((height + 15) // 16)
     for i in range(n):
@@ -294,8 +243,14 @@ def _footprints(n, log_ratio, width, height, consts, gsplat_rules, out):
             y0, y1 = min(grid_y, max(0.0, math.floor((v - ry) / 16))), min(grid_y, max(0.0, math.ceil((v + ry) / 16)))
         else:  # pixel-index coordinates (u - 0.5); floor = truncation once clamped at 0
             on_image = True
-            x0, x1 = min(grid_x, max(0.0, math.floor((u - 0.5 - rx) / 16))), min(grid_x, max(0.0, math.floor((u - 0.5 + rx + 15) / 16)))
-            y0, y1 = min(grid_y, max(0.0, math.floor((v - 0.5 - ry) / 16))), min(grid_y, max(0.0, math.floor((v - 0.5 + ry + 15) / 16)))
+            x0, x1 = (
+                min(grid_x, max(0.0, math.floor((u - 0.5 - rx) / 16))),
+                min(grid_x, max(0.0, math.floor((u - 0.5 + rx + 15) / 16))),
+            )
+            y0, y1 = (
+                min(grid_y, max(0.0, math.floor((v - 0.5 - ry) / 16))),
+                min(grid_y, max(0.0, math.floor((v - 0.5 + ry + 15) / 16))),
+            )
         kept = (tz > near) & (tz < far) & (det > 0.0) & on_image & ((x1 - x0) * (y1 - y0) != 0.0)
         # The alpha >= alpha_min ellipse (rows 9-15: conic, c / det, a / det, -b / a, margin).
         reaches = log_ratio[i] > 0.0
@@ -324,17 +279,25 @@ def _project_kernel(
     means, quats, scales, opacities, sh, degree, viewmat, campos, intr, width, height, consts,
     gsplat_rules, depths, cov2d, radii, packed, packed_ints,
 ):  # fmt: skip
-    """Fill the Projection arrays: depths, cov2d, radii and the packed rows (packed_ints: their
+    """Fill the Projection arrays, in parallel over blocks of Gaussians.
+
+    Fill the Projection arrays: depths, cov2d, radii and the packed rows (packed_ints: their
     int32 view, for the tile rectangles). intr = (fx, fy, cx, cy); consts = (near, far, eps2d,
     extent_sigma, eig_floor, alpha_min); gsplat_rules switches the Jacobian clamp, the tile
     rectangle and off-image culling to gsplat's. Blocks of BLOCK Gaussians in parallel: the
-    arithmetic for the whole block first (vectorised), then the culling and the rest."""
+    arithmetic for the whole block first (vectorised), then the culling and the rest.
+    """
     alpha_min = consts[5]
     fx, fy, cx, cy = intr
     tan_x = 0.5 * width / fx
     tan_y = 0.5 * height / fy
     if gsplat_rules:
-        lims = ((width - cx) / fx + 0.3 * tan_x, cx / fx + 0.3 * tan_x, (height - cy) / fy + 0.3 * tan_y, cy / fy + 0.3 * tan_y)
+        lims = (
+            (width - cx) / fx + 0.3 * tan_x,
+            cx / fx + 0.3 * tan_x,
+            (height - cy) / fy + 0.3 * tan_y,
+            cy / fy + 0.3 * tan_y,
+        )
     else:
         lims = (1.3 * tan_x, 1.3 * tan_x, 1.3 * tan_y, 1.3 * tan_y)
     n = means.shape[0]
@@ -380,7 +343,7 @@ def _view_colour(g, means, campos, sh, degree, packed):
 
 
 def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
-    """a and b are the same view of the same memory."""
+    """A and b are the same view of the same memory."""
     return (
         a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
         and a.shape == b.shape and a.strides == b.strides and a.dtype == b.dtype
@@ -389,18 +352,48 @@ def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
 
 def check_inputs(g: Gaussians, cam: Camera, settings: RasterSettings) -> None:
     """TypeError naming what is not a Gaussians, a Camera or a RasterSettings."""
-    for value, kind, what in ((g, Gaussians, "Gaussians"), (cam, Camera, "Camera"), (settings, RasterSettings, "RasterSettings")):
+    for value, kind, what in (
+        (g, Gaussians, "Gaussians"),
+        (cam, Camera, "Camera"),
+        (settings, RasterSettings, "RasterSettings"),
+    ):
         if not isinstance(value, kind):
             raise TypeError(f"expected {what}, got {type(value).__name__}")
 
 
-def project(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None, colours: bool = True) -> Projection:
-    """Project every Gaussian of `g` into `cam`. Culled Gaussians have radii == 0.
+def project(
+    g: Gaussians, cam: Camera, settings: RasterSettings = INRIA, workspace=None, colours: bool = True
+) -> Projection:
+    """Project every Gaussian of `g` into `cam` (EWA splatting) and colour it for this view.
 
-    With a `workspace` (raster.workspace.Workspace) the arrays are its reused buffers, and only
-    depths and radii are defined for culled Gaussians; without one they are fresh and zeroed.
-    colours=False leaves the colours out (undefined with a workspace, else 0): the kernels
-    that only weigh Gaussians (contributions, label renders) skip the SH evaluation."""
+    Parameters
+    ----------
+    g : Gaussians
+        The scene (N Gaussians, SH degree 0-3).
+    cam : Camera
+        The view (pinhole intrinsics in pixels, W x H image).
+    settings : RasterSettings
+        Depth range, dilation, footprint and culling rules.
+    workspace : raster.workspace.Workspace, optional
+        Where given, the arrays are its reused buffers (valid until its next use), and only
+        depths and radii are defined for culled Gaussians; without one they are fresh and zeroed.
+    colours : bool
+        False leaves the colours out (undefined with a workspace, else 0): the kernels that only
+        weigh Gaussians (contributions, label renders) skip the SH evaluation.
+
+    Returns
+    -------
+    Projection
+        Per Gaussian: depths (N,) float32 in scene units, means2d (N, 2) float32 pixels, cov2d
+        and conics (N, 3) float32, radii (N, 2) int32 pixels (0 = culled), tile_rects (N, 4)
+        int32, alpha_ellipse (N, 4) float32, colors (N, 3) float32 and the opacities (see
+        Projection).
+
+    Raises
+    ------
+    TypeError
+        When g, cam or settings are not a Gaussians, a Camera and a RasterSettings.
+    """
     check_inputs(g, cam, settings)
     n = len(g)
 

@@ -1,7 +1,7 @@
 """Scratch buffers reused from one view to the next.
 
-Fresh large arrays cost page faults on first touch, on every view (measured at up to tens of
-milliseconds per view on a 1M-Gaussian scene), so the arrays that render / contributions use
+Fresh large arrays cost page faults on first touch, on every view (a noticeable share of a view's
+time on scenes of a million Gaussians), so the arrays that render / contributions use
 internally (projection, tile lists, records) live here between calls. One workspace per Python
 thread, so concurrent calls never share buffers. Nothing handed to the caller comes from here.
 """
@@ -33,8 +33,11 @@ class Workspace(threading.local):
 
 
 def _aligned_empty(size: int, dtype: np.dtype) -> np.ndarray:
-    """np.empty(size, dtype) starting on a 64-byte cache line (rows of 64 bytes then sit on one
-    line each)."""
+    """An empty array aligned on a 64-byte cache line.
+
+    np.empty(size, dtype) starting on a 64-byte cache line (rows of 64 bytes then sit on one
+    line each).
+    """
     raw = np.empty(size * dtype.itemsize + 64, np.uint8)
     start = -raw.ctypes.data % 64
     return raw[start : start + size * dtype.itemsize].view(dtype)

@@ -1,5 +1,8 @@
 """Hypotheses: a few nouns per object, asked of a VLM about its key views, or read from a file.
 
+The textual hypotheses of ExtrinSplat (CVPR 2026), Sec. 3.4 (semantic distillation; prompt in the
+supplementary "Implementation Details"): a VLM names each object group from its key views.
+
 The default prompt follows the paper: n nouns (five), separated by slashes, describing ONLY the
 object outlined in green. :func:`parse_nouns` turns real answers into clean lowercase nouns;
 :func:`ask_hypotheses` asks for many objects at once (a thread pool; objects are independent)
@@ -15,12 +18,13 @@ import json
 import logging
 import os
 import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, NamedTuple, Sequence, Union
+from typing import Any, NamedTuple
 
-from extrinsplat.fileio import write_atomically
+from extrinsplat.io.files import write_atomically
 from extrinsplat.semantics.vlm import VLM, Image, VLMCache, VLMError, describe_cached
 
 log = logging.getLogger("extrinsplat.hypotheses")
@@ -32,7 +36,23 @@ MAX_NOUN_CHARS = 48
 
 
 def make_prompt(n: int = 5) -> str:
-    """The paper's prompt for `n` nouns: slashes between them, ONLY the green-outlined object."""
+    """The paper's prompt for `n` nouns: slashes between them, ONLY the green-outlined object.
+
+    Parameters
+    ----------
+    n : int, optional
+        Nouns to ask for, >= 1 (the paper asks for five).
+
+    Returns
+    -------
+    str
+        The prompt.
+
+    Raises
+    ------
+    ValueError
+        For n < 1.
+    """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     count = _NUMBER_WORDS[n] if n < len(_NUMBER_WORDS) else str(n)
@@ -63,12 +83,60 @@ _SEPARATORS = re.compile(r"\s*(?:/|,|;|\||\t|\\|，|、|／|；|｜)\s*")  # ful
 _PARENS = re.compile(r"\([^)]*\)|\[[^\]]*\]")
 _EDGE = " \t.!?:;\"'`*_“”‘’«»()[]{}<>#=~"
 _LEADING_WORDS = re.compile(r"^(?:and|or|a|an|the)\s+")
-_STOP = {"noun", "nouns", "none", "n/a", "na", "unknown", "etc", "object outlined", "green outline",
-         "outline", "i", "sorry", "answer", "nothing", "none of the above", "unclear", "okay", "ok", "unsure"}
+_STOP = {
+    "noun",
+    "nouns",
+    "none",
+    "n/a",
+    "na",
+    "unknown",
+    "etc",
+    "object outlined",
+    "green outline",
+    "outline",
+    "i",
+    "sorry",
+    "answer",
+    "nothing",
+    "none of the above",
+    "unclear",
+    "okay",
+    "ok",
+    "unsure",
+}
 # Words of a sentence ("sorry, I can't tell", "not sure", "hope this helps"), not of a noun phrase.
-_SENTENCE_WORDS = {"i", "i'm", "im", "can't", "cannot", "not", "sorry", "unable", "is", "are", "was",
-                   "it", "it's", "this", "these", "that", "here", "see", "seems", "appears", "you",
-                   "me", "my", "please", "let", "hope", "helps", "sure", "describe", "outlined"}
+_SENTENCE_WORDS = {
+    "i",
+    "i'm",
+    "im",
+    "can't",
+    "cannot",
+    "not",
+    "sorry",
+    "unable",
+    "is",
+    "are",
+    "was",
+    "it",
+    "it's",
+    "this",
+    "these",
+    "that",
+    "here",
+    "see",
+    "seems",
+    "appears",
+    "you",
+    "me",
+    "my",
+    "please",
+    "let",
+    "hope",
+    "helps",
+    "sure",
+    "describe",
+    "outlined",
+}
 
 
 def _clean_noun(token: str) -> str | None:
@@ -82,9 +150,14 @@ def _clean_noun(token: str) -> str | None:
             break
         token = stripped
     token = token.strip(_EDGE)
-    if (len(token) < 2 or token in _STOP or not re.search(r"[^\W\d_]", token)
-            or len(token.split()) > MAX_NOUN_WORDS or len(token) > MAX_NOUN_CHARS
-            or _SENTENCE_WORDS.intersection(token.split())):
+    if (
+        len(token) < 2
+        or token in _STOP
+        or not re.search(r"[^\W\d_]", token)
+        or len(token.split()) > MAX_NOUN_WORDS
+        or len(token) > MAX_NOUN_CHARS
+        or _SENTENCE_WORDS.intersection(token.split())
+    ):
         return None
     return token
 
@@ -127,11 +200,29 @@ def _candidate_tokens(answer: str) -> list[str]:
 
 
 def parse_nouns(answer: str, n: int = 5) -> list[str]:
-    """Clean lowercase nouns from a VLM answer: slash-, comma-, newline-separated, numbered or
-    bulleted lists, code fences, quotes, markdown, a leading sentence ("Here are five nouns:"),
-    trailing periods, articles, <think> blocks and JSON lists are handled; duplicates dropped;
-    at most the first `n` kept (fewer if that is all there is). Raises HypothesisError when no
-    usable noun is left."""
+    """Clean lowercase nouns from a VLM answer.
+
+    Slash-, comma-, newline-separated, numbered or bulleted lists, code fences, quotes, markdown,
+    a leading sentence ("Here are five nouns:"), trailing periods, articles, <think> blocks and
+    JSON lists are handled; duplicates are dropped.
+
+    Parameters
+    ----------
+    answer : str
+        The VLM's answer.
+    n : int, optional
+        At most this many nouns are kept, the first ones (fewer if that is all there is).
+
+    Returns
+    -------
+    list of str
+        The nouns.
+
+    Raises
+    ------
+    HypothesisError
+        When the answer is not text or no usable noun is left.
+    """
     if not isinstance(answer, str):
         raise HypothesisError(f"answer is not text: {type(answer).__name__}")
     nouns: list[str] = []
@@ -159,7 +250,17 @@ def _has_nouns(answer: str) -> bool:
 
 @dataclass(frozen=True)
 class HypothesisFailure:
-    """An object whose hypotheses could not be had: its id, why, and the answer if there was one."""
+    """An object whose hypotheses could not be had.
+
+    Attributes
+    ----------
+    object_id : str
+        The object.
+    error : str
+        Why.
+    answer : str or None
+        The VLM's answer, if there was one.
+    """
 
     object_id: str
     error: str
@@ -167,13 +268,21 @@ class HypothesisFailure:
 
 
 class HypothesesResult(NamedTuple):
-    """hypotheses: {object id: [nouns]} in object order; failures: the objects left out."""
+    """The result of `ask_hypotheses`.
+
+    Attributes
+    ----------
+    hypotheses : dict of str to list of str
+        {object id: [nouns]} in object order.
+    failures : list of HypothesisFailure
+        The objects left out.
+    """
 
     hypotheses: dict[str, list[str]]
     failures: list[HypothesisFailure]
 
 
-KeyViews = Union[Mapping[str, Sequence[Image]], Callable[[str], Sequence[Image]]]
+KeyViews = Mapping[str, Sequence[Image]] | Callable[[str], Sequence[Image]]
 
 
 def _object_ids(groups_or_objects: Any) -> list[str]:
@@ -196,15 +305,46 @@ def ask_hypotheses(
     cache: VLMCache | str | os.PathLike | None = None,
     max_workers: int = 4,
 ) -> HypothesesResult:
-    """Ask `vlm` for `n` nouns per object about its key views, `max_workers` requests at once.
+    """Ask a VLM for `n` nouns per object about its key views (ExtrinSplat, CVPR 2026, Sec. 3.4).
 
-    `groups_or_objects`: an ObjectGroups or a sequence of object ids; `key_views`: {object id:
-    images} or a callable object id -> images (see keyviews.key_view_images); `cache`: a
-    VLMCache or a directory for one, so that a run that stopped resumes without asking again
-    (only answers with a usable noun are stored). An object whose request fails after the
-    client's retries, whose answer has no usable noun, or whose key views are missing is a
-    failure in the result, not an exception; a VLMError marked fatal (bad key, unknown model,
-    wrong URL: every object would fail the same way) stops the run and is raised."""
+    An object whose request fails after the client's retries, whose answer has no usable noun,
+    or whose key views are missing is a failure in the result, not an exception.
+
+    Parameters
+    ----------
+    groups_or_objects : ObjectGroups or sequence of str
+        The objects (their ``object_ids``), or the ids themselves.
+    vlm : VLM
+        The vision-language model client.
+    key_views : Mapping or callable
+        {object id: images} or a callable object id -> images (see
+        `extrinsplat.semantics.keyviews.key_view_images`); images are encoded bytes or RGB
+        arrays.
+    n : int, optional
+        Nouns per object.
+    prompt : str, optional
+        Default `make_prompt(n)`.
+    cache : VLMCache or str or os.PathLike, optional
+        A VLMCache or a directory for one, so that a run that stopped resumes without asking
+        again (only answers with a usable noun are stored).
+    max_workers : int, optional
+        Requests at once, >= 1.
+
+    Returns
+    -------
+    HypothesesResult
+        The nouns of the objects that got them, and the failures.
+
+    Raises
+    ------
+    VLMError
+        One marked fatal (bad key, unknown model, wrong URL: every object would fail the same
+        way) stops the run.
+    ValueError
+        For max_workers < 1 or repeated object ids.
+    TypeError
+        For one string instead of a sequence of ids.
+    """
     ids = _object_ids(groups_or_objects)
     if max_workers < 1:
         raise ValueError(f"max_workers must be >= 1, got {max_workers}")
@@ -242,8 +382,9 @@ def ask_hypotheses(
     hypotheses = {i: outcomes[i][0] for i in ids if outcomes[i][0] is not None}
     failures = [outcomes[i][1] for i in ids if outcomes[i][1] is not None]
     from_cache = sum(1 for i in ids if outcomes[i][2])
-    log.info(f"hypotheses: {len(hypotheses)} of {len(ids)} objects ({from_cache} from the cache), "
-             f"{len(failures)} failed")
+    log.info(
+        f"hypotheses: {len(hypotheses)} of {len(ids)} objects ({from_cache} from the cache), {len(failures)} failed"
+    )
     for failure in failures:
         log.warning(f"hypotheses: object {failure.object_id} failed: {failure.error}")
     return HypothesesResult(hypotheses, failures)
@@ -253,11 +394,33 @@ def ask_hypotheses(
 # Hypotheses files
 
 
-def validate_hypotheses(hypotheses: Any, where: str = "hypotheses",
-                        object_ids: Iterable[str] | None = None) -> dict[str, list[str]]:
-    """A clean copy of {object id: [nouns]}: ids non-empty strings, each with a list of at least
-    one non-empty noun (whitespace collapsed, duplicates dropped). With `object_ids`, ids not
-    among them are an error. Errors are HypothesisError starting with `where`."""
+def validate_hypotheses(
+    hypotheses: Any, where: str = "hypotheses", object_ids: Iterable[str] | None = None
+) -> dict[str, list[str]]:
+    """A checked, clean copy of hypotheses.
+
+    Ids must be non-empty strings, each with a list of at least one non-empty noun; whitespace
+    is collapsed and duplicates dropped.
+
+    Parameters
+    ----------
+    hypotheses : Mapping
+        {object id: [nouns]}.
+    where : str, optional
+        Where they come from, at the start of every error message.
+    object_ids : iterable of str, optional
+        The scene's object ids; ids not among them are an error.
+
+    Returns
+    -------
+    dict of str to list of str
+        The clean copy.
+
+    Raises
+    ------
+    HypothesisError
+        For anything not valid.
+    """
     if not isinstance(hypotheses, Mapping):
         raise HypothesisError(f"{where}: expected an object {{object id: [nouns]}}, got {type(hypotheses).__name__}")
     clean: dict[str, list[str]] = {}
@@ -265,8 +428,9 @@ def validate_hypotheses(hypotheses: Any, where: str = "hypotheses",
         if not isinstance(object_id, str) or not object_id.strip():
             raise HypothesisError(f"{where}: object id {object_id!r} is not a non-empty string")
         if isinstance(nouns, str) or not isinstance(nouns, (list, tuple)):
-            raise HypothesisError(f"{where}: object {object_id}: expected a list of nouns, "
-                                  f"got {type(nouns).__name__} {nouns!r:.60}")
+            raise HypothesisError(
+                f"{where}: object {object_id}: expected a list of nouns, got {type(nouns).__name__} {nouns!r:.60}"
+            )
         kept: list[str] = []
         for noun in nouns:
             if not isinstance(noun, str) or not noun.strip():
@@ -298,7 +462,28 @@ def _no_repeats(pairs: list[tuple[str, Any]]) -> dict:
 
 
 def load_hypotheses(path: str | os.PathLike, object_ids: Iterable[str] | None = None) -> dict[str, list[str]]:
-    """Read a hypotheses file (JSON {object id: [nouns]}); see :func:`validate_hypotheses`."""
+    """Read a hypotheses file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        JSON ``{object id: [nouns]}``.
+    object_ids : iterable of str, optional
+        The scene's object ids (see `validate_hypotheses`).
+
+    Returns
+    -------
+    dict of str to list of str
+        The clean hypotheses.
+
+    Raises
+    ------
+    FileNotFoundError
+        For a missing file.
+    HypothesisError
+        For a file that cannot be read, is not valid JSON, repeats an id or fails
+        `validate_hypotheses`.
+    """
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8-sig")
@@ -320,8 +505,29 @@ def load_hypotheses(path: str | os.PathLike, object_ids: Iterable[str] | None = 
 
 
 def save_hypotheses(path: str | os.PathLike, hypotheses: Mapping[str, Sequence[str]], overwrite: bool = False) -> Path:
-    """Write hypotheses as JSON, one object per line, atomically; an existing file is replaced
-    only with overwrite=True."""
+    """Write hypotheses as JSON, one object per line, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file.
+    hypotheses : Mapping of str to sequence of str
+        {object id: [nouns]}.
+    overwrite : bool, optional
+        Replace an existing file.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+
+    Raises
+    ------
+    HypothesisError
+        For hypotheses that are not valid.
+    FileExistsError
+        When the file exists and overwrite is False.
+    """
     clean = validate_hypotheses(hypotheses, str(path))
     lines = [f"  {json.dumps(k, ensure_ascii=False)}: {json.dumps(v, ensure_ascii=False)}" for k, v in clean.items()]
     text = "{\n" + ",\n".join(lines) + ("\n}\n" if lines else "}\n")

@@ -1,6 +1,9 @@
-"""Key views of an object for a VLM: the views where its mask is largest, each the original
-image with a bright green outline of the mask, optionally with a crop around small objects,
-downscaled so that the longest side fits what VLM servers accept.
+"""Key views of an object for a VLM: its largest masks, outlined in green on the original images.
+
+ExtrinSplat (CVPR 2026), Sec. 3.4 and the supplementary "Implementation Details": the top-N
+views with the largest visible area of an object group (N = 3), each the original image with a
+bright green outline of the mask, optionally with a crop around small objects, downscaled so
+that the longest side fits what VLM servers accept.
 
 The outline is traced at full resolution and drawn after the downscale, so its thickness is
 set in output pixels (about 0.4 % of the longest side, at least 2 px). It is drawn just outside
@@ -10,22 +13,42 @@ nor lost to the resize (a mask that covers the whole image keeps its outline on 
 
 from __future__ import annotations
 
-from typing import Any, Callable, Sequence, Union
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
 
 from extrinsplat._checks import is_whole
-from extrinsplat.fileio import to_uint8
+from extrinsplat.io.files import to_uint8
+from extrinsplat.semantics.vlm import encode_image
 
 GREEN = (0, 255, 0)
 
-ImageSource = Union[Callable[[int], np.ndarray], Sequence[np.ndarray]]
+ImageSource = Callable[[int], np.ndarray] | Sequence[np.ndarray]
 
 
 def largest_views(areas: np.ndarray, n: int = 3) -> np.ndarray:
-    """Indices of the `n` views with the largest mask area (pixels, (V,)), largest first, ties
-    broken by the lower view index; views of area 0 are never chosen."""
+    """The `n` views with the largest mask area (the paper's top-N masked views, Sec. 3.4).
+
+    Parameters
+    ----------
+    areas : numpy.ndarray
+        (V,) mask area of each view, in pixels.
+    n : int, optional
+        Views to choose, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray
+        (<= n,) int64 view indices, largest first, ties broken by the lower index; views of
+        area 0 are never chosen.
+
+    Raises
+    ------
+    ValueError
+        For areas that are not 1-D, or n < 1.
+    """
     areas = np.asarray(areas)
     if areas.ndim != 1:
         raise ValueError(f"areas must be a (V,) array of mask areas in pixels, got shape {areas.shape}")
@@ -36,12 +59,36 @@ def largest_views(areas: np.ndarray, n: int = 3) -> np.ndarray:
 
 
 def outline_thickness(height: int, width: int) -> int:
-    """Outline width in pixels for an image of this size: 0.4 % of the longest side, >= 2."""
+    """Outline width for an image of this size: 0.4 % of the longest side, at least 2.
+
+    Parameters
+    ----------
+    height, width : int
+        Image size, in pixels.
+
+    Returns
+    -------
+    int
+        Outline width, in pixels.
+    """
     return max(2, int(round(0.004 * max(height, width))))
 
 
 def fitted_size(height: int, width: int, max_side: int | None) -> tuple[int, int]:
-    """(height, width) scaled down so that the longest side is at most `max_side` (never up)."""
+    """An image size scaled down so that the longest side is at most `max_side` (never up).
+
+    Parameters
+    ----------
+    height, width : int
+        Image size, in pixels.
+    max_side : int or None
+        Longest side allowed, in pixels; None: no limit.
+
+    Returns
+    -------
+    tuple of int
+        (height, width), each at least 1.
+    """
     if max_side is None or max(height, width) <= max_side:
         return height, width
     scale = max_side / max(height, width)
@@ -49,9 +96,27 @@ def fitted_size(height: int, width: int, max_side: int | None) -> tuple[int, int
 
 
 def crop_box(mask: np.ndarray, margin: float = 0.5, min_side: int = 128) -> tuple[int, int, int, int]:
-    """(y0, y1, x0, x1), end-exclusive: the mask's bounding box grown by `margin` times its size
-    on every side, to at least `min_side` pixels per side where the image allows, clipped to
-    the image."""
+    """A crop around a mask: its bounding box grown on every side, clipped to the image.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool mask, not empty.
+    margin : float, optional
+        Growth on every side, as a fraction of the box's size.
+    min_side : int, optional
+        Least crop side in pixels, where the image allows.
+
+    Returns
+    -------
+    tuple of int
+        (y0, y1, x0, x1) in pixels, end-exclusive.
+
+    Raises
+    ------
+    ValueError
+        For an empty mask.
+    """
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
         raise ValueError("cannot crop around an empty mask")
@@ -70,11 +135,25 @@ def crop_box(mask: np.ndarray, margin: float = 0.5, min_side: int = 128) -> tupl
 
 
 def is_small(mask: np.ndarray, below: float) -> bool:
-    """True when the mask's bounding box is under `below` times the image size on both axes."""
+    """Whether the mask's bounding box is under `below` times the image size on both axes.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool mask.
+    below : float
+        Fraction of the image size.
+
+    Returns
+    -------
+    bool
+        False for an empty mask.
+    """
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if rows.size == 0:
         return False
-    return (rows[-1] + 1 - rows[0]) < below * mask.shape[0] and (cols[-1] + 1 - cols[0]) < below * mask.shape[1]
+    height, width = mask.shape
+    return (rows[-1] + 1 - rows[0]) < below * height and (cols[-1] + 1 - cols[0]) < below * width
 
 
 def _check_pair(image: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,10 +178,34 @@ def outlined_view(
     color: tuple[int, int, int] = GREEN,
     box: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
-    """`image` (H,W,3) uint8 (or float in [0,1]) with the outline of `mask` (H,W) bool drawn in
-    `color`, cropped to `box` (y0, y1, x0, x1) if given, downscaled to fit `max_side`.
-    `thickness` is in output pixels (default :func:`outline_thickness` of the output); the
-    outline lies outside the mask (see the module docstring)."""
+    """An image with the outline of a mask drawn on it, just outside the mask (see the module docstring).
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (H, W, 3) RGB, uint8 or float in [0, 1].
+    mask : numpy.ndarray
+        (H, W) bool mask, not empty.
+    max_side : int or None, optional
+        The output is downscaled so that its longest side fits this, in pixels.
+    thickness : int, optional
+        Outline width in output pixels; default `outline_thickness` of the output.
+    color : tuple of int, optional
+        RGB outline colour, 0..255.
+    box : tuple of int, optional
+        (y0, y1, x0, x1) crop, end-exclusive (see `crop_box`).
+
+    Returns
+    -------
+    numpy.ndarray
+        (h, w, 3) uint8 RGB.
+
+    Raises
+    ------
+    ValueError
+        For an image that is not RGB, a mask of another shape or empty (in the crop), or an
+        invalid thickness.
+    """
     image, mask = _check_pair(image, mask)
     if thickness is not None and not is_whole(thickness, 1):
         raise ValueError(f"thickness must be a whole number of pixels >= 1, got {thickness!r}")
@@ -129,9 +232,12 @@ def outlined_view(
 
 
 def _outline_pixels(contours: list, covered: np.ndarray, thickness: int) -> np.ndarray:
-    """(H, W) bool: the pixels within `thickness` of the contours (a disc of that radius around
-    each contour pixel) that the object does not cover; where none is outside them, the band
-    of `thickness` pixels inside them. Computed in the contours' bounding box only."""
+    """(H, W) bool: the outline's pixels.
+
+    The pixels within `thickness` of the contours (a disc of that radius around each contour
+    pixel) that the object does not cover; where none is outside them, the band of `thickness`
+    pixels inside them. Computed in the contours' bounding box only.
+    """
     height, width = covered.shape
     points = np.concatenate([c.reshape(-1, 2) for c in contours])
     x0, y0 = np.maximum(points.min(axis=0) - thickness - 1, 0)
@@ -157,9 +263,36 @@ def object_views(
     min_crop_side: int = 128,
     thickness: int | None = None,
 ) -> list[np.ndarray]:
-    """The key-view images of one object in one view: the outlined full image, and when
-    `crop_below` is set and the object's bounding box is under that fraction of the image on
-    both axes, an outlined crop around it (see :func:`crop_box`)."""
+    """The key-view images of one object in one view.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (H, W, 3) RGB, uint8 or float in [0, 1].
+    mask : numpy.ndarray
+        (H, W) bool mask of the object, not empty.
+    max_side : int or None, optional
+        Longest output side, in pixels.
+    crop_below : float, optional
+        When set and the object's bounding box is under this fraction of the image on both
+        axes, an outlined crop around it is added (see `crop_box`).
+    margin : float, optional
+        Crop margin (see `crop_box`).
+    min_crop_side : int, optional
+        Least crop side, in pixels.
+    thickness : int, optional
+        Outline width in output pixels.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        The outlined full image, then the outlined crop if any; (h, w, 3) uint8 each.
+
+    Raises
+    ------
+    ValueError
+        As for `outlined_view`.
+    """
     views = [outlined_view(image, mask, max_side, thickness)]
     mask = np.asarray(mask, dtype=bool)
     if crop_below is not None and is_small(mask, crop_below):
@@ -188,17 +321,43 @@ def key_view_images(
     min_crop_side: int = 128,
     encode: str | None = "jpeg",
 ) -> dict[str, list]:
-    """{object id: key-view images} for every object of `groups` (or those named in `objects`).
+    """The key-view images of every object (ExtrinSplat, CVPR 2026, Sec. 3.4).
 
-    `groups` is an ObjectGroups (object_ids, levels, labels, key_views(o, n), view_names);
-    `images` and `labels` give, per view index, the original (H,W,3) image and the (L,H,W)
-    (or (H,W) for one level) label image, as a callable or a sequence. Each view is loaded
-    once. Per object: its `n` key views (largest mask first), then their crops if any.
-    `encode` "jpeg" (quality 92, no chroma subsampling, so the outline stays green) or "png"
-    returns encoded bytes, what a VLM is sent (a 990x742 photo: about 0.16 MB as JPEG, 0.8 MB
-    as PNG, 2.2 MB as an array); None returns the uint8 arrays."""
-    from extrinsplat.semantics.vlm import encode_image
+    Each view is loaded once. Per object: its `n` key views (largest mask first), then their
+    crops if any.
 
+    Parameters
+    ----------
+    groups : ObjectGroups
+        Anything with object_ids, levels, labels, key_views(o, n) and view_names.
+    images : callable or sequence
+        Per view index, the original (H, W, 3) RGB image.
+    labels : callable or sequence
+        Per view index, the (L, H, W) (or (H, W) for one level) int label image.
+    n : int, optional
+        Key views per object (the paper's three).
+    objects : sequence of str, optional
+        Only these object ids; default all.
+    max_side : int or None, optional
+        Longest output side, in pixels.
+    crop_below, margin, min_crop_side
+        Crops around small objects (see `object_views`).
+    encode : {"jpeg", "png", None}, optional
+        "jpeg" (quality 92, no chroma subsampling, so the outline stays green) or "png" returns
+        encoded bytes, what a VLM is sent (JPEG is several times smaller); None returns the
+        uint8 arrays.
+
+    Returns
+    -------
+    dict of str to list
+        {object id: images}, bytes or (h, w, 3) uint8 arrays.
+
+    Raises
+    ------
+    ValueError
+        For unknown object ids, a missing image or label image, or a mask that cannot be
+        outlined, naming the object and view.
+    """
     ids = list(groups.object_ids)
     if objects is None:
         chosen = list(range(len(ids)))
@@ -230,5 +389,7 @@ def key_view_images(
             except ValueError as exc:
                 raise ValueError(f"object {ids[o]}, view {v} ({name}): {exc}") from None
             made[o, v] = arrays if encode is None else [encode_image(a, encode)[1] for a in arrays]
-    return {ids[o]: [made[o, v][0] for v in views] + [crop for v in views for crop in made[o, v][1:]]
-            for o, views in views_of.items()}
+    return {
+        ids[o]: [made[o, v][0] for v in views] + [crop for v in views for crop in made[o, v][1:]]
+        for o, views in views_of.items()
+    }

@@ -1,5 +1,8 @@
 """Vision-language models over HTTP, and an on-disk cache of their answers.
 
+The VLM of ExtrinSplat (CVPR 2026), Sec. 3.4: the framework is VLM-agnostic (the paper uses
+Gemini 2.5 Pro); any client here, or anything with ``describe``, can name the objects.
+
 A VLM is anything with ``describe(images, prompt) -> str``; images are (H,W,3) uint8 RGB arrays
 or PNG/JPEG bytes. Three clients speak the public HTTP APIs with ``requests``:
 
@@ -42,19 +45,21 @@ import os
 import random
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence, Union, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 from urllib.parse import urlsplit
 
 import numpy as np
 import requests
+from PIL import Image as PILImage
 
-from extrinsplat.fileio import write_atomically
+from extrinsplat.io.files import write_atomically
 
 log = logging.getLogger("extrinsplat.vlm")
 
-Image = Union[np.ndarray, bytes]
+Image = np.ndarray | bytes
 
 ENV_API = "EXTRINSPLAT_VLM_API"
 ENV_URL = "EXTRINSPLAT_VLM_URL"
@@ -78,13 +83,24 @@ _JPEG_MAGIC = b"\xff\xd8\xff"
 class VLM(Protocol):
     """Anything that answers a text prompt about a few images."""
 
-    def describe(self, images: Sequence[Image], prompt: str) -> str: ...
+    def describe(self, images: Sequence[Image], prompt: str) -> str:
+        """The model's answer to `prompt` about `images` ((H, W, 3) uint8 RGB arrays or PNG / JPEG bytes)."""
+        ...
 
 
 class VLMError(RuntimeError):
-    """A VLM request that failed for good. `status` is the HTTP status (None: no answer);
-    `fatal` is True when every other request would fail the same way (bad key, unknown model,
-    wrong URL), so a caller describing many objects should stop."""
+    """A VLM request that failed for good.
+
+    Parameters
+    ----------
+    message : str
+        What happened (never the API key).
+    status : int, optional
+        The HTTP status; None when there was no answer.
+    fatal : bool, optional
+        True when every other request would fail the same way (bad key, unknown model, wrong
+        URL), so a caller describing many objects should stop.
+    """
 
     def __init__(self, message: str, status: int | None = None, fatal: bool = False):
         super().__init__(message)
@@ -97,8 +113,30 @@ class VLMError(RuntimeError):
 
 
 def encode_image(image: Image, fmt: str = "png", jpeg_quality: int = 92) -> tuple[str, bytes]:
-    """(mime type, encoded bytes) of an (H,W,3) uint8 RGB array or of PNG/JPEG bytes (passed
-    through as they are). `fmt` ("png" or "jpeg") applies to arrays only."""
+    """Encode an image as PNG or JPEG; PNG / JPEG bytes pass through as they are.
+
+    Parameters
+    ----------
+    image : numpy.ndarray or bytes
+        An (H, W, 3) uint8 RGB array, or PNG / JPEG bytes.
+    fmt : {"png", "jpeg"}, optional
+        The format of an encoded array.
+    jpeg_quality : int, optional
+        JPEG quality, 1..95.
+
+    Returns
+    -------
+    mime : str
+        "image/png" or "image/jpeg".
+    data : bytes
+        The encoded image.
+
+    Raises
+    ------
+    ValueError
+        For bytes that are neither PNG nor JPEG, an array that is not (H, W, 3) uint8, or an
+        unknown format.
+    """
     if isinstance(image, (bytes, bytearray, memoryview)):
         data = bytes(image)
         if data.startswith(_PNG_MAGIC):
@@ -109,22 +147,34 @@ def encode_image(image: Image, fmt: str = "png", jpeg_quality: int = 92) -> tupl
     array = np.asarray(image)
     if array.dtype != np.uint8 or array.ndim != 3 or array.shape[2] != 3 or array.size == 0:
         raise ValueError(f"an image must be a non-empty (H,W,3) uint8 RGB array, got {array.dtype} {array.shape}")
-    from PIL import Image as PILImage
-
     buffer = io.BytesIO()
     pil = PILImage.fromarray(np.ascontiguousarray(array))
     if fmt == "png":
-        pil.save(buffer, format="PNG", compress_level=1)  # 4x faster than the default 6, ~20 % larger
+        pil.save(buffer, format="PNG", compress_level=1)  # fast: an image is sent once, size matters less
         return "image/png", buffer.getvalue()
     if fmt == "jpeg":
-        pil.save(buffer, format="JPEG", quality=jpeg_quality, subsampling=0)  # 4:4:4 keeps thin outlines green
+        # 4:4:4 chroma keeps thin outlines green
+        pil.save(buffer, format="JPEG", quality=jpeg_quality, subsampling=0)
         return "image/jpeg", buffer.getvalue()
     raise ValueError(f"image format must be 'png' or 'jpeg', got {fmt!r}")
 
 
 def image_digest(image: Image) -> bytes:
-    """SHA-256 of an image as the cache sees it: the pixels (with shape) of an array, the bytes
-    of encoded data. Independent of the PNG/JPEG encoder version for arrays."""
+    """SHA-256 of an image as the cache sees it.
+
+    The pixels (with shape) of an array, the bytes of encoded data; for arrays independent of
+    the PNG / JPEG encoder version.
+
+    Parameters
+    ----------
+    image : numpy.ndarray or bytes
+        An array or encoded bytes.
+
+    Returns
+    -------
+    bytes
+        The 32-byte digest.
+    """
     if isinstance(image, (bytes, bytearray, memoryview)):
         return hashlib.sha256(b"bytes:" + bytes(image)).digest()
     array = np.ascontiguousarray(np.asarray(image))
@@ -141,9 +191,22 @@ def _host(url: str) -> str:
 
 
 def api_key_from_env(base_url: str) -> str | None:
-    """EXTRINSPLAT_VLM_API_KEY, else the provider's own variable when `base_url` is that
-    provider's host (OPENAI_API_KEY for api.openai.com, GEMINI_API_KEY / GOOGLE_API_KEY for
-    generativelanguage.googleapis.com), else None."""
+    """The API key the environment gives for a server.
+
+    EXTRINSPLAT_VLM_API_KEY, else the provider's own variable when `base_url` is that provider's
+    host (OPENAI_API_KEY for api.openai.com, GEMINI_API_KEY / GOOGLE_API_KEY for
+    generativelanguage.googleapis.com).
+
+    Parameters
+    ----------
+    base_url : str
+        The server's base URL.
+
+    Returns
+    -------
+    str or None
+        The key, or None.
+    """
     key = os.environ.get(ENV_KEY)
     if key:
         return key
@@ -153,22 +216,36 @@ def api_key_from_env(base_url: str) -> str | None:
     return None
 
 
-def vlm_from_env(**kwargs: Any) -> "HTTPVLM | None":
-    """The client the environment describes, or None when none of EXTRINSPLAT_VLM_API / _URL /
-    _MODEL is set (a provider key alone does not switch a paid service on). Extra keyword
-    arguments go to the client (timeouts, retries, ...). Raises ValueError on an unknown API
-    name or a missing model."""
+def vlm_from_env(**kwargs: Any) -> HTTPVLM | None:
+    """The client the environment describes (see the module docstring).
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to the client (timeouts, retries, ...).
+
+    Returns
+    -------
+    HTTPVLM or None
+        The client; None when none of EXTRINSPLAT_VLM_API / _URL / _MODEL is set (a provider
+        key alone does not switch a paid service on).
+
+    Raises
+    ------
+    ValueError
+        For an unknown API name or a missing model.
+    """
     api = os.environ.get(ENV_API, "").strip().lower()
     url = os.environ.get(ENV_URL, "").strip()
     model = os.environ.get(ENV_MODEL, "").strip()
     if not (api or url or model):
         return None
     api = api or "openai"
-    if api not in _CLIENTS:
-        raise ValueError(f"{ENV_API}={api!r}: expected one of {', '.join(sorted(_CLIENTS))}")
+    if api not in CLIENTS:
+        raise ValueError(f"{ENV_API}={api!r}: expected one of {', '.join(sorted(CLIENTS))}")
     if not model:
         raise ValueError(f"{ENV_MODEL} is not set: name the model to ask (e.g. qwen2.5vl:7b, gpt-4o-mini)")
-    return _CLIENTS[api](model=model, base_url=url or None, **kwargs)
+    return CLIENTS[api](model=model, base_url=url or None, **kwargs)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -176,8 +253,10 @@ def vlm_from_env(**kwargs: Any) -> "HTTPVLM | None":
 
 
 def _retry_after_seconds(value: str | None, now: float | None = None) -> float | None:
-    """Seconds to wait from a Retry-After header (delta-seconds or HTTP date), None if absent
-    or unreadable."""
+    """Seconds to wait from a Retry-After header (delta-seconds or HTTP date).
+
+    None if absent or unreadable.
+    """
     if not value:
         return None
     value = value.strip()
@@ -197,8 +276,11 @@ def _retry_after_seconds(value: str | None, now: float | None = None) -> float |
 
 
 def _server_message(response: requests.Response, limit: int = 300) -> str:
-    """The error text a server put in its answer: {"error": {"message"}} (OpenAI, Gemini),
-    {"error": "..."} (Ollama), {"message"} or {"detail"}, else the body, shortened."""
+    """The error text a server put in its answer, shortened.
+
+    {"error": {"message"}} (OpenAI, Gemini), {"error": "..."} (Ollama), {"message"} or
+    {"detail"}, else the body.
+    """
     try:
         body = response.json()
     except (ValueError, RecursionError):
@@ -233,10 +315,25 @@ def _status_hint(status: int) -> str:
 
 @dataclass(frozen=True)
 class RetryPolicy:
-    """Bounded retries: at most `max_retries` more attempts after the first; the delay before
-    retry i (0-based) is d = min(backoff_max_s, backoff_base_s * 2**i), drawn uniformly in
-    [d/2, d] (jitter), or the server's Retry-After when that is longer. A Retry-After above
-    `max_retry_after_s` ends the request with an error instead of waiting."""
+    """Bounded retries with exponential backoff and jitter.
+
+    The delay before retry i (0-based) is d = min(backoff_max_s, backoff_base_s * 2**i), drawn
+    uniformly in [d/2, d] (jitter), or the server's Retry-After when that is longer.
+
+    Attributes
+    ----------
+    max_retries : int
+        At most this many more attempts after the first, >= 0.
+    backoff_base_s, backoff_max_s : float
+        Backoff base and cap, in seconds.
+    max_retry_after_s : float
+        A Retry-After above this, in seconds, ends the request with an error instead of waiting.
+
+    Raises
+    ------
+    ValueError
+        On construction, for a negative or non-integer value.
+    """
 
     max_retries: int = 4
     backoff_base_s: float = 1.0
@@ -251,6 +348,22 @@ class RetryPolicy:
                 raise ValueError(f"{name} must be >= 0 seconds, got {getattr(self, name)!r}")
 
     def delay(self, attempt: int, retry_after_s: float | None, rng: random.Random) -> float:
+        """The delay before a retry.
+
+        Parameters
+        ----------
+        attempt : int
+            The retry, 0-based.
+        retry_after_s : float or None
+            The server's Retry-After, in seconds.
+        rng : random.Random
+            The jitter's generator.
+
+        Returns
+        -------
+        float
+            Seconds to wait.
+        """
         d = min(self.backoff_max_s, self.backoff_base_s * 2.0**attempt)
         d = d / 2.0 + rng.uniform(0.0, d / 2.0)
         return max(d, retry_after_s or 0.0)
@@ -269,14 +382,18 @@ MAX_RESPONSE_BYTES = 16 << 20
 
 
 def _checked_key(key: str | None) -> str | None:
-    """The key without surrounding whitespace (a pasted newline); a ValueError that does not
-    show it when it holds spaces or control characters inside (requests would put the whole
-    header, key included, into its error)."""
+    """The key without surrounding whitespace (a pasted newline).
+
+    A ValueError that does not show it when it holds spaces or control characters inside
+    (requests would put the whole header, key included, into its error).
+    """
     if key is None:
         return None
     key = key.strip()
     if any(c.isspace() or ord(c) < 32 or ord(c) == 127 for c in key):
-        raise ValueError("the API key holds spaces or control characters; check how it was set (EXTRINSPLAT_VLM_API_KEY)")
+        raise ValueError(
+            "the API key holds spaces or control characters; check how it was set (EXTRINSPLAT_VLM_API_KEY)"
+        )
     return key or None
 
 
@@ -284,7 +401,37 @@ class HTTPVLM(abc.ABC):
     """Shared machinery of the HTTP clients: key handling, timeouts, retries, error messages.
 
     Subclasses define `endpoint()`, `headers()`, `payload(images, prompt)` and
-    `answer_text(body)`. A session per thread, so one client may serve a thread pool."""
+    `answer_text(body)`. A session per thread, so one client may serve a thread pool.
+
+    Parameters
+    ----------
+    model : str
+        The name the server knows the model by.
+    base_url : str, optional
+        Default EXTRINSPLAT_VLM_URL, else the client's `default_url`.
+    api_key : str, optional
+        Default `api_key_from_env` (base_url).
+    connect_timeout_s, read_timeout_s : float, optional
+        Timeouts of each request, in seconds.
+    retry : RetryPolicy, optional
+        Default ``RetryPolicy()``.
+    temperature : float or None, optional
+        Sampling temperature; None: not sent.
+    max_tokens : int or None, optional
+        Answer length limit; None: not sent.
+    image_format : {"png", "jpeg"}, optional
+        How arrays are encoded.
+    sleep : callable, optional
+        ``sleep(seconds)`` between retries (tests replace it).
+    seed : int, optional
+        Seed of the jitter.
+
+    Raises
+    ------
+    ValueError
+        For an empty model, an unknown image format, a base URL that is not http(s), or a key
+        holding spaces or control characters.
+    """
 
     api = ""
     default_url = ""
@@ -345,6 +492,7 @@ class HTTPVLM(abc.ABC):
 
     @property
     def has_api_key(self) -> bool:
+        """Whether the client has an API key (the key itself is never shown)."""
         return bool(self._api_key)
 
     def __repr__(self) -> str:
@@ -355,8 +503,28 @@ class HTTPVLM(abc.ABC):
         raise TypeError(f"{type(self).__name__} holds an API key and cannot be pickled")
 
     def describe(self, images: Sequence[Image], prompt: str) -> str:
-        """The model's answer to `prompt` about `images`. Raises VLMError when the request
-        fails for good (after the retries, or at once on a 4xx that retrying cannot fix)."""
+        """The model's answer to a prompt about images.
+
+        Parameters
+        ----------
+        images : sequence of numpy.ndarray or bytes
+            (H, W, 3) uint8 RGB arrays or PNG / JPEG bytes (one image alone is taken too).
+        prompt : str
+            The text prompt, not empty.
+
+        Returns
+        -------
+        str
+            The answer text.
+
+        Raises
+        ------
+        VLMError
+            When the request fails for good (after the retries, or at once on a 4xx that
+            retrying cannot fix).
+        ValueError
+            For an empty prompt or an image that cannot be encoded.
+        """
         if isinstance(images, (bytes, np.ndarray)):
             images = [images]
         if not isinstance(prompt, str) or not prompt.strip():
@@ -366,25 +534,94 @@ class HTTPVLM(abc.ABC):
         try:
             body = response.json()
         except (ValueError, RecursionError):
-            raise self._error(f"answered HTTP {response.status_code} with a body that is not JSON: "
-                              f"{_server_message(response, 120)}", response.status_code) from None
+            raise self._error(
+                f"answered HTTP {response.status_code} with a body that is not JSON: {_server_message(response, 120)}",
+                response.status_code,
+            ) from None
         try:
             text = self.answer_text(body)
         except (KeyError, IndexError, TypeError, AttributeError) as exc:
-            raise self._error(f"answer has an unexpected shape ({type(exc).__name__}: {exc}): "
-                              f"{_server_message(response, 200)}", response.status_code) from None
+            raise self._error(
+                f"answer has an unexpected shape ({type(exc).__name__}: {exc}): {_server_message(response, 200)}",
+                response.status_code,
+            ) from None
         if not isinstance(text, str) or not text.strip():
             raise self._error("answered with no text", response.status_code)
         return text
 
     # -- internals --------------------------------------------------------------------------------
 
+    def models_url(self) -> str:
+        """The URL listing the server's models (GET), which `check` reads."""
+        return f"{self.base_url}/models"
+
+    def model_names(self, body: Any) -> list[str] | None:
+        """The model names of the models listing (OpenAI's ``data[].id``); None when not such a listing."""
+        data = body.get("data") if isinstance(body, dict) else None
+        if not isinstance(data, list):
+            return None
+        return [str(m.get("id")) for m in data if isinstance(m, dict) and m.get("id") is not None]
+
+    def knows(self, names: list[str]) -> bool:
+        """Whether the model is among the listed `names`."""
+        return self.model in names
+
+    def check(self, timeout_s: float = 10.0) -> None:
+        """Check, with one cheap GET, that the server answers and knows the model.
+
+        Made before a build's heavy stages, so that a wrong URL, key or model name fails in
+        seconds. A server that offers no models listing (404, 405, or another body) passes: it
+        answered.
+
+        Parameters
+        ----------
+        timeout_s : float, optional
+            The most seconds the check may take (connect and read), in seconds.
+
+        Raises
+        ------
+        VLMError
+            Fatal: the server cannot be reached, refuses the key (401, 403), or lists its models
+            and this one is not among them.
+        """
+        url = self.models_url()
+        timeout = (min(self.timeout[0], timeout_s), min(self.timeout[1], timeout_s))
+        try:
+            response = self._session().get(
+                url, headers=self.headers(), timeout=timeout, allow_redirects=False, stream=True
+            )
+            _read_body(response, time.monotonic() + timeout_s)
+        except (requests.RequestException, _BodyTooLong) as exc:
+            raise self._error(
+                f"the server does not answer at {self.base_url} ({type(exc).__name__}); is it running, and is the "
+                "base URL right?",
+                fatal=True,
+            ) from None
+        status = response.status_code
+        if status in (401, 403):
+            raise self._error(f"HTTP {status}, {_status_hint(status)}: {_server_message(response)}", status, True)
+        if status == 404 and self.models_url().endswith(f"/models/{self.model}"):  # Gemini: no such model
+            raise self._error(f"HTTP 404: the server does not know the model {self.model!r}", status, True)
+        if not 200 <= status < 300:
+            return  # reachable; it lists no models here
+        try:
+            names = self.model_names(response.json())
+        except ValueError:
+            return
+        if names is not None and not self.knows(names):
+            shown = ", ".join(sorted(names)[:8]) + (", ..." if len(names) > 8 else "")
+            raise self._error(
+                f"the server does not know the model {self.model!r} (it lists: {shown or 'none'}); check its name",
+                fatal=True,
+            )
+
     def _scrub(self, text: str) -> str:
         return text.replace(self._api_key, "***") if self._api_key else text
 
     def _error(self, message: str, status: int | None = None, fatal: bool = False) -> VLMError:
-        return VLMError(self._scrub(f"{type(self).__name__} {self.model!r} at {self.endpoint()}: {message}"),
-                        status, fatal)
+        return VLMError(
+            self._scrub(f"{type(self).__name__} {self.model!r} at {self.endpoint()}: {message}"), status, fatal
+        )
 
     def _session(self) -> requests.Session:
         session = getattr(self._local, "session", None)
@@ -405,14 +642,20 @@ class HTTPVLM(abc.ABC):
             retry_after = None
             try:
                 # no redirects: a POST would turn into a GET, and a header key follow to the new host
-                response = self._session().post(url, data=data, headers=headers, timeout=self.timeout,
-                                                allow_redirects=False, stream=True)  # fmt: skip
+                response = self._session().post(
+                    url, data=data, headers=headers, timeout=self.timeout, allow_redirects=False, stream=True
+                )
                 _read_body(response, time.monotonic() + sum(self.timeout))
             except requests.exceptions.SSLError as exc:  # TLS to a plain-HTTP server, a bad certificate
-                raise self._error(f"TLS failed ({exc}); check http:// or https:// in the base URL", fatal=True) from None
+                raise self._error(
+                    f"TLS failed ({exc}); check http:// or https:// in the base URL", fatal=True
+                ) from None
             except _RETRYABLE_EXCEPTIONS as exc:
                 refused = isinstance(exc, requests.ConnectionError) and "refused" in str(exc).lower()
-                reason = "read timeout" if isinstance(exc, requests.ReadTimeout) else "connection refused" if refused else f"no answer: {exc}"
+                if isinstance(exc, requests.ReadTimeout):
+                    reason = "read timeout"
+                else:
+                    reason = "connection refused" if refused else f"no answer: {exc}"
                 problem = f"{type(exc).__name__} ({reason})"
                 status = None
             except _BodyTooLong as exc:
@@ -425,8 +668,12 @@ class HTTPVLM(abc.ABC):
                 if 200 <= status < 300:
                     return response
                 if 300 <= status < 400:
-                    raise self._error(f"HTTP {status}: the server redirects to {response.headers.get('Location')!r}; "
-                                      "give that URL as the base URL", status, fatal=True)  # fmt: skip
+                    raise self._error(
+                        f"HTTP {status}: the server redirects to {response.headers.get('Location')!r}; "
+                        "give that URL as the base URL",
+                        status,
+                        fatal=True,
+                    )
                 message = _server_message(response)
                 if not (status in (408, 429) or status >= 500):
                     # Gemini answers a bad key with 400 INVALID_ARGUMENT "API key not valid"
@@ -438,11 +685,18 @@ class HTTPVLM(abc.ABC):
             if attempt == attempts - 1:
                 break
             if retry_after is not None and retry_after > self.retry.max_retry_after_s:
-                raise self._error(f"{problem}; the server asks to wait {retry_after:.0f} s, more than "
-                                  f"max_retry_after_s={self.retry.max_retry_after_s:g}", status)
+                raise self._error(
+                    f"{problem}; the server asks to wait {retry_after:.0f} s, more than "
+                    f"max_retry_after_s={self.retry.max_retry_after_s:g}",
+                    status,
+                )
             delay = self._jittered_delay(attempt, retry_after)
-            log.warning(self._scrub(f"{type(self).__name__} {self.model!r}: {problem}; retry "
-                                    f"{attempt + 1}/{attempts - 1} in {delay:.2f} s"))
+            log.warning(
+                self._scrub(
+                    f"{type(self).__name__} {self.model!r}: {problem}; retry "
+                    f"{attempt + 1}/{attempts - 1} in {delay:.2f} s"
+                )
+            )
             self._sleep(delay)
         # a server that never answered this client and refuses connections is not there: every
         # other request would fail alike (a build stops at once instead of retrying each object)
@@ -456,11 +710,19 @@ class _BodyTooLong(Exception):
 
 
 def _read_body(response: requests.Response, deadline: float) -> None:
-    """Read a streamed response's body into it (response.content, .json() then work), at most
-    MAX_RESPONSE_BYTES and until `deadline` (time.monotonic()): the timeouts bound each read, not
-    a server that trickles bytes."""
+    """Read a streamed response's body into it, within a size and a time limit.
+
+    Afterwards response.content and .json() work. At most MAX_RESPONSE_BYTES and until
+    `deadline` (time.monotonic()): the timeouts bound each read, not a server that trickles
+    bytes.
+    """
     chunks, size = [], 0
-    for chunk in response.iter_content(1 << 16):
+    raw = response.raw
+    # read1 returns what one socket read brings (iter_content would wait for 64 KiB, one
+    # timeout per read): the deadline is checked after every read, however slowly bytes come
+    reader = raw.read1 if hasattr(raw, "read1") else None
+    pieces = iter(lambda: reader(1 << 16, decode_content=True), b"") if reader else response.iter_content(1 << 16)
+    for chunk in pieces:
         chunks.append(chunk)
         size += len(chunk)
         if size > MAX_RESPONSE_BYTES:
@@ -477,27 +739,61 @@ def _b64(data: bytes) -> str:
 
 
 class OpenAICompatibleVLM(HTTPVLM):
-    """OpenAI chat completions: ``POST {base_url}/chat/completions`` with a user message whose
-    content is a text part and one ``image_url`` part per image (a base64 data URL). Works with
-    OpenAI, vLLM, Ollama (``http://localhost:11434/v1``), llama.cpp server, LM Studio
-    (``http://localhost:1234/v1``) and Gemini's ``.../v1beta/openai``. The key is sent as
-    ``Authorization: Bearer``, and only when there is one (local servers need none)."""
+    """OpenAI chat completions: ``POST {base_url}/chat/completions``.
+
+    A user message whose content is a text part and one ``image_url`` part per image (a base64
+    data URL). Works with OpenAI, vLLM, Ollama (``http://localhost:11434/v1``), llama.cpp
+    server, LM Studio (``http://localhost:1234/v1``) and Gemini's ``.../v1beta/openai``. The key
+    is sent as ``Authorization: Bearer``, and only when there is one (local servers need none).
+
+    Parameters
+    ----------
+    model, base_url, api_key
+        As for `HTTPVLM`.
+    image_detail : str, optional
+        OpenAI's "low" / "high" / "auto"; None: not sent.
+    **kwargs
+        The other options of `HTTPVLM`.
+    """
 
     api = "openai"
     default_url = OPENAI_URL
 
-    def __init__(self, model: str, base_url: str | None = None, api_key: str | None = None, *,
-                 image_detail: str | None = None, **kwargs: Any):
+    def __init__(
+        self,
+        model: str,
+        base_url: str | None = None,
+        api_key: str | None = None,
+        *,
+        image_detail: str | None = None,
+        **kwargs: Any,
+    ):
         super().__init__(model, base_url, api_key, **kwargs)
         self.image_detail = image_detail  # "low" / "high" / "auto" for OpenAI; None: not sent
 
     def endpoint(self) -> str:
+        """``{base_url}/chat/completions``."""
         return f"{self.base_url}/chat/completions"
 
     def headers(self) -> dict[str, str]:
+        """``Authorization: Bearer`` with the key, when there is one."""
         return {"Authorization": f"Bearer {self._api_key}"} if self._api_key else {}
 
     def payload(self, images: Sequence[Image], prompt: str) -> dict:
+        """A chat completion with one user message: the prompt, then one data-URL part per image.
+
+        Parameters
+        ----------
+        images : sequence of numpy.ndarray or bytes
+            (H, W, 3) uint8 RGB arrays or PNG / JPEG bytes.
+        prompt : str
+            The text prompt.
+
+        Returns
+        -------
+        dict
+            The JSON body.
+        """
         content: list[dict] = [{"type": "text", "text": prompt}]
         for image in images:
             mime, data = encode_image(image, self.image_format)
@@ -513,6 +809,7 @@ class OpenAICompatibleVLM(HTTPVLM):
         return body
 
     def answer_text(self, body: Any) -> str:
+        """The first choice's message content (VLMError for a refusal)."""
         message = body["choices"][0]["message"]
         if message.get("refusal"):
             raise VLMError(self._scrub(f"{self.model!r} refused: {message['refusal']}"))
@@ -523,9 +820,18 @@ class OpenAICompatibleVLM(HTTPVLM):
 
 
 class GeminiVLM(HTTPVLM):
-    """Gemini's native API: ``POST {base_url}/models/{model}:generateContent`` with one user
-    content whose parts are the images (``inline_data`` with ``mime_type`` and base64 ``data``)
-    and then the text; the key in the ``x-goog-api-key`` header (never in the URL)."""
+    """Gemini's native API: ``POST {base_url}/models/{model}:generateContent``.
+
+    One user content whose parts are the images (``inline_data`` with ``mime_type`` and base64
+    ``data``) and then the text; the key in the ``x-goog-api-key`` header (never in the URL).
+
+    Parameters
+    ----------
+    model : str
+        The model, with or without the ``models/`` prefix.
+    base_url, api_key, **kwargs
+        As for `HTTPVLM`.
+    """
 
     api = "gemini"
     default_url = GEMINI_URL
@@ -534,12 +840,37 @@ class GeminiVLM(HTTPVLM):
         super().__init__(model.removeprefix("models/"), base_url, api_key, **kwargs)
 
     def endpoint(self) -> str:
+        """``{base_url}/models/{model}:generateContent``."""
         return f"{self.base_url}/models/{self.model}:generateContent"
 
+    def models_url(self) -> str:
+        """``{base_url}/models/{model}``: 200 when the model exists, 404 otherwise."""
+        return f"{self.base_url}/models/{self.model}"
+
+    def model_names(self, body: Any) -> list[str] | None:
+        """Gemini answers for the one model asked: its name when the body names it."""
+        name = body.get("name") if isinstance(body, dict) else None
+        return [str(name).removeprefix("models/")] if name else None
+
     def headers(self) -> dict[str, str]:
+        """``x-goog-api-key`` with the key, when there is one."""
         return {"x-goog-api-key": self._api_key} if self._api_key else {}
 
     def payload(self, images: Sequence[Image], prompt: str) -> dict:
+        """One user content: the images as ``inline_data`` parts, then the prompt.
+
+        Parameters
+        ----------
+        images : sequence of numpy.ndarray or bytes
+            (H, W, 3) uint8 RGB arrays or PNG / JPEG bytes.
+        prompt : str
+            The text prompt.
+
+        Returns
+        -------
+        dict
+            The JSON body.
+        """
         parts: list[dict] = []
         for image in images:
             mime, data = encode_image(image, self.image_format)
@@ -556,37 +887,78 @@ class GeminiVLM(HTTPVLM):
         return body
 
     def answer_text(self, body: Any) -> str:
+        """The first candidate's text parts, without thoughts (VLMError for none)."""
         candidates = body.get("candidates") or []
         if not candidates:
             reason = (body.get("promptFeedback") or {}).get("blockReason")
-            raise VLMError(self._scrub(f"{self.model!r} gave no candidate" + (f" (blocked: {reason})" if reason else "")))
+            raise VLMError(
+                self._scrub(f"{self.model!r} gave no candidate" + (f" (blocked: {reason})" if reason else ""))
+            )
         candidate = candidates[0]
         parts = (candidate.get("content") or {}).get("parts") or []
         text = "".join(p.get("text", "") for p in parts if isinstance(p, dict) and not p.get("thought"))
         if not text.strip():
-            raise VLMError(self._scrub(f"{self.model!r} answered no text (finishReason "
-                                       f"{candidate.get('finishReason')})"))
+            raise VLMError(
+                self._scrub(f"{self.model!r} answered no text (finishReason {candidate.get('finishReason')})")
+            )
         return text
 
 
 class OllamaVLM(HTTPVLM):
-    """Ollama's native API: ``POST {base_url}/api/chat`` with ``stream: false`` and one user
-    message carrying the prompt and ``images``, a list of base64 strings. No key is needed
-    locally; one given (a proxy in front of Ollama) is sent as ``Authorization: Bearer``."""
+    """Ollama's native API: ``POST {base_url}/api/chat`` with ``stream: false``.
+
+    One user message carrying the prompt and ``images``, a list of base64 strings. No key is
+    needed locally; one given (a proxy in front of Ollama) is sent as ``Authorization: Bearer``.
+    Parameters as for `HTTPVLM`.
+    """
 
     api = "ollama"
     default_url = OLLAMA_URL
 
     def endpoint(self) -> str:
+        """``{base_url}/api/chat``."""
         return f"{self.base_url}/api/chat"
 
+    def models_url(self) -> str:
+        """``{base_url}/api/tags``, the models Ollama has pulled."""
+        return f"{self.base_url}/api/tags"
+
+    def model_names(self, body: Any) -> list[str] | None:
+        """The ``models[].name`` of Ollama's tags; None when not such a listing."""
+        models = body.get("models") if isinstance(body, dict) else None
+        if not isinstance(models, list):
+            return None
+        return [str(m.get("name")) for m in models if isinstance(m, dict) and m.get("name") is not None]
+
+    def knows(self, names: list[str]) -> bool:
+        """Whether the model is pulled: its name, or its name with the implied ``:latest`` tag."""
+        return self.model in names or f"{self.model}:latest" in names
+
     def headers(self) -> dict[str, str]:
+        """``Authorization: Bearer`` with the key, when there is one."""
         return {"Authorization": f"Bearer {self._api_key}"} if self._api_key else {}
 
     def payload(self, images: Sequence[Image], prompt: str) -> dict:
+        """One user message with the prompt and the base64 images, not streamed.
+
+        Parameters
+        ----------
+        images : sequence of numpy.ndarray or bytes
+            (H, W, 3) uint8 RGB arrays or PNG / JPEG bytes.
+        prompt : str
+            The text prompt.
+
+        Returns
+        -------
+        dict
+            The JSON body.
+        """
         encoded = [_b64(encode_image(image, self.image_format)[1]) for image in images]
-        body: dict = {"model": self.model, "stream": False,
-                      "messages": [{"role": "user", "content": prompt, "images": encoded}]}
+        body: dict = {
+            "model": self.model,
+            "stream": False,
+            "messages": [{"role": "user", "content": prompt, "images": encoded}],
+        }
         options = {}
         if self.temperature is not None:
             options["temperature"] = self.temperature
@@ -597,10 +969,12 @@ class OllamaVLM(HTTPVLM):
         return body
 
     def answer_text(self, body: Any) -> str:
+        """The message content."""
         return body["message"]["content"]
 
 
-_CLIENTS: dict[str, type[HTTPVLM]] = {"openai": OpenAICompatibleVLM, "gemini": GeminiVLM, "ollama": OllamaVLM}
+#: The HTTP client class of each API name that ``EXTRINSPLAT_VLM_API`` and ``--vlm-api`` accept.
+CLIENTS: dict[str, type[HTTPVLM]] = {"openai": OpenAICompatibleVLM, "gemini": GeminiVLM, "ollama": OllamaVLM}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -608,17 +982,36 @@ _CLIENTS: dict[str, type[HTTPVLM]] = {"openai": OpenAICompatibleVLM, "gemini": G
 
 
 def vlm_name(vlm: Any) -> str:
-    """The model part of a cache key: the client's `model` attribute, else its class name."""
+    """The model part of a cache key.
+
+    Parameters
+    ----------
+    vlm : object
+        The client.
+
+    Returns
+    -------
+    str
+        Its `model` attribute, else its class name.
+    """
     model = getattr(vlm, "model", None)
     return model if isinstance(model, str) and model else type(vlm).__name__
 
 
 class VLMCache:
-    """Answers on disk, one small JSON file per (model, prompt, images), written atomically
-    (temporary file, fsync, rename): a run that stops half way leaves only whole entries, and
-    the next run asks only for what is missing. The key is a SHA-256 over the model name, the
-    prompt and each image's digest; no API key or header is ever stored. An unreadable entry
-    is reported in the log and treated as missing (it is rewritten by the next answer)."""
+    """Answers on disk, one small JSON file per (model, prompt, images).
+
+    Entries are written atomically (temporary file, fsync, rename): a run that stops half way
+    leaves only whole entries, and the next run asks only for what is missing. The key is a
+    SHA-256 over the model name, the prompt and each image's digest; no API key or header is
+    ever stored. An unreadable entry is reported in the log and treated as missing (it is
+    rewritten by the next answer).
+
+    Parameters
+    ----------
+    directory : str or os.PathLike
+        The cache's folder, created if needed.
+    """
 
     VERSION = 1
 
@@ -631,6 +1024,22 @@ class VLMCache:
 
     @staticmethod
     def key(model: str, prompt: str, images: Sequence[Image]) -> str:
+        """The cache key of a request.
+
+        Parameters
+        ----------
+        model : str
+            The model name (`vlm_name`).
+        prompt : str
+            The prompt.
+        images : sequence of numpy.ndarray or bytes
+            The images.
+
+        Returns
+        -------
+        str
+            64 hex digits.
+        """
         h = hashlib.sha256()
         for field in (f"v{VLMCache.VERSION}", model, prompt):
             encoded = field.encode("utf-8")
@@ -640,9 +1049,11 @@ class VLMCache:
         return h.hexdigest()
 
     def path(self, key: str) -> Path:
+        """The entry file of a key: ``<directory>/<key[:2]>/<key>.json``."""
         return self.directory / key[:2] / f"{key}.json"
 
     def get(self, key: str) -> str | None:
+        """The stored answer of a key, or None when there is no readable entry."""
         path = self.path(key)
         try:
             entry = json.loads(path.read_text(encoding="utf-8"))
@@ -657,6 +1068,22 @@ class VLMCache:
         return entry["answer"]
 
     def put(self, key: str, model: str, prompt: str, answer: str) -> Path:
+        """Store an answer atomically, replacing any entry of the key.
+
+        Parameters
+        ----------
+        key : str
+            The cache key (`VLMCache.key`).
+        model, prompt : str
+            Stored with the answer, for people reading the file.
+        answer : str
+            The answer.
+
+        Returns
+        -------
+        pathlib.Path
+            The entry file.
+        """
         path = self.path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
         entry = {"version": self.VERSION, "key": key, "model": model, "prompt": prompt, "answer": answer}
@@ -667,11 +1094,37 @@ class VLMCache:
         return sum(1 for _ in self.directory.glob("??/*.json"))
 
 
-def describe_cached(vlm: VLM, images: Sequence[Image], prompt: str, cache: VLMCache | None,
-                    accept: Callable[[str], bool] | None = None) -> tuple[str, bool]:
-    """(answer, came from the cache). A new answer is stored only if `accept(answer)` is true
-    (default: always), so that an unusable answer is asked again by the next run. Without a
-    cache this is vlm.describe."""
+def describe_cached(
+    vlm: VLM, images: Sequence[Image], prompt: str, cache: VLMCache | None, accept: Callable[[str], bool] | None = None
+) -> tuple[str, bool]:
+    """Ask a VLM through a cache.
+
+    Parameters
+    ----------
+    vlm : VLM
+        The client.
+    images : sequence of numpy.ndarray or bytes
+        The images.
+    prompt : str
+        The prompt.
+    cache : VLMCache or None
+        The cache; None: this is ``vlm.describe``.
+    accept : callable, optional
+        A new answer is stored only if ``accept(answer)`` is true (default: always), so that an
+        unusable answer is asked again by the next run.
+
+    Returns
+    -------
+    answer : str
+        The answer.
+    from_cache : bool
+        Whether it came from the cache.
+
+    Raises
+    ------
+    VLMError
+        When the request fails for good.
+    """
     if cache is None:
         return vlm.describe(images, prompt), False
     model = vlm_name(vlm)

@@ -1,0 +1,25 @@
+"""Object grouping (ExtrinSplat (CVPR 2026), Sec. 3.3): every object lifted into its Gaussians.
+
+Every object of every level becomes a set of Gaussians, from one rasterization per view, with the
+neutral points removed.
+
+    from extrinsplat.grouping import group_objects, ObjectGroups, load_groups
+
+Modules: groups (ObjectGroups and its file format), accumulate (the per-Gaussian slot pool that
+streams the views), decide (F = {W1 > W0}, neutral points, the members), group (group_objects).
+"""
+
+from extrinsplat.grouping.decide import NEUTRAL_MODES, binary_entropy, neutral_mask
+from extrinsplat.grouping.group import group_objects, mask_areas
+from extrinsplat.grouping.groups import GroupsFormatError, ObjectGroups, load_groups
+
+__all__ = [
+    "NEUTRAL_MODES",
+    "GroupsFormatError",
+    "ObjectGroups",
+    "binary_entropy",
+    "group_objects",
+    "load_groups",
+    "mask_areas",
+    "neutral_mask",
+]

@@ -1,0 +1,472 @@
+"""Object grouping over a Dask cluster: group_objects' twin, with the same groups bit for bit.
+
+ExtrinSplat (CVPR 2026), Sec. 3.3, computed as group.py computes it, the views spread over the
+workers of a `distributed.Client` (the pattern of stumpy's ``stumped(client, ...)`` beside
+``stump``: one signature, the scene scattered once, one task per chunk of work, results merged):
+
+1. map: the Gaussians and cameras go to every worker once (``scatter(broadcast=True)``); the
+   used views are cut into consecutive chunks of about equal cost (more chunks than worker
+   threads, so that a slow worker or a lost one delays little), one task each. A task reads its
+   views' label images itself (a `LabelSource` holds paths, a callable is called on the
+   worker), computes each view's contributions w = T * alpha (Eq. (2)) and cuts them by
+   Gaussian range into `shards` sparse parts: per view, the range's visible Gaussians, their
+   CSR rows of weights per (level, label) column, their centre labels, totals and centre-inside
+   flags, and the view's objects with their mask areas.
+2. plan: one small task lists the objects of all views (sorted keys, mask areas, presence per
+   view), as group_objects does after its last view.
+3. reduce: one task per Gaussian range receives that range's parts of every chunk and streams
+   them, in view order, through the slot pool (accumulate.py) and the decisions (decide.py) of
+   group_objects; the client joins the ranges' members, object by object, in Gaussian order.
+
+Why ranges of Gaussians and not a tree of partial sums: floating-point sums depend on their
+order, so W1 summed per chunk and the chunks' sums then added would differ from group_objects'
+view-by-view sum in the last bits, and a pair at W1 ~ W0 could change sides. Every sum of the
+grouping (W1 of Eq. (3), S_o = W1 + W0, the centre counts of Eq. (4)) is a sum over views of one
+Gaussian's own entries, so a range of Gaussians is grouped from its own entries alone: each
+reduce task adds exactly the numbers group_objects adds, in the same order (views in view
+order, a row's entries in the row's order), with the same compiled code, and so gets the same
+bits, whatever the chunks, the shards, the workers or the order in which tasks finish. Each
+reduce task holds 1/shards of the parts; no node holds them all.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from extrinsplat.grouping.accumulate import _Accumulator, _ViewTotals
+from extrinsplat.grouping.group import (
+    _assemble_groups,
+    _check_thresholds,
+    _decide_members,
+    _object_table,
+    _view_contributions,
+)
+from extrinsplat.grouping.groups import ObjectGroups
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.labels import LabelSource, load_label_folders
+from extrinsplat.io.views import mask_getter, resolve_views
+from extrinsplat.raster import INRIA, RasterSettings
+
+__all__ = ["gaussian_ranges", "group_objects_dask", "view_chunks"]
+
+CHUNKS_PER_THREAD = 4  # default chunks per worker thread: a lost or slow chunk costs little
+
+
+def group_objects_dask(
+    client,
+    g: Gaussians,
+    cams: Sequence[Camera],
+    masks,
+    tau_h: float = 0.9,
+    tau_alpha: float = 0.1,
+    *,
+    neutral: str = "both",
+    views=None,
+    settings: RasterSettings = INRIA,
+    backend: str = "cpu",
+    chunks: int | None = None,
+    shards: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    timings: dict | None = None,
+) -> ObjectGroups:
+    """`group_objects` on a Dask cluster: the same groups, members and diagnostics, bit for bit.
+
+    ExtrinSplat (CVPR 2026), Sec. 3.3, as `group_objects` computes it; the views' contributions
+    run on the workers and the sums per Gaussian range (see the module docstring for why that
+    keeps every bit). The scene and cameras are sent to every worker once.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        The cluster's client (``distributed.Client("tcp://host:8786")`` or a
+        ``LocalCluster``'s). Tasks lost with a worker are rerun elsewhere by the scheduler.
+    g : Gaussians
+        The scene's N Gaussians.
+    cams : sequence of Camera, (V,)
+        The cameras.
+    masks : LabelSource, str, PathLike, sequence of them, array, sequence or callable
+        As for `group_objects`, plus label folders: a `LabelSource` (`load_label_folders`) or
+        the folders themselves (read by `load_label_folders` here, headers only). A
+        `LabelSource` or a callable ``f(view_index, camera)`` is sent once and called on the
+        workers, which read the label images themselves: the way for real scenes. Arrays and
+        sequences are sliced here and each chunk's images travel with its task.
+    tau_h, tau_alpha : float, default 0.9, 0.1
+        Thresholds of the neutral points, in [0, 1] (bits, opacity).
+    neutral : {"both", "entropy", "opacity", "off"}, default "both"
+        Which tests make a neutral point (see `neutral_mask`).
+    views : None, int or sequence of int, optional
+        The views used: None (all), a stride, or view indices.
+    settings : RasterSettings, default INRIA
+        Rasterization settings of the contributions.
+    backend : {"cpu", "cuda", "auto"}, default "cpu"
+        Where each worker computes the contributions.
+    chunks : int, optional
+        Map tasks (consecutive runs of views of about equal cost, `view_chunks`); default 4 per
+        worker thread, at most one per view.
+    shards : int, optional
+        Reduce tasks (consecutive ranges of Gaussians, `gaussian_ranges`); default one per
+        worker. Each holds about 1/shards of all views' sparse contributions.
+    progress : callable, optional
+        Called as ``progress(views_done, views_total)`` as map tasks finish.
+    timings : dict, optional
+        Seconds added under "contributions" (summed over the workers' tasks), "grouping" (mask
+        areas, reduce tasks and the final join, summed) and "wall" (this call).
+
+    Returns
+    -------
+    ObjectGroups
+        Equal to ``group_objects(g, cams, masks, ...)`` with the same arguments: members,
+        levels, labels, mask areas, members' margins and entropies and the counts; the two
+        memory diagnostics (``accumulator_bytes``, ``view_totals_bytes``) are summed over the
+        shards.
+
+    Raises
+    ------
+    ValueError
+        As `group_objects` (raised on a worker and re-raised here), or `chunks` / `shards` < 1.
+    TypeError
+        As `group_objects`.
+    """
+    from distributed import as_completed
+
+    started = time.perf_counter()
+    _check_thresholds(neutral, tau_h, tau_alpha)
+    cams = list(cams)
+    used = resolve_views(views, len(cams))
+    source = _mask_source(masks, cams)
+    n = len(g)
+    threads = client.nthreads()
+    n_chunks = CHUNKS_PER_THREAD * max(1, sum(threads.values())) if chunks is None else _positive("chunks", chunks)
+    n_shards = max(1, len(threads)) if shards is None else _positive("shards", shards)
+    costs = np.array([cams[v].width * cams[v].height for v in used], np.float64) + n  # pixels + projections
+    view_runs = view_chunks(costs, n_chunks)
+    ranges = gaussian_ranges(n, n_shards)
+    token = uuid.uuid4().hex[:10]
+    scene = client.scatter(g, broadcast=True, hash=False)
+    cameras = client.scatter(cams, broadcast=True, hash=False)
+    shared = None if source is None else client.scatter(source, broadcast=True, hash=False)
+    futures = []
+    try:
+        metas, parts = [], []  # per chunk: its meta future and its parts' futures, one per shard
+        for k, run in enumerate(view_runs):
+            chunk_views = used[run]
+            chunk_masks = shared if source is not None else _Shipped({int(v): masks[v] for v in chunk_views})
+            chunk = client.submit(
+                _map_task, scene, cameras, chunk_masks, chunk_views, ranges, settings, backend,
+                key=f"group-map-{token}-{k}",
+            )  # fmt: skip
+            metas.append(client.submit(_take, chunk, 0, key=f"group-meta-{token}-{k}"))
+            parts.append([client.submit(_part, chunk, s, key=f"group-part-{token}-{k}-{s}") for s in range(n_shards)])
+            futures += [chunk, metas[-1], *parts[-1]]
+        plan = client.submit(_plan_task, len(cams), *metas, key=f"group-plan-{token}")
+        reduced = [
+            client.submit(
+                _reduce_task,
+                scene,
+                plan,
+                int(ranges[s]),
+                int(ranges[s + 1]),
+                used,
+                tau_h,
+                tau_alpha,
+                neutral,
+                *[chunk_parts[s] for chunk_parts in parts],
+                key=f"group-reduce-{token}-{s}",
+            )  # fmt: skip
+            for s in range(n_shards)
+        ]
+        futures += [plan, *reduced]
+        t_contrib = t_areas = 0.0
+        done = 0
+        for future in as_completed(metas):
+            meta = future.result()  # a task's error (bad masks, ...) is raised here
+            done += len(meta["views"])
+            t_contrib, t_areas = t_contrib + meta["seconds"][0], t_areas + meta["seconds"][1]
+            if progress is not None:
+                progress(done, len(used))
+        table = plan.result()
+        results = client.gather(reduced)
+    finally:
+        client.cancel(futures + [scene, cameras] + ([] if shared is None else [shared]))
+    t0 = time.perf_counter()
+    decided = _join(results, ranges, table["object_keys"].size)
+    groups = _assemble_groups(
+        decided, table["object_keys"], table["areas"], cams, n, tau_h, tau_alpha, neutral, used
+    )  # fmt: skip
+    if timings is not None:
+        grouping = t_areas + sum(r["seconds"] for r in results) + time.perf_counter() - t0
+        timings["contributions"] = timings.get("contributions", 0.0) + t_contrib
+        timings["grouping"] = timings.get("grouping", 0.0) + grouping
+        timings["wall"] = timings.get("wall", 0.0) + time.perf_counter() - started
+    return groups
+
+
+def view_chunks(costs: np.ndarray, n_chunks: int) -> list[np.ndarray]:
+    """Cut a run of views into at most `n_chunks` consecutive runs of about equal cost.
+
+    Parameters
+    ----------
+    costs : numpy.ndarray, (V,), float
+        An estimate of each view's cost (group_objects_dask: its pixels plus the Gaussians).
+    n_chunks : int
+        The number of runs wanted, >= 1.
+
+    Returns
+    -------
+    list of numpy.ndarray, int64
+        Positions 0..V-1, each run ascending and the runs in order; none is empty, and there are
+        min(n_chunks, V) of them.
+    """
+    costs = np.asarray(costs, np.float64)
+    n_views = costs.size
+    k = max(1, min(int(n_chunks), n_views))
+    if n_views == 0:
+        return []
+    before = np.concatenate([[0.0], np.cumsum(costs)])  # cost of the views before each position
+    targets = before[-1] * np.arange(1, k) / k
+    # each cut at the position whose cost before it is nearest its share of the total
+    cuts = np.clip(np.searchsorted(before, targets), 1, n_views)
+    cuts -= (targets - before[cuts - 1]) < (before[cuts] - targets)
+    previous = 0
+    for j in range(k - 1):  # every run one view at least, leaving one for each run after it
+        cuts[j] = previous = min(max(int(cuts[j]), previous + 1), n_views - (k - 1 - j))
+    edges = np.concatenate([[0], cuts, [n_views]]).astype(np.int64)
+    return [np.arange(edges[j], edges[j + 1]) for j in range(k)]
+
+
+def gaussian_ranges(n: int, n_shards: int) -> np.ndarray:
+    """Boundaries of `n_shards` consecutive ranges of about equal size over n Gaussians.
+
+    Parameters
+    ----------
+    n : int
+        The number of Gaussians N.
+    n_shards : int
+        The number of ranges wanted, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray, (S + 1,), int64
+        0 = b[0] < b[1] < ... < b[S] = n with S = min(n_shards, max(n, 1)); range s is
+        b[s]:b[s + 1] (for n = 0 a single empty range).
+    """
+    k = max(1, min(int(n_shards), max(int(n), 1)))
+    return (np.arange(k + 1, dtype=np.int64) * int(n)) // k
+
+
+@dataclass
+class _Shipped:
+    """Label images of one chunk's views, travelling with its task: view index -> labels."""
+
+    images: dict
+
+    def __getitem__(self, v):
+        return self.images[v]
+
+
+@dataclass
+class _ViewPart:
+    """One view's contributions to one range of Gaussians a:b, as a map task ships them.
+
+    ids (k,) int32: the range's visible Gaussians, minus a, ascending; counts (k,): their CSR
+    rows' lengths, the rows' entries being indices (column) and data (float32 weight) in row
+    order; centres (L, k) int32: their centre labels; totals (k,) float32 and centre_in (k,)
+    bool: what _ViewTotals keeps; level_offsets, keys, object_keys: the view's columns and
+    objects (as group_objects passes them to the pool).
+    """
+
+    ids: np.ndarray
+    counts: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+    centres: np.ndarray
+    totals: np.ndarray
+    centre_in: np.ndarray
+    level_offsets: np.ndarray
+    keys: np.ndarray
+    object_keys: np.ndarray
+
+    def contributions(self, n: int) -> _RangeContributions:
+        """The part as the pool reads a view's Contributions, over the range's n Gaussians."""
+        indptr = np.zeros(n + 1, self.counts.dtype if self.counts.dtype == np.int64 else np.int32)
+        indptr[self.ids.astype(np.int64) + 1] = self.counts
+        np.cumsum(indptr, out=indptr)
+        centres = np.full((self.centres.shape[0], n), -1, np.int32)
+        centres[:, self.ids] = self.centres
+        return _RangeContributions(_Csr(indptr, self.indices, self.data), self.level_offsets, centres)
+
+
+@dataclass
+class _Csr:
+    indptr: np.ndarray
+    indices: np.ndarray
+    data: np.ndarray
+
+
+@dataclass
+class _RangeContributions:
+    """What _Accumulator.add reads of a Contributions, for one range of Gaussians."""
+
+    weights: _Csr
+    level_offsets: np.ndarray
+    centre_labels: np.ndarray
+
+    @property
+    def n_levels(self) -> int:
+        return self.level_offsets.shape[0] - 1
+
+
+def _positive(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be a whole number >= 1, got {value!r}")
+    return int(value)
+
+
+def _mask_source(masks, cams: list[Camera]):
+    """What the workers read the masks from: a LabelSource or callable, or None (ship per chunk).
+
+    Label folders are matched to the cameras here (file headers only); other forms are checked
+    as group_objects checks them.
+    """
+    if isinstance(masks, (str, bytes, os.PathLike)) or (
+        isinstance(masks, (list, tuple)) and masks and all(isinstance(m, (str, os.PathLike)) for m in masks)
+    ):
+        masks = load_label_folders([Path(m) for m in masks] if isinstance(masks, (list, tuple)) else masks, cams)
+    mask_getter(masks, cams)  # the errors of group_objects, here and now
+    if isinstance(masks, LabelSource) or (callable(masks) and not hasattr(masks, "__getitem__")):
+        return masks
+    return None  # an array, a sequence or a mapping of label images
+
+
+def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
+    """Contributions of one chunk of views, cut into one list of _ViewPart per Gaussian range.
+
+    Returns (meta, parts): meta has the chunk's views, their level count, their objects' keys
+    and mask areas, and the seconds spent; parts[s] the _ViewPart of each view, in view order.
+    """
+    get_masks = masks.__getitem__ if isinstance(masks, _Shipped) else mask_getter(masks, cams)
+    n_shards = len(ranges) - 1
+    parts: list[list[_ViewPart]] = [[] for _ in range(n_shards)]
+    area_keys, area_values = [], []
+    n_levels, t_contrib, t_areas = None, 0.0, 0.0
+    for v in chunk_views:
+        c, keys, object_keys, areas, (t_c, t_a) = _view_contributions(
+            g, cams, get_masks, int(v), n_levels, settings, backend
+        )  # fmt: skip
+        n_levels = c.n_levels
+        t_contrib, t_areas = t_contrib + t_c, t_areas + t_a
+        area_keys.append(object_keys)
+        area_values.append(areas)
+        seen = np.flatnonzero(c.visible).astype(np.int32)
+        totals, centre_in = _ViewTotals.of_view(c, seen)
+        cut = np.searchsorted(seen, ranges)
+        w = c.weights
+        for s in range(n_shards):
+            a, b, lo, hi = int(ranges[s]), int(ranges[s + 1]), cut[s], cut[s + 1]
+            rows = seen[lo:hi]
+            first, last = int(w.indptr[a]), int(w.indptr[b])
+            counts = (w.indptr[rows + 1] - w.indptr[rows]).astype(w.indptr.dtype)
+            indices, data = w.indices[first:last], w.data[first:last]
+            if int(counts.sum()) != last - first:  # entries of invisible rows (none expected): left out
+                keep = np.zeros(b - a, bool)
+                keep[rows - a] = True
+                keep = np.repeat(keep, np.diff(w.indptr[a : b + 1]))
+                indices, data = indices[keep], data[keep]
+            parts[s].append(
+                _ViewPart(
+                    ids=(rows - a).astype(np.int32),
+                    counts=counts,
+                    indices=indices.copy(),  # copies: the view's whole arrays are not kept alive
+                    data=data.copy(),
+                    centres=c.centre_labels[:, rows],
+                    totals=totals[lo:hi],
+                    centre_in=centre_in[lo:hi],
+                    level_offsets=c.level_offsets,
+                    keys=keys,
+                    object_keys=object_keys,
+                )
+            )
+        del c, w
+    meta = dict(
+        views=np.asarray(chunk_views, np.int64),
+        n_levels=n_levels,
+        area_keys=area_keys,
+        area_values=area_values,
+        seconds=(t_contrib, t_areas),
+    )
+    return meta, parts
+
+
+def _take(result, i):
+    return result[i]
+
+
+def _part(result, s):
+    return result[1][s]
+
+
+def _plan_task(n_views: int, *metas) -> dict:
+    """The objects of all views (object_table), with every chunk's level count checked."""
+    first = metas[0]["n_levels"] if metas else None
+    for meta in metas:
+        if meta["n_levels"] != first:
+            v = int(meta["views"][0])
+            raise ValueError(f"masks of view {v} have {meta['n_levels']} levels, the first view had {first}")
+    area_keys = [k for meta in metas for k in meta["area_keys"]]
+    area_values = [a for meta in metas for a in meta["area_values"]]
+    area_views = [np.full(k.size, v, np.int64) for meta in metas for k, v in zip(meta["area_keys"], meta["views"])]
+    object_keys, areas, present = _object_table(area_keys, area_values, area_views, n_views)
+    return dict(object_keys=object_keys, areas=areas, present=present)
+
+
+def _reduce_task(g, plan, a, b, used, tau_h, tau_alpha, neutral, *chunk_parts) -> dict:
+    """Group the Gaussians a:b from their parts of every chunk, streamed in view order."""
+    t0 = time.perf_counter()
+    acc, view_totals = _Accumulator(b - a, len(used)), _ViewTotals()
+    for chunk in chunk_parts:
+        for part in chunk:
+            acc.add(part.contributions(b - a), part.keys, part.object_keys, part.ids)
+            view_totals.add_arrays(part.ids, part.totals, part.centre_in)
+    decided = _decide_members(
+        g.opacities[a:b], acc, view_totals, plan["object_keys"], plan["present"], used, tau_h, tau_alpha, neutral
+    )  # fmt: skip
+    decided["seconds"] = time.perf_counter() - t0
+    return decided
+
+
+def _join(results: list[dict], ranges: np.ndarray, n_obj: int) -> dict:
+    """decide_members' dicts of consecutive Gaussian ranges -> the dict over all Gaussians.
+
+    Each object's members are its members in range 0, then range 1, ...: in Gaussian order, as
+    group_objects lists them.
+    """
+    counts = np.stack([r["members"] for r in results]) if results else np.zeros((0, n_obj), np.int64)
+    indptr = np.zeros(n_obj + 1, np.int64)
+    np.cumsum(counts.sum(axis=0), out=indptr[1:])
+    start = indptr[:-1] + np.cumsum(counts, axis=0) - counts  # (S, O): where range s's members of o go
+    indices = np.empty(indptr[-1], np.int32)
+    margin, entropy = np.empty(indptr[-1], np.float32), np.empty(indptr[-1], np.float32)
+    for s, r in enumerate(results):
+        obj = np.repeat(np.arange(n_obj), counts[s])
+        at = start[s][obj] + np.arange(obj.size) - r["indptr"][obj]
+        indices[at] = r["indices"] + np.int32(ranges[s])
+        margin[at], entropy[at] = r["margin"], r["entropy"]
+    total = {k: sum(r[k] for r in results) for k in ("foreground", "neutral_removed", "candidates", "members")}
+    return dict(
+        indptr=indptr,
+        indices=indices,
+        margin=margin,
+        entropy=entropy,
+        **total,
+        seen=np.concatenate([r["seen"] for r in results]) if results else np.zeros(0, bool),
+        view_totals_bytes=sum(r["view_totals_bytes"] for r in results),
+        accumulator_bytes=sum(r["accumulator_bytes"] for r in results),
+    )

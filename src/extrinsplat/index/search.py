@@ -1,0 +1,289 @@
+"""Open-vocabulary text queries over the extrinsic semantic index.
+
+ExtrinSplat (CVPR 2026), Sec. 3.5: a text is encoded to s and compared with every object's text
+features Q_i by cosine similarity, Eq. (5) sim(s, q) = s.q / (|s| |q|); object i matches when
+its best noun passes the threshold eta, Eq. (6) I_m = {i : max_{q in Q_i} sim(s, q) > eta}; the
+answer is the union of the matched groups, Eq. (7) G_final = U_{i in I_m} G_i.
+
+Eq. (6) with one absolute eta suits single nouns; descriptive phrases and sentences score lower
+against every noun. The default rule, ``"relative"`` (`extrinsplat.index.rules`), also takes the
+best object when it stands out from the runner-up and from canonical phrases; ``rule="paper"``
+is Eq. (6) exactly.
+
+    sel = query(idx, "tea cup", encoder)        # sel.objects, sel.scores, sel.margins, sel.gaussians
+    if not sel: print(sel.closest_id, sel.closest_margin)
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from extrinsplat.index import rules
+from extrinsplat.index.format import EncoderMismatchError, ExtrinsicIndex
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The answer to one text query.
+
+    Attributes
+    ----------
+    text : str
+        The query text.
+    objects : (K,) int64
+        The matched object rows I_m (Eq. (6)), best first.
+    object_ids : tuple of str, (K,)
+        Their object ids.
+    scores : (K,) float32
+        Each object's score: the cosine of the query and its best noun (Eq. (5)).
+    nouns : tuple of str, (K,)
+        That best noun of each object.
+    gaussians : (G,) int64
+        G_final (Eq. (7)): the sorted unique union of the matched objects' Gaussian ids.
+    margins : (K,) float32
+        How far each matched object's score is above the rule's bar (see `rules.decide`); for a
+        ranking (top_k without a threshold) or a best_if_none answer, its margin to the bar, which
+        may be negative.
+    rule : str
+        The rule that decided: "paper", "relative" or "rank" (top_k alone).
+    closest : int
+        The best-scoring object with nouns (matched or not); -1 when no object has nouns.
+    closest_id : str or None
+        Its id.
+    closest_score : float
+        Its score (NaN when none).
+    closest_margin : float
+        Its margin to the rule's bar (negative when nothing matched: how far it fell short).
+    """
+
+    text: str
+    objects: np.ndarray
+    object_ids: tuple[str, ...]
+    scores: np.ndarray
+    nouns: tuple[str, ...]
+    gaussians: np.ndarray
+    margins: np.ndarray = None
+    rule: str = "paper"
+    closest: int = -1
+    closest_id: str | None = None
+    closest_score: float = float("nan")
+    closest_margin: float = float("nan")
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+
+_EMBEDDINGS32: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _embeddings32(index: ExtrinsicIndex) -> np.ndarray:
+    """The index's float16 embeddings as float32, converted once per index (and embeddings array)."""
+    cached = _EMBEDDINGS32.get(index)
+    if cached is None or cached[0] is not index.embeddings:
+        cached = (index.embeddings, index.embeddings.astype(np.float32))
+        _EMBEDDINGS32[index] = cached
+    return cached[1]
+
+
+def object_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each object's best cosine with each query, max_{q in Q_i} sim(s, q) (Sec. 3.5, Eq. (5)-(6)).
+
+    One (T, D) x (D, M) product serves all queries.
+
+    Parameters
+    ----------
+    index : ExtrinsicIndex
+        The index; its embeddings are unit vectors, so their dot product is the cosine.
+    query_vectors : (T, D) array
+        Unit embeddings of T query texts, D = index.dim.
+
+    Returns
+    -------
+    scores : (T, O) float32
+        The best cosine of each query with each object's nouns; -inf for an object without nouns.
+    best : (T, O) int64
+        The row (into index.embeddings) of that best noun, the first one on ties; -1 for an object
+        without nouns.
+    """
+    sims = query_vectors.astype(np.float32) @ _embeddings32(index).T  # (T, M)
+    counts = np.diff(index.noun_offsets)
+    has = counts > 0
+    scores = np.full((len(query_vectors), len(index)), -np.inf, np.float32)
+    best = np.full((len(query_vectors), len(index)), -1, np.int64)
+    if sims.shape[1]:
+        starts = index.noun_offsets[:-1][has]
+        scores[:, has] = np.maximum.reduceat(sims, starts, axis=1)
+        owner = np.repeat(np.arange(len(index)), counts)
+        # the best noun's row: the first noun of the object reaching its max
+        is_max = sims == scores[:, owner]
+        rows = np.where(is_max, np.arange(sims.shape[1]), sims.shape[1])
+        best[:, has] = np.minimum.reduceat(rows, starts, axis=1)
+    return scores, best
+
+
+def query(
+    index: ExtrinsicIndex,
+    text: str | Sequence[str],
+    encoder,
+    threshold: float | None = None,
+    top_k: int | None = None,
+    best_if_none: bool = False,
+    rule: str | None = None,
+) -> Selection | list[Selection]:
+    """Select the objects a text names (ExtrinSplat, CVPR 2026, Sec. 3.5, Eq. (5)-(7)).
+
+    Each object scores its best noun's cosine with the text (Eq. (5)); the rule decides which
+    objects match (I_m); the selection's Gaussians are the union of the matched groups G_i
+    (Eq. (7)). Rule "paper": score > eta (Eq. (6)). Rule "relative" (the default): the paper's test
+    at the encoder's calibrated eta, or the best object alone when it stands out from the
+    runner-up object and from canonical phrases; the text's head phrase ("a toy sitting on the
+    bed" -> "toy") is scored too and each object keeps the better score (`extrinsplat.index.rules`).
+
+    Parameters
+    ----------
+    index : ExtrinsicIndex
+        The index to search.
+    text : str or sequence of str
+        One query text, or several (encoded together, one matrix product for all).
+    encoder : TextEncoder
+        The encoder the index was built with (same name and dim).
+    threshold : float, optional
+        eta, a cosine in [-1, 1], of the paper's rule: giving it selects rule "paper" unless
+        `rule` says otherwise. None: the encoder's default_threshold, unless `top_k` alone is
+        given (ranking mode: the `top_k` best whatever their score).
+    top_k : int, optional
+        Keep at most the k best matches.
+    best_if_none : bool, default False
+        When nothing matches, answer the single best object instead of nothing.
+    rule : {"relative", "paper"}, optional
+        The match rule. None: "paper" when `threshold` or `top_k` is given, else "relative".
+
+    Returns
+    -------
+    Selection or list of Selection
+        One Selection for a str, a list of them (in the texts' order) for a sequence.
+
+    Raises
+    ------
+    EncoderMismatchError
+        When `encoder` is not the one the index was built with.
+    ValueError
+        When `top_k` is not a positive integer, `threshold` is not a cosine or `rule` is unknown.
+    """
+    if encoder.name != index.encoder_name or encoder.dim != index.dim:
+        raise EncoderMismatchError(
+            f"the index was built with the encoder {index.encoder_name!r} (dim {index.dim}); "
+            f"the query encoder is {encoder.name!r} (dim {encoder.dim}): use the same encoder"
+        )
+    if top_k is not None and (not isinstance(top_k, (int, np.integer)) or top_k < 1):
+        raise ValueError(f"top_k must be a positive integer, got {top_k!r}")
+    if threshold is not None and not -1.0 <= float(threshold) <= 1.0:  # a cosine; NaN fails too
+        raise ValueError(f"threshold must be a cosine in [-1, 1], got {threshold}")
+    single = isinstance(text, str)
+    texts = [text] if single else list(text)
+    if rule is not None and rule not in rules.RULES:
+        raise ValueError(f"rule must be one of {rules.RULES}, got {rule!r}")
+    if rule is None:
+        rule = "paper" if threshold is not None or top_k is not None else rules.DEFAULT_RULE
+    if rule == "paper" and threshold is None and top_k is not None:
+        eta = None  # ranking mode
+    else:
+        eta = float(encoder.default_threshold if threshold is None else threshold)
+    constants = rules.relative_constants(encoder) if rule == "relative" else None
+    if constants is not None and threshold is not None:
+        constants = rules.RelativeRule(eta, constants.floor, constants.runner_up_margin, constants.canonical_margin)
+    if rule == "relative":
+        heads = [rules.head_phrase(t) for t in texts]
+        extra = [h for h in heads if h is not None]
+        vectors = (
+            np.asarray(encoder.encode(texts + extra), np.float32) if texts else np.zeros((0, index.dim), np.float32)
+        )
+        scores, best = object_scores(index, vectors)
+        canonical = vectors @ canonical_vectors(encoder).T  # (T + H, C)
+        full_scores, full_best, full_canon = (
+            scores[: len(texts)],
+            best[: len(texts)],
+            canonical[: len(texts)].max(axis=1),
+        )
+        j = len(texts)
+        for i, h in enumerate(heads):
+            if h is None:
+                continue
+            better = scores[j] > full_scores[i]  # each object keeps its better score: the text's or its head's
+            full_scores[i] = np.where(better, scores[j], full_scores[i])
+            full_best[i] = np.where(better, best[j], full_best[i])
+            full_canon[i] = max(full_canon[i], canonical[j].max())
+            j += 1
+        scores, best, canon = full_scores, full_best, full_canon
+    else:
+        scores, best = object_scores(index, np.asarray(encoder.encode(texts), np.float32))
+        canon = np.zeros(len(texts), np.float32)
+    flat_nouns = [n for ns in index.nouns for n in ns]
+    answers = [
+        _select(index, t, s, b, c, rule, eta, constants, top_k, best_if_none, flat_nouns)
+        for t, s, b, c in zip(texts, scores, best, canon)
+    ]
+    return answers[0] if single else answers
+
+
+_CANONICAL: dict[tuple[str, int], np.ndarray] = {}
+
+
+def canonical_vectors(encoder) -> np.ndarray:
+    """The encoder's embeddings of `rules.CANONICAL_PHRASES`, computed once per encoder name and width.
+
+    Parameters
+    ----------
+    encoder : TextEncoder
+        The encoder.
+
+    Returns
+    -------
+    (C, D) float32
+        Unit rows, one per canonical phrase (read-only, shared between calls).
+    """
+    key = (encoder.name, int(encoder.dim))
+    if key not in _CANONICAL:
+        vectors = np.asarray(encoder.encode(list(rules.CANONICAL_PHRASES)), np.float32)
+        vectors.setflags(write=False)
+        _CANONICAL[key] = vectors
+    return _CANONICAL[key]
+
+
+def _select(index, text, scores, best, canonical, rule, eta, constants, top_k, best_if_none, flat_nouns) -> Selection:
+    """One text's Selection from its (O,) scores and best-noun rows: I_m (Eq. (6)), G_final (Eq. (7))."""
+    valid = np.isfinite(scores)
+    if eta is None:  # ranking mode: every object with nouns, best first
+        passing, margins, rule = valid, np.where(valid, 0.0, -np.inf).astype(np.float32), "rank"
+    else:
+        passing, margins = rules.decide(rule, scores, canonical, eta, constants)
+    closest = -1
+    if valid.any():
+        closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties
+    if not passing.any() and best_if_none and closest >= 0:
+        passing = np.zeros_like(valid)
+        passing[closest] = True
+    objects = np.flatnonzero(passing)
+    objects = objects[np.lexsort((objects, -scores[objects]))]  # best first, ties by row
+    if top_k is not None:
+        objects = objects[:top_k]
+    parts = [index.gaussians(o) for o in objects]
+    union = np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+    return Selection(
+        text=text,
+        objects=objects.astype(np.int64),
+        object_ids=tuple(index.object_ids[o] for o in objects),
+        scores=scores[objects].astype(np.float32),
+        nouns=tuple(flat_nouns[best[o]] for o in objects),
+        gaussians=union.astype(np.int64),
+        margins=margins[objects].astype(np.float32),
+        rule=rule,
+        closest=closest,
+        closest_id=index.object_ids[closest] if closest >= 0 else None,
+        closest_score=float(scores[closest]) if closest >= 0 else float("nan"),
+        closest_margin=float(margins[closest]) if closest >= 0 else float("nan"),
+    )
