@@ -29,10 +29,10 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 pytest.importorskip("onnx")
-from test_auto_masks import LOCAL_DECODERS, SAM_DECODER  # noqa: E402
-from test_sam import make_model  # noqa: E402
-
-from extrinsplat.masks import auto  # noqa: E402
+from extrinsplat.masks import auto, candidates  # noqa: E402
+from helpers import SAM_DECODER  # noqa: E402
+from helpers import SAM_LOCAL_DECODERS as LOCAL_DECODERS  # noqa: E402
+from helpers import make_sam_model as make_model  # noqa: E402
 
 HEIGHT, WIDTH = 742, 990
 DECODERS = {"regions": SAM_DECODER, "local": LOCAL_DECODERS["sam"]}
@@ -46,7 +46,7 @@ def picture() -> np.ndarray:
 
 def decode(model, emb, settings):
     """The decoder's multimask outputs for the whole grid, batch by batch: [(low, iou), ...]."""
-    points = auto.point_grid(settings.points_per_side) * np.array([WIDTH, HEIGHT], np.float64)
+    points = candidates.point_grid(settings.points_per_side) * np.array([WIDTH, HEIGHT], np.float64)
     out = []
     for start in range(0, len(points), settings.points_per_batch):
         batch = points[start : start + settings.points_per_batch, None, :]
@@ -71,7 +71,7 @@ def postprocess(model, emb, decoded, settings, reference: bool):
     levels = [auto._clean_level(c, emb.image_size, settings, in_box=not reference) for c in per_level]
     times["clean"] = time.process_time() - t
     t = time.process_time()
-    labels = np.stack([auto.label_image(c, emb.image_size, settings.min_label_area) for c in levels])
+    labels = np.stack([candidates.label_image(c, emb.image_size, settings.min_label_area) for c in levels])
     times["labels"] = time.process_time() - t
     return labels, times
 

@@ -14,6 +14,10 @@ matches when the score > η.
 
     python benchmarks/calibrate_threshold.py                 # print the table
     python benchmarks/calibrate_threshold.py --write-docs    # and rewrite its part of docs/encoders.md
+
+This measures the paper's rule (Eq. (6)) on category names only, the noun-level eta that the
+default "relative" rule also uses; benchmarks/query_calibration.py measures both rules on
+descriptive phrases, sentences and absent things, split by object.
 """
 
 from __future__ import annotations
@@ -203,11 +207,12 @@ def report(encoder) -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        marks = (["best F1"] if r is best else []) + (["default η"] if abs(r["eta"] - encoder.default_threshold) < 1e-9 else [])
+        is_default = abs(r["eta"] - encoder.default_threshold) < 1e-9
+        marks = (["best F1"] if r is best else []) + (["default η"] if is_default else [])
         mark = f" **({', '.join(marks)})**" if marks else ""
         lines.append(
-            f"| {r['eta']:.3f}{mark} | {r['precision']:.3f} | {r['recall']:.3f} | {r['f1']:.3f} | {r['tp']} | {r['fp']} | "
-            f"{r['fn']} | {r['queries_with_no_match']} |"
+            f"| {r['eta']:.3f}{mark} | {r['precision']:.3f} | {r['recall']:.3f} | {r['f1']:.3f} | {r['tp']} | "
+            f"{r['fp']} | {r['fn']} | {r['queries_with_no_match']} |"
         )
     positives = scores[labels == 1]
     negatives = scores[labels == 0]

@@ -1,6 +1,6 @@
 """Measure the query rules on the query set of benchmarks/data/queries, split by object.
 
-Each half (calibration.json, test.json) holds scenes of objects, each object with the five nouns a
+Each half (calibration.json, test.json, holdout.json) holds scenes of objects, each object with the five nouns a
 VLM gives for it (the paper's prompt) and its queries: the LERF-OVS / ScanNet category name
 ("category"), a descriptive phrase ("descriptive": colour, material, use) and a short sentence
 ("sentence": position, use); per scene queries for things absent from it ("absent"). An index is
@@ -15,9 +15,10 @@ Reported per half, rule and query kind: recall (answers holding the target / que
 (right matched objects / matched objects), wrong-object rate (wrong answers / non-empty answers),
 and for absent things the share answered with nothing. The relative rule's constants were chosen
 on the calibration half only (`--grid` prints that search); the test half was written first and
-frozen before any rule ran on it.
+frozen before any rule ran on it; the holdout half (four other scenes, other objects and words) was
+written and frozen before the rule's second version ran on it, as an independent check.
 
-    python benchmarks/query_calibration.py                     # both halves, MiniLM, both rules
+    python benchmarks/query_calibration.py                     # the three halves, MiniLM, both rules
     python benchmarks/query_calibration.py --clip model.onnx   # and a CLIP text tower
     python benchmarks/query_calibration.py --write-docs        # rewrite its table in docs/encoders.md
     python benchmarks/query_calibration.py --timing            # 1,000 objects x 5 nouns, ms per query
@@ -26,6 +27,7 @@ frozen before any rule ran on it.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import os
@@ -41,6 +43,7 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
+HALVES = ("calibration", "test", "holdout")
 
 
 def load_half(name: str) -> dict:
@@ -133,10 +136,22 @@ def grid(encoder) -> None:
 
     half = load_half("calibration")
     best = []
-    for eta, floor, runner, canon in itertools.product(
-        (0.8, 0.85), np.arange(0.3, 0.56, 0.05), np.arange(0.0, 0.2, 0.02), np.arange(0.1, 0.4, 0.05)
+    chosen = rules.CALIBRATED[encoder.name]
+    for eta, weight, floor, runner, canon in itertools.product(
+        (0.8, 0.85),
+        (0.0, 0.3, 0.5, 0.6),
+        np.arange(0.3, 0.56, 0.05),
+        np.arange(0.0, 0.2, 0.02),
+        np.arange(0.1, 0.4, 0.05),
     ):
-        rules.CALIBRATED[encoder.name] = rules.RelativeRule(eta, float(floor), float(runner), float(canon))
+        rules.CALIBRATED[encoder.name] = dataclasses.replace(
+            chosen,
+            eta=eta,
+            centroid_weight=weight,
+            floor=float(floor),
+            runner_up_margin=float(runner),
+            canonical_margin=float(canon),
+        )
         res = run_half(half, encoder, rule="relative")
         f = {k: figures(res[k], k) for k in KINDS}
         recall = (res["descriptive"]["right"] + res["sentence"]["right"]) / (
@@ -149,22 +164,24 @@ def grid(encoder) -> None:
                     round(recall, 3),
                     round(f["absent"]["rejected"], 3),
                     eta,
+                    weight,
                     round(floor, 2),
                     round(runner, 2),
                     round(canon, 2),
                 )
             )
+    rules.CALIBRATED[encoder.name] = chosen
     for row in sorted(best, reverse=True)[:10]:
-        recall, absent, eta, floor, runner, canon = row
+        recall, absent, eta, weight, floor, runner, canon = row
         print(
-            f"recall {recall:.3f} absent {absent:.3f}  eta {eta:.2f} floor {floor:.2f} "
+            f"recall {recall:.3f} absent {absent:.3f}  eta {eta:.2f} centroid {weight:.1f} floor {floor:.2f} "
             f"runner-up {runner:.2f} canonical {canon:.2f}"
         )
 
 
 def timing(encoder, n_objects: int = 1000, repeats: int = 50) -> str:
     """Milliseconds per query (encoding included) over n_objects x 5 nouns."""
-    from extrinsplat.index import build_index, query
+    from extrinsplat.index import build_index, query, rules
 
     words = [f"thing{i}" for i in range(n_objects)]
     groups = tiny_groups(n_objects)
@@ -175,15 +192,22 @@ def timing(encoder, n_objects: int = 1000, repeats: int = 50) -> str:
     index = build_index(groups, hyp, encoder, allow_missing=True)
     texts = ["a toy sitting on the bed", "brown paper sack", "door", "something to cut bread with"]
     query(index, texts[0], encoder)  # warm: model session, canonical phrases
-    times = {}
+    lines = []
     for text in texts:
         t0 = time.perf_counter()
         for _ in range(repeats):
             query(index, text, encoder)
-        times[text] = (time.perf_counter() - t0) / repeats * 1e3
-    return f"{n_objects} objects x 5 nouns, {os.cpu_count()} CPUs visible: " + ", ".join(
-        f"{t!r} {ms:.1f} ms" for t, ms in times.items()
-    )
+        total = (time.perf_counter() - t0) / repeats * 1e3
+        head = rules.head_phrase(text)
+        batch = [text] + ([head] if head else []) + rules.landmark_phrases(text)
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            encoder.encode(batch)
+        encode = (time.perf_counter() - t0) / repeats * 1e3
+        lines.append(f"  {text!r}: {total:.1f} ms per query, of which {encode:.1f} ms encoding the text")
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
+    head = f"{n_objects} objects x 5 nouns, {os.cpu_count()} CPUs visible, OPENBLAS_NUM_THREADS {threads}:"
+    return "\n".join([head] + lines)
 
 
 def write_docs(text: str) -> None:
@@ -219,7 +243,7 @@ def main(argv=None) -> int:
     for enc in encoders:
         label = "MiniLM" if isinstance(enc, MiniLMEncoder) else "CLIP"
         for rule in ("paper", "relative"):
-            for half in ("calibration", "test"):
+            for half in HALVES:
                 results[(label, rule, half)] = res = run_half(load_half(half), enc, rule=rule)
                 if args.misses:
                     print(f"-- {label} {rule} {half}: " + "; ".join(m for k in KINDS for m in res[k]["misses"]))

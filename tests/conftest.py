@@ -35,3 +35,18 @@ def no_vlm_from_the_environment(monkeypatch):
     build ask one when EXTRINSPLAT_VLM_* is set); tests that need these variables set them."""
     for name in ("EXTRINSPLAT_VLM_API", "EXTRINSPLAT_VLM_URL", "EXTRINSPLAT_VLM_MODEL"):
         monkeypatch.delenv(name, raising=False)
+
+
+@pytest.fixture
+def hub(tmp_path, monkeypatch):
+    """A local server that speaks the Hugging Face Hub's file protocol (helpers.FakeHub), with
+    HF_ENDPOINT at it and the Hub cache under tmp_path (HF_HOME); stopped after the test."""
+    from helpers import FakeHub  # imported here: conftest stays cheap to import
+
+    fake = FakeHub()
+    monkeypatch.setenv("HF_ENDPOINT", fake.url)
+    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
+    for name in ("HF_HUB_CACHE", "HF_HUB_OFFLINE", "HF_TOKEN", "TRANSFORMERS_OFFLINE"):
+        monkeypatch.delenv(name, raising=False)
+    yield fake
+    fake.stop()

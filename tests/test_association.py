@@ -227,7 +227,7 @@ def test_fast_state_gives_the_same_result_as_the_reference(seed):
 
 def test_view_that_sees_none_of_the_objects_so_far():
     """Every mask of such a view starts an object (it raised on an empty argmax)."""
-    from extrinsplat.masks.association import _NEW, _match_masks
+    from extrinsplat.masks.matching import _NEW, _match_masks
 
     row, kind = _match_masks(np.zeros((0, 3)), np.zeros(0), np.array([5.0, 7.0, 9.0]), 0.5, 0.8)
     assert row.tolist() == [-1, -1, -1] and (kind == _NEW).all()

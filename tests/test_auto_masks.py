@@ -7,12 +7,29 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-pytest.importorskip("onnx")
-from test_sam import make_model
+from extrinsplat.masks import auto, upscale
+from extrinsplat.masks.auto import (
+    AutoMaskSettings,
+    clean_candidate,
+    generate_candidates,
+    generate_label_images,
+    granularity_ranks,
+)
+from extrinsplat.masks.candidates import (
+    MaskCandidate,
+    box_iou,
+    box_nms,
+    candidate_from_mask,
+    label_image,
+    point_grid,
+    remove_small_regions,
+    stability_score,
+)
+from extrinsplat.masks.sam_frame import ImageEmbedding, SamModelError
+from extrinsplat.masks.upscale import packed_crop, upscale_tiles, upscaled_masks
+from helpers import SAM2_DECODER, SAM_DECODER, SAM_LOCAL_DECODERS, make_sam_model
 
-from extrinsplat.masks import auto
-from extrinsplat.masks.auto import AutoMaskSettings, MaskCandidate, box_iou, box_nms, candidate_from_mask, clean_candidate, generate_candidates, generate_label_images, granularity_ranks, label_image, packed_crop, point_grid, remove_small_regions, stability_score, upscale_tiles, upscaled_masks
-from extrinsplat.masks.sam import ImageEmbedding, SamModelError
+pytest.importorskip("onnx")
 
 
 def test_point_grid():
@@ -121,6 +138,7 @@ def test_granularity_ranks():
 
 # -- end to end ------------------------------------------------------------------------------
 
+
 def scene_image(H=96, W=128):
     """Background 0; object A (250) with a nested part B (195); object C (110). Edges on even
     pixels: the tiny encoder samples the centres of 16x16 cells of the 1024 frame, 2x2 pixels
@@ -145,16 +163,14 @@ def _matches(labels, truth_masks, min_iou=0.9):
     assert used == set(np.unique(labels)) - {0}
 
 
-# ImageNet-normalised values: bg -2.12, C -0.23, B 1.22, A 2.16. Small tolerance: one region;
-# large tolerance (1.1): A and B together.
-SAM_DECODER = {"radii": (500, 500, 500, 500), "tolerances": (0.45, 0.45, 0.45, 1.1), "ious": (0.99, 0.95, 0.93, 0.91), "sharpness": 50.0}
-SAM2_DECODER = {"radii": (500, 500, 500), "tolerances": (0.45, 0.45, 1.1), "ious": (0.95, 0.93, 0.91), "sharpness": 50.0, "batch": None}
+# helpers.SAM_DECODER and SAM2_DECODER: for scene_image's ImageNet-normalised values, one output of
+# large tolerance (A and B together), the others of small tolerance (one region each).
 
 
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     path = tmp_path_factory.mktemp("models")
-    return {"sam": make_model(path, "sam", **SAM_DECODER), "sam2": make_model(path, "sam2", **SAM2_DECODER)}
+    return {"sam": make_sam_model(path, "sam", **SAM_DECODER), "sam2": make_sam_model(path, "sam2", **SAM2_DECODER)}
 
 
 @pytest.mark.parametrize("layout,size", [("sam", (96, 128)), ("sam2", (128, 128))])
@@ -185,7 +201,8 @@ def test_batching_does_not_change_the_answer(models):
 
 
 def test_stability_filter_drops_soft_masks(tmp_path):
-    soft = make_model(tmp_path, "sam2", **{**SAM2_DECODER, "sharpness": 0.3})  # logits within +-1 of 0 everywhere near edges
+    # logits within +-1 of 0 everywhere near edges
+    soft = make_sam_model(tmp_path, "sam2", **{**SAM2_DECODER, "sharpness": 0.3})
     image, _ = scene_image(128, 128)
     assert (generate_label_images(soft, image, points_per_side=8) == 0).all()
     kept = generate_label_images(soft, image, points_per_side=8, stability_score_thresh=0.0, min_label_area=0)
@@ -193,7 +210,7 @@ def test_stability_filter_drops_soft_masks(tmp_path):
 
 
 def test_single_mask_decoder_is_refused_for_auto_masks(tmp_path):
-    single = make_model(tmp_path, "sam", radii=(500,), tolerances=(0.45,), ious=(0.99,))
+    single = make_sam_model(tmp_path, "sam", radii=(500,), tolerances=(0.45,), ious=(0.99,))
     with pytest.raises(SamModelError, match="multimask outputs"):
         generate_label_images(single, scene_image()[0], points_per_side=2)
 
@@ -203,9 +220,14 @@ def test_settings_are_checked():
         AutoMaskSettings(box_nms_thresh=1.5)
     with pytest.raises(ValueError, match="points_per_side"):
         AutoMaskSettings(points_per_side=0)
-    for bad, name in ((dict(points_per_side=2.5), "points_per_side"), (dict(points_per_batch=2.5), "points_per_batch"),
-                      (dict(pred_iou_thresh=float("nan")), "pred_iou_thresh"), (dict(stability_score_thresh=-0.1), "stability_score_thresh"),
-                      (dict(stability_score_offset=float("nan")), "stability_score_offset"), (dict(mask_threshold=float("inf")), "mask_threshold")):  # fmt: skip
+    for bad, name in (
+        (dict(points_per_side=2.5), "points_per_side"),
+        (dict(points_per_batch=2.5), "points_per_batch"),
+        (dict(pred_iou_thresh=float("nan")), "pred_iou_thresh"),
+        (dict(stability_score_thresh=-0.1), "stability_score_thresh"),
+        (dict(stability_score_offset=float("nan")), "stability_score_offset"),
+        (dict(mask_threshold=float("inf")), "mask_threshold"),
+    ):
         with pytest.raises(ValueError, match=name):
             AutoMaskSettings(**bad)
     assert isinstance(candidate_from_mask(np.ones((2, 2), bool), 1, 1), MaskCandidate)
@@ -227,7 +249,9 @@ def crafted_logits(rng, size=256):
     return low
 
 
-@pytest.mark.parametrize("layout,size", [("sam", (97, 131)), ("sam", (300, 40)), ("sam2", (61, 173)), ("sam", (256, 256))])
+@pytest.mark.parametrize(
+    "layout,size", [("sam", (97, 131)), ("sam", (300, 40)), ("sam2", (61, 173)), ("sam", (256, 256))]
+)
 @pytest.mark.parametrize("threshold,offset", [(0.0, 1.0), (0.1, 0.7)])
 def test_upscaled_masks_match_the_full_upscale(models, layout, size, threshold, offset):
     model, rng = models[layout], np.random.default_rng(size[0])
@@ -237,7 +261,11 @@ def test_upscaled_masks_match_the_full_upscale(models, layout, size, threshold, 
     counts, boxes, bits = upscaled_masks(low, tiles, threshold, offset)
     logits = model.upscale(low, emb)  # the reference: every mask at full size
     for k, (lk, ck, bk) in enumerate(zip(logits, counts, boxes)):
-        want = [np.count_nonzero(lk > threshold - offset), np.count_nonzero(lk > threshold), np.count_nonzero(lk > threshold + offset)]
+        want = [
+            np.count_nonzero(lk > threshold - offset),
+            np.count_nonzero(lk > threshold),
+            np.count_nonzero(lk > threshold + offset),
+        ]
         assert ck.tolist() == want, k
         np.testing.assert_array_equal(np.unpackbits(bits[k], axis=1, count=size[1]).view(bool), lk > threshold)
         c = candidate_from_mask(lk > threshold, 0.9, 1.0)
@@ -260,8 +288,9 @@ def test_upscale_block_is_bit_identical_to_upscale(models, layout):
     tiles = upscale_tiles(*model.upscale_maps(low.shape, emb))
     out = np.empty((45, 70), np.float32)
     tmp = np.empty((tiles.rows, 70), np.float32)
-    auto._upscale_block(np.ascontiguousarray(low[: tiles.rows, : tiles.cols]), 0, 45, 0, 70, 0, tiles.rows - 1,
-                        tiles.my_ptr, tiles.my_idx, tiles.my_val, tiles.mx_ptr, tiles.mx_idx, tiles.mx_val, tmp, out)  # fmt: skip
+    block = np.ascontiguousarray(low[: tiles.rows, : tiles.cols])
+    maps = (tiles.my_ptr, tiles.my_idx, tiles.my_val, tiles.mx_ptr, tiles.mx_idx, tiles.mx_val)
+    upscale._upscale_block(block, 0, 45, 0, 70, 0, tiles.rows - 1, *maps, tmp, out)
     assert np.array_equal(out.view(np.uint32), model.upscale(low, emb).view(np.uint32))
 
 
@@ -316,17 +345,11 @@ def block_image(height, width, seed=0):
     return np.repeat(np.kron(blocks, np.ones((8, 8)))[:height, :width, None], 3, 2).astype(np.uint8)
 
 
-# Local masks with soft edges: discs of 12-40 low-res pixels, logits crossing +-1 over a few pixels.
-LOCAL_DECODERS = {
-    "sam": {"radii": (30, 40, 20, 12), "tolerances": (0.45, 0.45, 0.45, 1.1), "ious": (0.99, 0.95, 0.93, 0.91), "sharpness": 2.0},
-    "sam2": {"radii": (40, 20, 12), "tolerances": (0.45, 0.45, 1.1), "ious": (0.95, 0.93, 0.91), "sharpness": 2.0, "batch": None},
-}
-
-
+# helpers.SAM_LOCAL_DECODERS: local masks with soft edges, discs of 12-40 low-res pixels.
 @pytest.fixture(scope="module")
 def local_models(tmp_path_factory):
     path = tmp_path_factory.mktemp("local")
-    return {layout: make_model(path, layout, **dec) for layout, dec in LOCAL_DECODERS.items()}
+    return {layout: make_sam_model(path, layout, **dec) for layout, dec in SAM_LOCAL_DECODERS.items()}
 
 
 @pytest.mark.parametrize("layout,size", [("sam", (75, 101)), ("sam", (96, 128)), ("sam2", (128, 128))])

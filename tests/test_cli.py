@@ -19,24 +19,10 @@ from extrinsplat.build.cli import main
 from extrinsplat.build.demo import MARKER
 from extrinsplat.io.files import to_uint8
 from extrinsplat.io.ply import save_ply
-from helpers import random_gaussians, run_cli
+from helpers import DEMO_FILES, random_gaussians, run_cli
 
 TINY_DEMO_ARGS = ["--views", "2", "--gaussians-per-object", "60", "--size", "40x30"]
 GAP = 4  # viz.side_by_side / stack_rows default gap
-DEMO_FILES = sorted(
-    [
-        MARKER,
-        "demo.png",
-        "queries.png",
-        "summary.json",
-        "index.npz",
-        "index.html",
-        "keyviews",
-        "contact_sheet",
-        "scene",
-        "scene.json",
-    ]
-)
 
 
 # -- demo ------------------------------------------------------------------------------------
@@ -48,7 +34,7 @@ def test_demo_rerun_into_its_own_folder(tmp_path, capsys):
     (out / "summary.json").write_text("stale")
     assert run_cli("demo", *TINY_DEMO_ARGS, "--out", out) == 0  # the marker allows it
     assert json.loads((out / "summary.json").read_text())["views"] == 2
-    assert sorted(p.name for p in out.iterdir()) == DEMO_FILES  # no temp files
+    assert {p.name for p in out.iterdir()} == {MARKER, *DEMO_FILES}  # no temp files
     # the folder is a build folder too: query and edit work on it
     capsys.readouterr()
     assert run_cli("query", out, "mug", "--no-render") == 0

@@ -60,14 +60,17 @@ def test_query_prints_writes_ids_renders_and_ply(built, capsys, tmp_path):
     _one_error_line(capsys, "--ply writes one selection")
     assert run_cli("query", out, "mug", "giraffe", "--views", "0,view_002", "--out", tmp_path / "q") == 0
     printed = capsys.readouterr().out
-    assert "'mug': 2 objects" in printed and "L0_1" in printed and "'giraffe': no object matches (best:" in printed
+    assert "'mug': 2 objects" in printed and "L0_1" in printed and "margin +" in printed
+    assert "'giraffe': no object matches (rule relative); closest L" in printed and "short of the rule's bar" in printed
     folder = tmp_path / "q" / "mug"
     ids = np.load(folder / "ids.npy", allow_pickle=False)
     assert ids.tolist() == [int(x) for x in (folder / "ids.txt").read_text().split()]
     assert json.loads((folder / "selection.json").read_text())["objects"][0] == "L0_1"
     for name in ("view_000_highlight.png", "view_000_alone.png", "view_002_highlight.png", "view_002_alone.png"):
         assert cv2.imread(str(folder / name)).shape == (48, 64, 3)
-    assert np.load(tmp_path / "q" / "giraffe" / "ids.npy").size == 0
+    # an empty answer writes its selection.json only (ids only with --write-empty)
+    assert sorted(p.name for p in (tmp_path / "q" / "giraffe").iterdir()) == ["selection.json"]
+    assert json.loads((tmp_path / "q" / "giraffe" / "selection.json").read_text())["objects"] == []
     assert run_cli("query", out, "mug", "--no-render", "--ply", tmp_path / "mug.ply", "--out", tmp_path / "q2") == 0
     g = load_ply(tmp_path / "mug.ply")
     assert len(g) == len(ids)

@@ -9,21 +9,39 @@ import json
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.bpe import CLIP_MERGE_COUNT, END, BPEFileError, ClipBPE, bytes_to_unicode, clean_text, split_words
+from extrinsplat.semantics.bpe import (
+    CLIP_MERGE_COUNT,
+    END,
+    BPEFileError,
+    ClipBPE,
+    bytes_to_unicode,
+    clean_text,
+    split_words,
+)
 from extrinsplat.semantics.encoders import ClipTextEncoder, EncoderError, TextEncoder
+from helpers import (
+    CLIP_MERGES,
+    CLIP_PROJECTION,
+    CLIP_TABLE,
+    CLIP_WIDTH,
+    clip_ids_input,
+    clip_pooled_model,
+    clip_repo,
+    clip_tokenizer_json,
+    save_clip_model,
+)
 
 onnx = pytest.importorskip("onnx")
 pytest.importorskip("onnxruntime")
 from onnx import TensorProto, helper, numpy_helper  # noqa: E402
 
-# A small merges list; with CLIP's vocabulary layout the merge i gets id 512 + i.
-MERGES = [("t", "e"), ("te", "a</w>"), ("c", "u"), ("cu", "p</w>"), ("a", "b"), ("b", "c</w>"), ("i", "t</w>")]
+# helpers.CLIP_MERGES, a small merges list; with CLIP's vocabulary layout the merge i gets id 512 + i.
 TE, TEA, CU, CUP, AB, BC, IT = range(512, 519)
 SOT, EOT = 519, 520
 
 
 def small_bpe() -> ClipBPE:
-    return ClipBPE(MERGES)
+    return ClipBPE(CLIP_MERGES)
 
 
 # -------------------------------------------------------------------------------- tokenizer
@@ -51,7 +69,8 @@ def test_real_vocabulary_layout():
 
 def test_clean_and_split():
     assert clean_text("  Hello&amp;World \n\t Two  ") == "hello&world two"
-    assert split_words("it's a 3d-model!! 12 naïve") == ["it", "'s", "a", "3", "d", "-", "model", "!!", "1", "2", "naïve"]
+    words = ["it", "'s", "a", "3", "d", "-", "model", "!!", "1", "2", "naïve"]
+    assert split_words("it's a 3d-model!! 12 naïve") == words
     assert split_words(f"a{END}b") == ["a", END, "b"]
 
 
@@ -93,7 +112,7 @@ def test_tokenize_pads_and_truncates():
 
 
 def test_merges_files(tmp_path):
-    text = "#version: 0.2\n" + "\n".join(f"{a} {b}" for a, b in MERGES) + "\n"
+    text = "#version: 0.2\n" + "\n".join(f"{a} {b}" for a, b in CLIP_MERGES) + "\n"
     (tmp_path / "bpe_simple_vocab_16e6.txt.gz").write_bytes(gzip.compress(text.encode()))
     assert ClipBPE.from_file(tmp_path / "bpe_simple_vocab_16e6.txt.gz").encode("tea cup") == [TEA, CUP]
     # HuggingFace layout: merges.txt with vocab.json beside it (ids from vocab.json)
@@ -105,10 +124,10 @@ def test_merges_files(tmp_path):
     bpe = ClipBPE.from_file(hf / "merges.txt")
     assert bpe.encode("tea cup") == [TEA + 1000, CUP + 1000] and bpe.end_id == EOT + 1000
     # OpenAI's real file opens with '"bpe_simple_vocab_16e6.txt#version: 0.2': a header all the same
-    openai = '"bpe_simple_vocab_16e6.txt#version: 0.2\n' + "\n".join(f"{a} {b}" for a, b in MERGES) + "\n"
+    openai = '"bpe_simple_vocab_16e6.txt#version: 0.2\n' + "\n".join(f"{a} {b}" for a, b in CLIP_MERGES) + "\n"
     (tmp_path / "openai.txt.gz").write_bytes(gzip.compress(openai.encode()))
     bpe = ClipBPE.from_file(tmp_path / "openai.txt.gz")
-    assert len(bpe.ranks) == len(MERGES) and bpe.encode("tea cup") == [TEA, CUP] and bpe.end_id == EOT
+    assert len(bpe.ranks) == len(CLIP_MERGES) and bpe.encode("tea cup") == [TEA, CUP] and bpe.end_id == EOT
     (tmp_path / "bad.txt").write_text("#version\na b c\n")
     with pytest.raises(BPEFileError, match="bad.txt: line 2"):
         ClipBPE.from_file(tmp_path / "bad.txt")
@@ -121,25 +140,6 @@ def test_merges_files(tmp_path):
 
 # -------------------------------------------------------------------------------- ONNX plumbing
 
-VOCAB, WIDTH = SOT + 2, 8
-TABLE = np.random.default_rng(0).normal(size=(VOCAB, WIDTH)).astype(np.float32)
-PROJECTION = np.random.default_rng(1).normal(size=(WIDTH, 5)).astype(np.float32)
-
-
-def _save(tmp_path, name, nodes, inputs, outputs, initializers):
-    graph = helper.make_graph(nodes, name, inputs, outputs, initializer=initializers)
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    path = tmp_path / f"{name}.onnx"
-    onnx.save(model, str(path))
-    (tmp_path / "merges.txt").write_text("#version: 0.2\n" + "\n".join(f"{a} {b}" for a, b in MERGES) + "\n")
-    return path
-
-
-def _ids_input(name="input_ids", kind=TensorProto.INT64, length=77):
-    return helper.make_tensor_value_info(name, kind, ["batch", length])
-
 
 def _cumulative_model(tmp_path, ids_name="input_ids", kind=TensorProto.INT64, out_name="last_hidden_state", mask=True):
     """last_hidden_state[b, t] = sum of the token vectors up to t (causal, like a text tower)."""
@@ -148,36 +148,12 @@ def _cumulative_model(tmp_path, ids_name="input_ids", kind=TensorProto.INT64, ou
         helper.make_node("Gather", ["table", "ids64"], ["tokens"]),
         helper.make_node("CumSum", ["tokens", "axis"], [out_name]),
     ]
-    inputs = [_ids_input(ids_name, kind)]
+    inputs = [clip_ids_input(ids_name, kind)]
     if mask:
         inputs.append(helper.make_tensor_value_info("attention_mask", TensorProto.INT64, ["batch", 77]))
-    outputs = [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, ["batch", 77, WIDTH])]
-    inits = [numpy_helper.from_array(TABLE, "table"), numpy_helper.from_array(np.array(1, np.int64), "axis")]
-    return _save(tmp_path, "cumulative", nodes, inputs, outputs, inits)
-
-
-def _pooled_model(tmp_path, pooled_name="text_embeds"):
-    """text_embeds = (sum of masked token vectors) @ projection; also a last_hidden_state."""
-    nodes = [
-        helper.make_node("Gather", ["table", "input_ids"], ["last_hidden_state"]),
-        helper.make_node("Cast", ["attention_mask"], ["maskf"], to=TensorProto.FLOAT),
-        helper.make_node("Unsqueeze", ["maskf", "axis2"], ["mask3"]),
-        helper.make_node("Mul", ["last_hidden_state", "mask3"], ["masked"]),
-        helper.make_node("ReduceSum", ["masked", "axis1"], ["summed"], keepdims=0),
-        helper.make_node("MatMul", ["summed", "projection"], [pooled_name]),
-    ]
-    inputs = [_ids_input(), helper.make_tensor_value_info("attention_mask", TensorProto.INT64, ["batch", 77])]
-    outputs = [
-        helper.make_tensor_value_info("last_hidden_state", TensorProto.FLOAT, ["batch", 77, WIDTH]),
-        helper.make_tensor_value_info(pooled_name, TensorProto.FLOAT, ["batch", 5]),
-    ]
-    inits = [
-        numpy_helper.from_array(TABLE, "table"),
-        numpy_helper.from_array(PROJECTION, "projection"),
-        numpy_helper.from_array(np.array([2], np.int64), "axis2"),
-        numpy_helper.from_array(np.array([1], np.int64), "axis1"),
-    ]
-    return _save(tmp_path, "pooled", nodes, inputs, outputs, inits)
+    outputs = [helper.make_tensor_value_info(out_name, TensorProto.FLOAT, ["batch", 77, CLIP_WIDTH])]
+    inits = [numpy_helper.from_array(CLIP_TABLE, "table"), numpy_helper.from_array(np.array(1, np.int64), "axis")]
+    return save_clip_model(tmp_path, "cumulative", nodes, inputs, outputs, inits)
 
 
 def _unit(x):
@@ -190,34 +166,38 @@ TEXTS = ["tea cup", "Teacup", "abc", ""]
 
 def test_eot_pooling_of_last_hidden_state(tmp_path):
     encoder = ClipTextEncoder(_cumulative_model(tmp_path))  # merges.txt found beside the model
-    assert isinstance(encoder, TextEncoder) and encoder.dim == WIDTH and encoder.default_threshold == 0.9
+    assert isinstance(encoder, TextEncoder) and encoder.dim == CLIP_WIDTH and encoder.default_threshold == 0.9
     ids, eot = small_bpe().tokenize(TEXTS)
-    expected = _unit([TABLE[row[: e + 1]].sum(axis=0) for row, e in zip(ids, eot)])
+    expected = _unit([CLIP_TABLE[row[: e + 1]].sum(axis=0) for row, e in zip(ids, eot)])
     got = encoder.encode(TEXTS)
-    assert got.dtype == np.float32 and got.shape == (4, WIDTH)
+    assert got.dtype == np.float32 and got.shape == (4, CLIP_WIDTH)
     np.testing.assert_allclose(got, expected, atol=1e-5)
-    np.testing.assert_allclose(ClipTextEncoder(tmp_path / "cumulative.onnx", batch_size=3).encode(TEXTS), got, atol=1e-6)
+    np.testing.assert_allclose(
+        ClipTextEncoder(tmp_path / "cumulative.onnx", batch_size=3).encode(TEXTS), got, atol=1e-6
+    )
 
 
 def test_pooling_at_the_first_end_token_with_the_mask_to_the_last(tmp_path):
     encoder = ClipTextEncoder(_cumulative_model(tmp_path))
     text = f"tea {END} cup"
     ids, _ = small_bpe().tokenize([text])
-    np.testing.assert_allclose(encoder.encode([text]), _unit([TABLE[ids[0, :3]].sum(axis=0)]), atol=1e-5)
-    pooled = ClipTextEncoder(_pooled_model(tmp_path))  # the mask covers the text up to its last token
-    np.testing.assert_allclose(pooled.encode([text]), _unit([TABLE[ids[0, :5]].sum(axis=0) @ PROJECTION]), atol=1e-5)
+    np.testing.assert_allclose(encoder.encode([text]), _unit([CLIP_TABLE[ids[0, :3]].sum(axis=0)]), atol=1e-5)
+    pooled = ClipTextEncoder(clip_pooled_model(tmp_path))  # the mask covers the text up to its last token
+    np.testing.assert_allclose(
+        pooled.encode([text]), _unit([CLIP_TABLE[ids[0, :5]].sum(axis=0) @ CLIP_PROJECTION]), atol=1e-5
+    )
 
 
 def test_default_name_tells_models_apart(tmp_path):
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
     first = ClipTextEncoder(_cumulative_model(tmp_path / "a"))
-    global TABLE
-    saved, TABLE = TABLE, TABLE[::-1].copy()  # another model saved under the same file name
+    global CLIP_TABLE
+    saved, CLIP_TABLE = CLIP_TABLE, CLIP_TABLE[::-1].copy()  # another model saved under the same file name
     try:
         second = ClipTextEncoder(_cumulative_model(tmp_path / "b"))
     finally:
-        TABLE = saved
+        CLIP_TABLE = saved
     assert first.name.startswith("clip-text:cumulative:") and first.name != second.name
     assert ClipTextEncoder(tmp_path / "a" / "cumulative.onnx").name == first.name
     for bad in (0, -5, 2.5):
@@ -230,17 +210,17 @@ def test_openai_style_single_int32_input(tmp_path):
     encoder = ClipTextEncoder(path, tmp_path / "merges.txt", name="tiny-clip")
     assert encoder.name == "tiny-clip"
     ids, eot = small_bpe().tokenize(TEXTS)
-    expected = _unit([TABLE[row[: e + 1]].sum(axis=0) for row, e in zip(ids, eot)])
+    expected = _unit([CLIP_TABLE[row[: e + 1]].sum(axis=0) for row, e in zip(ids, eot)])
     np.testing.assert_allclose(encoder.encode(TEXTS), expected, atol=1e-5)
 
 
 @pytest.mark.parametrize("pooled_name", ["text_embeds", "pooler_output"])
 def test_pooled_output_preferred(tmp_path, pooled_name):
-    encoder = ClipTextEncoder(_pooled_model(tmp_path, pooled_name))
+    encoder = ClipTextEncoder(clip_pooled_model(tmp_path, pooled_name))
     assert encoder.dim == 5
     ids, eot = small_bpe().tokenize(TEXTS)
     mask = np.arange(77)[None, :] <= eot[:, None]
-    expected = _unit(np.einsum("btd,bt->bd", TABLE[ids], mask) @ PROJECTION)
+    expected = _unit(np.einsum("btd,bt->bd", CLIP_TABLE[ids], mask) @ CLIP_PROJECTION)
     np.testing.assert_allclose(encoder.encode(TEXTS), expected, atol=1e-5)
 
 
@@ -256,7 +236,7 @@ def test_files_that_do_not_fit(tmp_path):
         ClipTextEncoder(tmp_path / "junk.onnx")
     # an image-like float input
     nodes = [helper.make_node("Identity", ["pixel_values"], ["image_embeds"])]
-    path = _save(
+    path = save_clip_model(
         tmp_path,
         "image",
         nodes,
@@ -268,11 +248,11 @@ def test_files_that_do_not_fit(tmp_path):
         ClipTextEncoder(path)
     # a token input of the wrong length
     nodes = [helper.make_node("Cast", ["input_ids"], ["pooler_output"], to=TensorProto.FLOAT)]
-    path = _save(
+    path = save_clip_model(
         tmp_path,
         "short",
         nodes,
-        [_ids_input(length=64)],
+        [clip_ids_input(length=64)],
         [helper.make_tensor_value_info("pooler_output", TensorProto.FLOAT, ["batch", 64])],
         [],
     )
@@ -280,13 +260,84 @@ def test_files_that_do_not_fit(tmp_path):
         ClipTextEncoder(path)
     # no pooled or hidden-state output
     nodes = [helper.make_node("ReduceSum", ["input_ids"], ["total"], keepdims=0)]
-    path = _save(
+    path = save_clip_model(
         tmp_path,
         "scalar",
         nodes,
-        [_ids_input()],
+        [clip_ids_input()],
         [helper.make_tensor_value_info("total", TensorProto.INT64, [])],
         [],
     )
     with pytest.raises(EncoderError, match="scalar.onnx: no usable output"):
         ClipTextEncoder(path)
+
+
+# -------------------------------------------------------------------------------- tokenizer.json and the Hub
+
+from extrinsplat.build.encoders import encoder_of, make_encoder  # noqa: E402
+from extrinsplat.hub import HubError  # noqa: E402
+from extrinsplat.semantics.bpe import TokenizerJsonBPE  # noqa: E402
+from extrinsplat.semantics.encoders import clip_files  # noqa: E402
+
+
+def test_tokenizer_json_gives_the_merges_files_ids(tmp_path):
+    texts = [*TEXTS, "it's a tea-cup!", "é", f"tea {END} cup", "  Tea\tCUP  ", "tea " * 100]
+    tok = TokenizerJsonBPE(clip_tokenizer_json(tmp_path / "tokenizer.json"))
+    assert (tok.start_id, tok.end_id) == (SOT, EOT)
+    for got, expect in zip(tok.tokenize(texts), small_bpe().tokenize(texts)):
+        np.testing.assert_array_equal(got, expect)
+    (tmp_path / "other.json").write_text(json.dumps({"version": "1.0", "model": {"type": "nothing"}}))
+    with pytest.raises(BPEFileError, match="other.json: not a HuggingFace tokenizer.json"):
+        TokenizerJsonBPE(tmp_path / "other.json")
+
+
+def test_clip_from_pretrained_downloads_caches_pins_and_works_offline(tmp_path, hub, monkeypatch):
+    hub.add("Xenova/clip-tiny", clip_repo(tmp_path / "main"))
+    hub.add("Xenova/clip-tiny", clip_repo(tmp_path / "v1", projection=CLIP_PROJECTION[:, ::-1].copy()), revision="v1")
+    encoder = ClipTextEncoder.from_pretrained("Xenova/clip-tiny")
+    assert isinstance(encoder.tokenizer, TokenizerJsonBPE) and str(tmp_path / "hf") in str(encoder.model_path)
+    assert encoder.dim == 5 and encoder.name.startswith("clip-text:text_model:")
+    reference = ClipTextEncoder(tmp_path / "main" / "text_model.onnx", tmp_path / "main" / "merges.txt")
+    np.testing.assert_allclose(encoder.encode(TEXTS), reference.encode(TEXTS), atol=1e-6)
+    pinned = ClipTextEncoder.from_pretrained("Xenova/clip-tiny", revision="v1")
+    assert pinned.name != encoder.name  # another model, another name
+    assert not np.allclose(pinned.encode(["tea cup"]), encoder.encode(["tea cup"]))
+    hub.stop()  # nothing listens now: offline, the cache serves both revisions
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    assert ClipTextEncoder.from_pretrained("Xenova/clip-tiny").name == encoder.name
+    assert clip_files("Xenova/clip-tiny", revision="v1") == (pinned.model_path, pinned.merges_path)
+    with pytest.raises(HubError, match="offline.*not in the cache.*pass that folder"):
+        ClipTextEncoder.from_pretrained("Xenova/clip-vit-base-patch32")
+
+
+def test_clip_from_pretrained_missing_files(tmp_path, hub):
+    files = clip_repo(tmp_path)
+    hub.add("org/no-tokenizer", {"onnx/text_model.onnx": files["onnx/text_model.onnx"]})
+    with pytest.raises(HubError, match="none of the known file layouts.*no file tokenizer.json.*pass that folder"):
+        ClipTextEncoder.from_pretrained("org/no-tokenizer")
+    with pytest.raises(HubError, match="no such repository"):
+        ClipTextEncoder.from_pretrained("org/nothing")
+
+
+def test_clip_folder_in_the_transformers_js_layout(tmp_path, hub):
+    repo = tmp_path / "repo"
+    (repo / "onnx").mkdir(parents=True)
+    for name, data in clip_repo(tmp_path / "src").items():
+        (repo / name).write_bytes(data)
+    encoder = ClipTextEncoder.from_pretrained(repo)
+    beside = ClipTextEncoder(repo / "onnx" / "text_model.onnx")  # tokenizer.json one folder up
+    assert beside.merges_path == repo / "tokenizer.json" and beside.name == encoder.name
+    np.testing.assert_allclose(beside.encode(TEXTS), encoder.encode(TEXTS))
+    with pytest.raises(EncoderError, match="holds its vocabulary"):
+        ClipTextEncoder(repo / "onnx" / "text_model.onnx", repo / "tokenizer.json", vocab_path=repo / "v.json")
+    assert not hub.requests
+
+
+def test_a_clip_encoder_object_is_made_again_from_its_description(tmp_path, hub):
+    hub.add("Xenova/clip-tiny", clip_repo(tmp_path))
+    encoder = ClipTextEncoder.from_pretrained("Xenova/clip-tiny")
+    same, spec = encoder_of(encoder)
+    assert same is encoder and spec["kind"] == "clip" and spec["name"] == encoder.name
+    again = make_encoder(json.loads(json.dumps(spec)))  # as encoder.json holds it
+    assert again.name == encoder.name  # the cache's blob file is named by its hash, the name is kept
+    np.testing.assert_allclose(again.encode(TEXTS), encoder.encode(TEXTS))

@@ -14,6 +14,7 @@ from PIL import Image
 from extrinsplat import load_index
 from extrinsplat.build.cli import main
 from extrinsplat.build.demo import MARKER, QUERIES, run_demo
+from helpers import DEMO_FILES
 
 W, H, VIEWS, GPO = 96, 72, 4, 200
 ARGS = ["--views", str(VIEWS), "--gaussians-per-object", str(GPO), "--size", f"{W}x{H}"]
@@ -37,18 +38,7 @@ def test_demo_files(demo_run):
     out, rc, stdout, _ = demo_run
     assert rc == 0
     names = {p.name for p in out.iterdir()}
-    assert names == {
-        MARKER,
-        "demo.png",
-        "queries.png",
-        "summary.json",
-        "index.npz",
-        "index.html",
-        "keyviews",
-        "contact_sheet",
-        "scene",
-        "scene.json",
-    }
+    assert names == {MARKER, *DEMO_FILES}
     objects = summary_objects(out)
     assert {p.name for p in (out / "contact_sheet").iterdir()} == {f"{o}.png" for o in objects}
     page = (out / "index.html").read_text()

@@ -124,6 +124,20 @@ def test_errors_are_those_of_group_objects(client, scene, masks):
         group_objects_dask(client, g, cams, uneven, chunks=1)
 
 
+def test_build_cli_on_a_dask_scheduler(client, tmp_path):
+    """`extrinsplat build --dask ADDRESS` writes the groups of the plain build, bit for bit."""
+    pytest.importorskip("onnxruntime")
+    from extrinsplat.grouping import load_groups
+    from helpers import run_cli, write_inria_scene
+
+    write_inria_scene(tmp_path)
+    common = ["--masks", tmp_path / "source" / "object_mask", "--hypotheses", tmp_path / "nouns.json", "--quiet"]
+    assert run_cli("build", tmp_path / "output", "--out", tmp_path / "plain", *common) == 0
+    address = client.scheduler.address
+    assert run_cli("build", tmp_path / "output", "--out", tmp_path / "dask", "--dask", address, *common) == 0
+    assert_identical(load_groups(tmp_path / "dask" / "groups.npz"), load_groups(tmp_path / "plain" / "groups.npz"))
+
+
 class DiesOnce:
     """Label images from an array, the worker process that first reads view `v` dying on it (once)."""
 

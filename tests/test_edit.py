@@ -280,3 +280,26 @@ def test_highlight_render(scene):
     empty = edit.highlight_render(g, cam, [], dim=0.5, strength=0.0)
     np.testing.assert_allclose(empty.highlight, 0.5 * full.rgb, atol=1e-5)
     assert not empty.alpha.any()
+
+
+def test_selection_cleanup_grow_shrink_outliers_components_crop():
+    rng = np.random.default_rng(0)
+    means = np.concatenate([rng.normal(0, 0.1, (200, 3)), rng.normal(0, 0.1, (30, 3)) + [3, 0, 0], [[9.0, 9, 9]]])
+    n = len(means)
+    g = xs.Gaussians(means=means.astype(np.float32), quats=np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
+                     scales=np.full((n, 3), 0.05, np.float32), opacities=np.full(n, 0.9, np.float32),
+                     sh=np.zeros((n, 1, 3), np.float32))  # fmt: skip
+    core = np.arange(100)
+    grown = edit.grow(g, core, 0.5)
+    assert set(core) <= set(grown) and set(grown) <= set(range(200))
+    assert np.array_equal(edit.grow(g, core, 0.0), core)
+    shrunk = edit.shrink(g, core, 0.1)  # the members next to the rest of their blob go
+    assert 0 < len(shrunk) < 100 and set(shrunk) <= set(core)
+    assert np.array_equal(edit.shrink(g, np.arange(200), 0.5), np.arange(200))  # nothing unselected near
+    assert 230 not in edit.drop_outliers(g, np.arange(n))
+    assert np.array_equal(edit.largest_component(g, np.arange(n), radius=0.5), np.arange(200))
+    assert np.array_equal(edit.crop_box(g, np.arange(n), (2, -1, -1), (4, 1, 1)), np.arange(200, 230))
+    with pytest.raises(ValueError, match="lo <= hi"):
+        edit.crop_box(g, core, (1, 1, 1), (0, 0, 0))
+    with pytest.raises(ValueError, match="radius"):
+        edit.grow(g, core, -1)

@@ -21,7 +21,9 @@ def test_polygon_to_mask_fills_pixel_indices_inclusive():
     expected[1:4, 2:6] = True
     np.testing.assert_array_equal(mask, expected)
     # Fractional vertices are truncated, as LangSplat's int32 cast does.
-    np.testing.assert_array_equal(lerf.polygon_to_mask([[2.9, 1.9], [5.9, 1.2], [5.5, 3.7], [2.1, 3.99]], 6, 8), expected)
+    np.testing.assert_array_equal(
+        lerf.polygon_to_mask([[2.9, 1.9], [5.9, 1.2], [5.5, 3.7], [2.1, 3.99]], 6, 8), expected
+    )
     with pytest.raises(ValueError, match="polygon"):
         lerf.polygon_to_mask([[1, 2, 3]], 6, 8)
 
@@ -158,7 +160,9 @@ def test_labelme_rectangles_and_circles(tmp_path):
 
 def _label_file(path, name="frame_00053.jpg"):
     info = {"name": name, "width": 4, "height": 4}
-    path.write_text(json.dumps({"info": info, "objects": [{"category": "a", "segmentation": [[0, 0], [2, 0], [2, 2]]}]}))
+    path.write_text(
+        json.dumps({"info": info, "objects": [{"category": "a", "segmentation": [[0, 0], [2, 0], [2, 2]]}]})
+    )
 
 
 def test_one_label_file_per_frame(tmp_path):
@@ -193,12 +197,22 @@ def test_every_evaluated_frame_of_a_known_scene(tmp_path):
         ("[1, 2]", "expected a JSON object"),
         ('{"info": {"name": "f.jpg", "width": 4}, "objects": []}', "missing or malformed"),
         ('{"info": {"name": "f.jpg", "width": 0, "height": 4}, "objects": []}', "whole numbers in 1..65536"),
-        ('{"info": {"name": "f.jpg", "width": 10000000, "height": 10000000}, "objects": []}', "whole numbers in 1..65536"),
-        ('{"info": {"name": "f.jpg", "width": 4, "height": 4}, "objects": [{"category": "a", "segmentation": [[1e10, 1], [2, 2], [1, 3]]}]}',
-         "far beyond any image"),
+        (
+            '{"info": {"name": "f.jpg", "width": 10000000, "height": 10000000}, "objects": []}',
+            "whole numbers in 1..65536",
+        ),
+        (
+            '{"info": {"name": "f.jpg", "width": 4, "height": 4}, '
+            '"objects": [{"category": "a", "segmentation": [[1e10, 1], [2, 2], [1, 3]]}]}',
+            "far beyond any image",
+        ),
         ("[" * 100000 + "]" * 100000, "nested too deeply"),
         ('{"images": []}', "neither LangSplat"),
-        ('{"info": {"name": "f.jpg", "width": 4, "height": 4}, "objects": [{"category": "a", "segmentation": [[1]]}]}', "object 0"),
+        (
+            '{"info": {"name": "f.jpg", "width": 4, "height": 4}, '
+            '"objects": [{"category": "a", "segmentation": [[1]]}]}',
+            "object 0",
+        ),
     ],
 )
 def test_bad_label_files(tmp_path, content, message):

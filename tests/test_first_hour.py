@@ -149,7 +149,7 @@ def scene_dir(tmp_path):
     [
         (["--tau-h", "2"], "tau_h must be"),
         (["--tau-alpha", "-0.5"], "tau_alpha must be"),
-        (["--masks", "MISSING"], "no such label folder"),
+        (["--masks", "MISSING"], "no such folder"),
         (["--hypotheses", "MISSING.json"], "no such hypotheses file"),
     ],
 )

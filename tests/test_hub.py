@@ -1,95 +1,16 @@
 """Model files by Hub id (extrinsplat.hub), against a local server that speaks the Hub's file protocol.
 
-The server, on 127.0.0.1 in a thread, answers HEAD and GET on /{repo}/resolve/{revision}/{file}
-with the headers huggingface_hub needs (ETag, X-Repo-Commit, Content-Length); HF_ENDPOINT
-points at it and HF_HOME lies in tmp_path. No test needs the internet.
+The server (helpers.FakeHub, through the `hub` fixture of conftest.py), on 127.0.0.1 in a thread,
+answers HEAD and GET on /{repo}/resolve/{revision}/{file} with the headers huggingface_hub needs
+(ETag, X-Repo-Commit, Content-Length); HF_ENDPOINT points at it and HF_HOME lies in tmp_path. No
+test needs the internet.
 """
 
 from __future__ import annotations
 
-import hashlib
-import threading
-from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from urllib.parse import unquote
-
 import pytest
 
 from extrinsplat.hub import HubError, resolve_files, resolve_layout
-
-COMMITS = {"main": "a" * 40, "v1": "b" * 40}
-
-
-class FakeHub:
-    """Files by (repo, commit, path); `requests` records (method, path) of every request."""
-
-    def __init__(self):
-        self.files: dict[tuple[str, str, str], bytes] = {}
-        self.requests: list[tuple[str, str]] = []
-        hub = self
-
-        class Handler(BaseHTTPRequestHandler):
-            def log_message(self, *args):
-                pass
-
-            def _answer(self, body: bool):
-                hub.requests.append((self.command, self.path))
-                parts = unquote(self.path.split("?")[0]).lstrip("/").split("/")
-                if len(parts) < 5 or parts[2] != "resolve":
-                    return self._error(404, "RepoNotFound")
-                repo, revision, name = "/".join(parts[:2]), parts[3], "/".join(parts[4:])
-                commit = COMMITS.get(revision, revision)
-                if not any(r == repo for r, _, _ in hub.files):
-                    return self._error(404, "RepoNotFound")
-                if commit not in COMMITS.values():
-                    return self._error(404, "RevisionNotFound")
-                data = hub.files.get((repo, commit, name))
-                if data is None:
-                    return self._error(404, "EntryNotFound")
-                self.send_response(200)
-                self.send_header("ETag", '"' + hashlib.sha1(data).hexdigest() + '"')
-                self.send_header("X-Repo-Commit", commit)
-                self.send_header("Content-Length", str(len(data)))
-                self.send_header("Content-Type", "application/octet-stream")
-                self.end_headers()
-                if body:
-                    self.wfile.write(data)
-
-            def _error(self, status: int, code: str):
-                self.send_response(status)
-                self.send_header("X-Error-Code", code)
-                self.send_header("Content-Length", "0")
-                self.end_headers()
-
-            def do_HEAD(self):
-                self._answer(body=False)
-
-            def do_GET(self):
-                self._answer(body=True)
-
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-        self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
-        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
-        self.thread.start()
-
-    def add(self, repo: str, files: dict[str, bytes], revision: str = "main") -> None:
-        for name, data in files.items():
-            self.files[(repo, COMMITS[revision], name)] = data
-
-    def stop(self) -> None:
-        self.server.shutdown()
-        self.server.server_close()
-
-
-@pytest.fixture
-def hub(tmp_path, monkeypatch):
-    """A FakeHub, with HF_ENDPOINT at it and the Hub cache under tmp_path."""
-    fake = FakeHub()
-    monkeypatch.setenv("HF_ENDPOINT", fake.url)
-    monkeypatch.setenv("HF_HOME", str(tmp_path / "hf"))
-    for name in ("HF_HUB_CACHE", "HF_HUB_OFFLINE", "HF_TOKEN", "TRANSFORMERS_OFFLINE"):
-        monkeypatch.delenv(name, raising=False)
-    yield fake
-    fake.stop()
 
 
 def test_files_come_from_the_hub_and_then_from_its_cache(hub, tmp_path, monkeypatch):
@@ -146,3 +67,26 @@ def test_the_first_complete_layout_wins(hub):
     assert sorted(paths) == ["onnx/prompt_encoder_mask_decoder.onnx", "onnx/vision_encoder.onnx"]
     with pytest.raises(HubError, match="none of the known file layouts"):
         resolve_layout("org/model", [("x.onnx",)])
+
+
+def test_layouts_pass_on_only_when_files_are_missing(hub, tmp_path, monkeypatch):
+    hub.add("org/model", {"b/enc.onnx": b"E", "b/dec.onnx": b"D"})
+    layouts = [("a/enc.onnx", "a/dec.onnx"), ("b/enc.onnx", "b/dec.onnx")]
+    assert sorted(resolve_layout("org/model", layouts)) == ["b/dec.onnx", "b/enc.onnx"]
+    hub.requests.clear()
+    with pytest.raises(HubError, match="no such repository") as info:  # not another layout's problem
+        resolve_layout("org/other", layouts)
+    assert not info.value.missing and "none of the known" not in str(info.value)
+    assert {path.split("/resolve/")[1].split("/", 1)[1] for _, path in hub.requests} == {"a/enc.onnx"}
+    with pytest.raises(HubError, match="no revision 'v9'"):
+        resolve_layout("org/model", layouts, revision="v9")
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")  # offline, the layout in the cache is found
+    assert sorted(resolve_layout("org/model", layouts)) == ["b/dec.onnx", "b/enc.onnx"]
+    with pytest.raises(HubError, match="none of the known file layouts.*offline") as info:
+        resolve_layout("org/model", [("a/enc.onnx",)])
+    assert info.value.missing
+    folder = tmp_path / "m"
+    folder.mkdir()
+    with pytest.raises(HubError, match="missing model files a/enc.onnx") as info:
+        resolve_files(folder, ["a/enc.onnx"])
+    assert info.value.missing

@@ -8,12 +8,23 @@ import subprocess
 import sys
 import textwrap
 import threading
+import time
 
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.hypotheses import DEFAULT_PROMPT, HypothesisError, HypothesisFailure, ask_hypotheses, load_hypotheses, make_prompt, parse_nouns, save_hypotheses
-from extrinsplat.semantics.vlm import VLMCache, VLMError
+from extrinsplat.semantics.cache import VLMCache
+from extrinsplat.semantics.hypotheses import (
+    DEFAULT_PROMPT,
+    HypothesisError,
+    HypothesisFailure,
+    ask_hypotheses,
+    load_hypotheses,
+    make_prompt,
+    parse_nouns,
+    save_hypotheses,
+)
+from extrinsplat.semantics.vlm import VLMError
 
 # (answer as real VLMs write them, the nouns expected)
 ANSWERS = [
@@ -22,35 +33,64 @@ ANSWERS = [
     ("茶杯，杯子、马克杯／茶具", ["茶杯", "杯子", "马克杯", "茶具"]),  # full-width separators
     ("Teddy bear / Stuffed animal / Toy / Plush / Doll.", ["teddy bear", "stuffed animal", "toy", "plush", "doll"]),
     ("Here are five nouns: Cup/Mug/Tea cup/Vessel/Dishware", ["cup", "mug", "tea cup", "vessel", "dishware"]),
-    ("Sure! Here are five nouns describing the object outlined in green:\n\n1. **Bicycle** - a two-wheeled vehicle\n"
-     "2. Bike\n3. Cycle\n4. Vehicle\n5. Wheel\n\nLet me know if you need anything else!",
-     ["bicycle", "bike", "cycle", "vehicle", "wheel"]),
+    (
+        "Sure! Here are five nouns describing the object outlined in green:\n\n1. **Bicycle** - a two-wheeled vehicle\n"
+        "2. Bike\n3. Cycle\n4. Vehicle\n5. Wheel\n\nLet me know if you need anything else!",
+        ["bicycle", "bike", "cycle", "vehicle", "wheel"],
+    ),
     ("```\nsofa/couch/settee/furniture/seat\n```", ["sofa", "couch", "settee", "furniture", "seat"]),
-    ("```text\nlamp / light / desk lamp / lighting / fixture\n```", ["lamp", "light", "desk lamp", "lighting", "fixture"]),
+    (
+        "```text\nlamp / light / desk lamp / lighting / fixture\n```",
+        ["lamp", "light", "desk lamp", "lighting", "fixture"],
+    ),
     ('"apple", "fruit", "red apple", "food", "produce"', ["apple", "fruit", "red apple", "food", "produce"]),
-    ("- Plant\n- Potted plant\n- Houseplant\n- Flower pot\n- Greenery",
-     ["plant", "potted plant", "houseplant", "flower pot", "greenery"]),
+    (
+        "- Plant\n- Potted plant\n- Houseplant\n- Flower pot\n- Greenery",
+        ["plant", "potted plant", "houseplant", "flower pot", "greenery"],
+    ),
     ("* chair\n* armchair\n* seat\n* furniture\n* recliner", ["chair", "armchair", "seat", "furniture", "recliner"]),
-    ("keyboard, computer keyboard, keys, input device, and peripheral.",
-     ["keyboard", "computer keyboard", "keys", "input device", "peripheral"]),
+    (
+        "keyboard, computer keyboard, keys, input device, and peripheral.",
+        ["keyboard", "computer keyboard", "keys", "input device", "peripheral"],
+    ),
     ("knife\nblade\nkitchen knife\nutensil\ncutlery", ["knife", "blade", "kitchen knife", "utensil", "cutlery"]),
-    ("<think>The green outline surrounds a ceramic object with a handle.</think>\nmug/cup/coffee mug/ceramic/drinkware",
-     ["mug", "cup", "coffee mug", "ceramic", "drinkware"]),
-    ('["shoe", "sneaker", "footwear", "trainer", "running shoe"]', ["shoe", "sneaker", "footwear", "trainer", "running shoe"]),
+    (
+        "<think>The green outline surrounds a ceramic object with a handle.</think>\n"
+        "mug/cup/coffee mug/ceramic/drinkware",
+        ["mug", "cup", "coffee mug", "ceramic", "drinkware"],
+    ),
+    (
+        '["shoe", "sneaker", "footwear", "trainer", "running shoe"]',
+        ["shoe", "sneaker", "footwear", "trainer", "running shoe"],
+    ),
     ('{"nouns": ["book", "novel", "paperback"]}', ["book", "novel", "paperback"]),
-    ("A bottle/a flask/the container/a water bottle/a vessel", ["bottle", "flask", "container", "water bottle", "vessel"]),
+    (
+        "A bottle/a flask/the container/a water bottle/a vessel",
+        ["bottle", "flask", "container", "water bottle", "vessel"],
+    ),
     ("cup/Cup/CUP/mug/cup.", ["cup", "mug"]),  # duplicates in any case
     ("cup/mug/glass/tumbler/beaker/chalice/goblet", ["cup", "mug", "glass", "tumbler", "beaker"]),  # too many
     ("remote control/remote", ["remote control", "remote"]),  # too few: kept as they are
-    ("Nouns: 'guitar' / 'instrument' / 'acoustic guitar' / 'string instrument' / 'music'",
-     ["guitar", "instrument", "acoustic guitar", "string instrument", "music"]),
-    ("1) Trash can\n2) Bin\n3) Waste basket\n4) Garbage can\n5) Receptacle",
-     ["trash can", "bin", "waste basket", "garbage can", "receptacle"]),
-    ("The object is a toaster.\n\ntoaster/appliance/kitchen appliance/bread toaster/device",
-     ["toaster", "appliance", "kitchen appliance", "bread toaster", "device"]),
-    ("pillow (cushion)/cushion/throw pillow/bedding/textile", ["pillow", "cushion", "throw pillow", "bedding", "textile"]),
-    ("Noun 1: spoon\nNoun 2: teaspoon\nNoun 3: utensil\nNoun 4: cutlery\nNoun 5: silverware",
-     ["spoon", "teaspoon", "utensil", "cutlery", "silverware"]),
+    (
+        "Nouns: 'guitar' / 'instrument' / 'acoustic guitar' / 'string instrument' / 'music'",
+        ["guitar", "instrument", "acoustic guitar", "string instrument", "music"],
+    ),
+    (
+        "1) Trash can\n2) Bin\n3) Waste basket\n4) Garbage can\n5) Receptacle",
+        ["trash can", "bin", "waste basket", "garbage can", "receptacle"],
+    ),
+    (
+        "The object is a toaster.\n\ntoaster/appliance/kitchen appliance/bread toaster/device",
+        ["toaster", "appliance", "kitchen appliance", "bread toaster", "device"],
+    ),
+    (
+        "pillow (cushion)/cushion/throw pillow/bedding/textile",
+        ["pillow", "cushion", "throw pillow", "bedding", "textile"],
+    ),
+    (
+        "Noun 1: spoon\nNoun 2: teaspoon\nNoun 3: utensil\nNoun 4: cutlery\nNoun 5: silverware",
+        ["spoon", "teaspoon", "utensil", "cutlery", "silverware"],
+    ),
     ("t-shirt/tee/shirt/garment/clothing", ["t-shirt", "tee", "shirt", "garment", "clothing"]),
     ("coffee_machine / espresso maker", ["coffee machine", "espresso maker"]),
     ("Bär/Spielzeug/Plüschtier", ["bär", "spielzeug", "plüschtier"]),
@@ -140,13 +180,15 @@ def views_for(ids):
 
 def test_failures_are_reported_per_object_and_the_rest_go_on(tmp_path):
     ids = ["L0_1", "L0_2", "L0_3", "L1_4", "L1_5", "L1_6"]
-    vlm = ScriptedVLM({
-        0: "cup/mug",
-        1: "I cannot see a green outline in these images.",
-        2: VLMError("gave up after 5 attempts; last: HTTP 503"),
-        3: RuntimeError("the client broke"),
-        5: "Chair / Seat",
-    })
+    vlm = ScriptedVLM(
+        {
+            0: "cup/mug",
+            1: "I cannot see a green outline in these images.",
+            2: VLMError("gave up after 5 attempts; last: HTTP 503"),
+            3: RuntimeError("the client broke"),
+            5: "Chair / Seat",
+        }
+    )
     views = views_for(ids)
     del views["L1_5"]
     hyps, failures = ask_hypotheses(StandInGroups(ids), vlm, views, n=5, cache=tmp_path / "cache", max_workers=2)
@@ -210,7 +252,9 @@ CRASHING_RUN = textwrap.dedent("""
 
 def test_a_run_that_crashed_half_way_resumes_from_the_cache_without_asking_again(tmp_path):
     cache_dir = tmp_path / "cache"
-    run = subprocess.run([sys.executable, "-c", CRASHING_RUN, str(cache_dir)], capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [sys.executable, "-c", CRASHING_RUN, str(cache_dir)], capture_output=True, text=True, timeout=120
+    )
     assert run.returncode == 3, run.stderr
     assert len(VLMCache(cache_dir)) == 3
     ids = [f"L0_{k}" for k in range(8)]
@@ -257,20 +301,26 @@ def test_a_hand_written_file_is_cleaned(tmp_path):
     path = tmp_path / "mine.json"
     path.write_text('{"L0_1": ["  teddy   bear ", "toy", "toy"],\n "L0_2": ["cup"]}\n', encoding="utf-8")
     assert load_hypotheses(path) == {"L0_1": ["teddy bear", "toy"], "L0_2": ["cup"]}
-    assert load_hypotheses(path, object_ids=["L0_1", "L0_2", "L0_3"]) == {"L0_1": ["teddy bear", "toy"], "L0_2": ["cup"]}
+    assert load_hypotheses(path, object_ids=["L0_1", "L0_2", "L0_3"]) == {
+        "L0_1": ["teddy bear", "toy"],
+        "L0_2": ["cup"],
+    }
 
 
-@pytest.mark.parametrize("content,message", [
-    ('{"L0_1": ["cup"],\n "L0_2": ["mug"\n}', r"not valid JSON: .* at line 3, column 1"),
-    ('["cup", "mug"]', r"expected an object \{object id: \[nouns\]\}, got list"),
-    ('{"L0_1": "cup/mug"}', "object L0_1: expected a list of nouns, got str"),
-    ('{"L0_1": ["cup", 3]}', "object L0_1: 3 is not a non-empty string"),
-    ('{"L0_1": ["cup", "  "]}', "object L0_1: '  ' is not a non-empty string"),
-    ('{"L0_1": []}', "object L0_1 has no nouns"),
-    ('{"": ["cup"]}', "object id '' is not a non-empty string"),
-    ('{"L0_1 ": ["cup"]}', "object id 'L0_1 ' has spaces around it"),
-    ('{"L0_1": ["cup"], "L0_1": ["mug"]}', "object id 'L0_1' appears twice"),
-])
+@pytest.mark.parametrize(
+    "content,message",
+    [
+        ('{"L0_1": ["cup"],\n "L0_2": ["mug"\n}', r"not valid JSON: .* at line 3, column 1"),
+        ('["cup", "mug"]', r"expected an object \{object id: \[nouns\]\}, got list"),
+        ('{"L0_1": "cup/mug"}', "object L0_1: expected a list of nouns, got str"),
+        ('{"L0_1": ["cup", 3]}', "object L0_1: 3 is not a non-empty string"),
+        ('{"L0_1": ["cup", "  "]}', "object L0_1: '  ' is not a non-empty string"),
+        ('{"L0_1": []}', "object L0_1 has no nouns"),
+        ('{"": ["cup"]}', "object id '' is not a non-empty string"),
+        ('{"L0_1 ": ["cup"]}', "object id 'L0_1 ' has spaces around it"),
+        ('{"L0_1": ["cup"], "L0_1": ["mug"]}', "object id 'L0_1' appears twice"),
+    ],
+)
 def test_bad_files_are_refused_naming_the_file_and_the_problem(tmp_path, content, message):
     path = tmp_path / "bad.json"
     path.write_text(content, encoding="utf-8")
@@ -298,3 +348,43 @@ def test_other_bad_files(tmp_path):
     with pytest.raises(HypothesisError, match="no nouns"):
         save_hypotheses(tmp_path / "out.json", {"L0_1": []})
     assert not (tmp_path / "out.json").exists()
+
+
+def test_an_object_with_endless_nouns_is_refused_quickly_naming_the_limit(tmp_path):
+    from extrinsplat.semantics import hypotheses as hyp
+
+    path = tmp_path / "h.json"
+    path.write_text(json.dumps({"L0_1": [f"noun {i}" for i in range(40_000)]}))  # 40k distinct nouns: 0.4 MB
+    start = time.perf_counter()
+    with pytest.raises(
+        HypothesisError, match=rf"h.json: object L0_1 has 40000 nouns, more than {hyp.MAX_NOUNS_PER_OBJECT}"
+    ):
+        load_hypotheses(path)
+    assert time.perf_counter() - start < 1.0
+    at_limit = {f"L0_{k}": [f"noun {i}" for i in range(hyp.MAX_NOUNS_PER_OBJECT)] for k in range(4)}
+    path.write_text(json.dumps(at_limit))
+    assert load_hypotheses(path) == at_limit
+    with pytest.raises(HypothesisError, match="more than"):
+        save_hypotheses(tmp_path / "again.json", {"L0_1": [f"noun {i}" for i in range(hyp.MAX_NOUNS_PER_OBJECT + 1)]})
+
+
+def test_cleaning_nouns_is_linear_in_their_number(monkeypatch):
+    from extrinsplat.semantics import hypotheses as hyp
+
+    monkeypatch.setattr(hyp, "MAX_NOUNS_PER_OBJECT", 1 << 20, raising=False)  # the limit out of the way
+    many = {"L0_1": [f"noun {i}" for i in range(20_000)] + ["noun 0"]}
+    start = time.perf_counter()
+    clean = hyp.validate_hypotheses(many)
+    assert time.perf_counter() - start < 1.0  # a duplicate check against a list: seconds
+    assert clean == {"L0_1": [f"noun {i}" for i in range(20_000)]}  # the first of each kept, in order
+
+
+def test_a_hypotheses_file_past_its_budget_is_refused_unread(tmp_path, monkeypatch):
+    from extrinsplat.semantics import hypotheses as hyp
+
+    assert hyp.HYPOTHESES_MAX_BYTES <= 64 << 20  # a scene's nouns are kilobytes; JSON this big takes GBs to parse
+    path = tmp_path / "h.json"
+    with open(path, "wb") as f:
+        f.truncate(hyp.HYPOTHESES_MAX_BYTES + 1)  # sparse
+    with pytest.raises(HypothesisError, match="refused unread"):
+        load_hypotheses(path)

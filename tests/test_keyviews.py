@@ -272,3 +272,19 @@ def test_contact_sheet_file_names_stay_in_their_folder(tmp_path):
     assert written == ["L0_1.png", "object+00001.png", "object+00002.png", "object+00003.png", "object+00004.png"]
     assert not (tmp_path / "escaped.png").exists()
     assert "object%2B00001.png" in page.read_text()
+
+
+def test_whole_views_prefer_objects_off_the_border():
+    from extrinsplat.semantics.keyviews import whole_views
+
+    cut = np.zeros((20, 20), bool)
+    cut[:, :15] = True  # largest, but cut off by the border
+    whole = np.zeros((20, 20), bool)
+    whole[3:15, 3:15] = True
+    tiny = np.zeros((20, 20), bool)
+    tiny[8:10, 8:10] = True  # whole but too small to read
+    masks = {0: cut, 1: tiny, 2: whole, 3: np.zeros((20, 20), bool)}
+    assert whole_views(masks, 3).tolist() == [2, 0, 1]
+    assert whole_views(masks, 1).tolist() == [2]
+    with pytest.raises(ValueError):
+        whole_views(masks, 0)

@@ -360,10 +360,9 @@ def test_label_folder_at_full_size_with_a_scaled_scene(scene_root, tmp_path):
 
 
 def test_sam_masks_resume_per_view(scene_root, tmp_path):
-    from test_auto_masks import SAM_DECODER
-    from test_sam import make_model
-
     from extrinsplat.masks.auto import AutoMaskSettings
+    from helpers import SAM_DECODER
+    from helpers import make_sam_model as make_model
 
     root, _ = scene_root
     model = make_model(tmp_path, "sam", **SAM_DECODER)

@@ -251,3 +251,21 @@ def draw_figure(root: Path, out: Path) -> Path:
 if __name__ == "__main__":
     data = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared" / "data"
     print(draw_figure(data / "snowmiku", Path(__file__).resolve().parents[1] / "docs" / "images" / "prompted_snowmiku.png"))
+
+
+def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
+    scene = _scene()
+    cams = scene.cameras
+    truth0 = sy.render_label_images(scene, cams[0])[0]
+    k = 3
+    rows, cols = np.nonzero(truth0 == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
+    paper = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2)
+    ruled = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2,
+                             visibility_tol=0.1, margin=0.2)  # fmt: skip
+    assert set(ruled.gaussians.tolist()) <= set(paper.gaussians.tolist()) | true
+    got = set(ruled.gaussians.tolist())
+    assert len(true & got) / len(true | got) > 0.85

@@ -47,6 +47,48 @@ def test_head_phrase(text, head):
     assert rules.head_phrase(text) == head
 
 
+@pytest.mark.parametrize(
+    "text, marks",
+    [
+        ("a toy sitting on the bed", ["bed"]),
+        ("the table next to the bed", ["bed"]),
+        ("the picture above the sofa in the hall", ["sofa", "hall"]),
+        ("the mug on the left", []),  # a side, not a thing
+        ("the plate with the cookies on it", []),  # "with" says what it has; "it" is no landmark
+        ("an elephant with a long trunk", []),
+        ("the handle from a car door", []),
+        ("somewhere to sit at the desk", []),  # no head phrase: the preposition belongs to a use
+        ("where I work on my computer", []),
+        ("doll", []),
+    ],
+)
+def test_landmark_phrases(text, marks):
+    assert rules.landmark_phrases(text) == marks
+
+
+def test_relative_rule_refinements():
+    c = rules.RelativeRule(0.8, 0.4, 0.1, 0.25, centroid_weight=0.5, modifier_tie=0.05)
+    # a landmark (it fits "bed" better than the text) does not compete: the toy stands out
+    scores = np.array([0.53, 0.49, 0.30], np.float32)
+    assert not rules.decide("relative", scores, 0.2, 0.8, c)[0].any()
+    landmark = np.array([0.30, 1.00, 0.35], np.float32)
+    m, _ = rules.decide("relative", scores, 0.2, 0.8, c, landmark=landmark)
+    assert m.tolist() == [True, False, False]
+    # the centroid blend: a tie on one noun is broken by the object's other nouns
+    tie = np.array([0.46, 0.46, 0.2], np.float32)
+    m, _ = rules.decide("relative", tie, 0.2, 0.8, c, centroid=np.array([0.49, 0.20, 0.1], np.float32))
+    assert m.tolist() == [True, False, False]
+    # the modifiers check: two mugs share the head noun "cup"; the text's modifiers pick one ...
+    head = np.array([1.0, 1.0, 0.3], np.float32)
+    m, margins = rules.decide("relative", head, 0.2, 0.8, c, full=np.array([0.72, 0.55, 0.2], np.float32))
+    assert m.tolist() == [True, False, False] and margins[1] < 0
+    # ... both stay when the modifiers cannot tell them apart, and an exact full-text match stays
+    m, _ = rules.decide("relative", head, 0.2, 0.8, c, full=np.array([0.60, 0.58, 0.2], np.float32))
+    assert m.tolist() == [True, True, False]
+    m, _ = rules.decide("relative", head, 0.2, 0.8, c, full=np.array([0.95, 0.90, 0.2], np.float32))
+    assert m.tolist() == [True, True, False]
+
+
 C = rules.RelativeRule(eta=0.8, floor=0.4, runner_up_margin=0.13, canonical_margin=0.25)
 
 
@@ -127,6 +169,29 @@ def test_many_queries_equal_single_queries_relative():
         np.testing.assert_allclose(one.margins, sel.margins, atol=1e-5)
 
 
+def test_holdout_half_is_its_own():
+    """The holdout half: other scenes, at least 25 objects with five nouns and three queries each."""
+    hold = json.loads((QUERIES / "holdout.json").read_text())["scenes"]
+    others = {h: json.loads((QUERIES / f"{h}.json").read_text())["scenes"] for h in ("calibration", "test")}
+    assert len(hold) >= 3 and not set(hold) & set(others["calibration"])
+    seen = {
+        t for half in others.values() for sc in half.values() for o in sc["objects"].values() for _, t in o["queries"]
+    }
+    n_objects, phrases = 0, []
+    for scene in hold.values():
+        assert len(scene["absent"]) == 7
+        for obj in scene["objects"].values():
+            assert len(obj["nouns"]) == 5
+            assert sorted(k for k, _ in obj["queries"]) == ["category", "descriptive", "sentence"]
+            assert set(obj.get("also", ())) <= set(scene["objects"])
+            phrases += [t for k, t in obj["queries"] if k != "category"]
+            n_objects += 1
+    # category names are shared words ("toilet" is a ScanNet class); the phrases and sentences
+    # are new but for a few written alike by chance
+    assert sum(t in seen for t in phrases) <= 0.05 * len(phrases)
+    assert n_objects >= 25
+
+
 def test_query_set_split_by_object():
     halves = {h: json.loads((QUERIES / f"{h}.json").read_text())["scenes"] for h in ("calibration", "test")}
     assert set(halves["calibration"]) == set(halves["test"])
@@ -165,3 +230,12 @@ def test_snow_miku_doll_with_minilm(minilm):
     assert len(door) == 0
     assert door.closest_id == "L0_1" and door.closest_margin < 0  # how far it fell short
     assert len(query(index, "a toy sitting on the bed", minilm, rule="paper")) == 0  # Eq. (6) at eta = 0.8
+
+
+def test_toy_on_the_bed_with_the_bed_in_the_index(minilm):
+    """With the bed indexed too, the bed is the landmark of "a toy sitting on the bed", not its answer."""
+    nouns = {"L0_1": SNOW_MIKU_NOUNS, "L0_2": ["bed", "mattress", "bed sheet", "bedding", "duvet"]}
+    index = build_index(groups_of(2), nouns, minilm)
+    assert query(index, "a toy sitting on the bed", minilm).object_ids == ("L0_1",)
+    assert query(index, "the bed", minilm).object_ids == ("L0_2",)
+    assert len(query(index, "door", minilm)) == 0

@@ -1,156 +1,15 @@
-"""SAM-family ONNX plumbing: tiny generated encoder/decoder files with the official input and
-output names and shapes, whose masks are known functions of the image and the prompt."""
+"""SAM-family ONNX plumbing: tiny generated encoder/decoder files (helpers.make_sam_model) with the
+official input and output names and shapes, whose masks are known functions of the image and the prompt."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-onnx = pytest.importorskip("onnx")
-from onnx import TensorProto, helper, numpy_helper  # noqa: E402
+from extrinsplat.masks.sam import SamModelError, SamOnnx, prompt_arrays
+from helpers import SAM_HF_DECODER, make_sam_decoder, make_sam_encoder, make_sam_model
 
-from extrinsplat.masks.sam import SamModelError, SamOnnx, prompt_arrays  # noqa: E402
-
-F = TensorProto.FLOAT
-
-
-def _const(name, array):
-    return helper.make_node("Constant", [], [name], value=numpy_helper.from_array(np.asarray(array), name))
-
-
-def _save(graph, path):
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
-
-
-def make_encoder(path, layout="sam", hwc=False):
-    """Encoder: the image embedding's 64x64 channels all hold input channel 0 sampled at the
-    centres of the 16x16 cells (pixel 8 + 16 c). SAM 2 also outputs high-res features (zeros
-    of the official shapes)."""
-    nodes = [
-        _const("starts", np.array([0], np.int64)), _const("ends", np.array([1], np.int64)),
-        _const("axis1", np.array([1], np.int64)),
-    ]  # fmt: skip
-    if hwc:  # samexporter's --use-preprocess: (h, w, 3) resized RGB, padding inside
-        inp = helper.make_tensor_value_info("input_image", F, ["h", "w", 3])
-        nodes += [
-            helper.make_node("Transpose", ["input_image"], ["chw"], perm=[2, 0, 1]),
-            helper.make_node("Unsqueeze", ["chw", "starts"], ["nchw0"]),
-            _const("pads", np.array([0, 0, 0, 0, 0, 0, 1024, 1024], np.int64)),  # pad generously, then crop
-            helper.make_node("Pad", ["nchw0", "pads"], ["big"]),
-            _const("zero2", np.array([0, 0], np.int64)), _const("s1024", np.array([1024, 1024], np.int64)),
-            _const("axes23", np.array([2, 3], np.int64)),
-            helper.make_node("Slice", ["big", "zero2", "s1024", "axes23"], ["x"]),
-        ]  # fmt: skip
-        src = "x"
-    else:
-        inp = helper.make_tensor_value_info("image", F, [1, 3, 1024, 1024])
-        src = "image"
-    nodes += [
-        _const("c8", np.array([8, 8], np.int64)), _const("c1024", np.array([1024, 1024], np.int64)),
-        _const("ax23", np.array([2, 3], np.int64)), _const("c16", np.array([16, 16], np.int64)),
-        helper.make_node("Slice", [src, "c8", "c1024", "ax23", "c16"], ["pooled"]),
-        helper.make_node("Slice", ["pooled", "starts", "ends", "axis1"], ["c0"]),
-        _const("shape", np.array([1, 256, 64, 64], np.int64)),
-    ]
-    emb_name = "image_embed" if layout == "sam2" else "image_embeddings"
-    nodes.append(helper.make_node("Expand", ["c0", "shape"], [emb_name]))
-    outputs = [helper.make_tensor_value_info(emb_name, F, [1, 256, 64, 64])]
-    if layout == "sam2":
-        for name, shape in (("high_res_feats_0", [1, 32, 256, 256]), ("high_res_feats_1", [1, 64, 128, 128])):
-            nodes.append(_const(name, np.zeros(shape, np.float32)))
-            outputs.append(helper.make_tensor_value_info(name, F, shape))
-    return _save(helper.make_graph(nodes, "encoder", [inp], outputs), path)
-
-
-def make_decoder(path, layout="sam", radii=(6, 10, 6, 3), tolerances=(9, 9, 9, 9), ious=(0.99, 0.95, 0.93, 0.91),
-                 sharpness=8.0, batch=1, drop_input=None, extra_input=None):  # fmt: skip
-    """Decoder whose low-res logits (B, M, 256, 256), M = len(radii), are
-
-        min(sharpness * (tolerance_m - |E - E(p)|), radius_m^2 - |q - c(p)|^2)
-
-    with q a low-res pixel centre, c(p) the first prompt point (model frame, pixel index) in the
-    low-res frame, E the embedding channel 0 upsampled to 256 and E(p) its value at the point:
-    a disc of radius_m low-res pixels around the point, cut to the pixels whose image value is
-    within tolerance_m of the value under the point. iou_predictions are the constants ious[:M]."""
-    m = len(radii)
-    emb = "image_embed" if layout == "sam2" else "image_embeddings"
-    b = batch if batch is not None else "num_labels"
-    inputs = [helper.make_tensor_value_info(emb, F, [1, 256, 64, 64])]
-    if layout == "sam2":
-        inputs += [
-            helper.make_tensor_value_info("high_res_feats_0", F, [1, 32, 256, 256]),
-            helper.make_tensor_value_info("high_res_feats_1", F, [1, 64, 128, 128]),
-        ]
-    inputs += [
-        helper.make_tensor_value_info("point_coords", F, [b, "num_points", 2]),
-        helper.make_tensor_value_info("point_labels", F, [b, "num_points"]),
-        helper.make_tensor_value_info("mask_input", F, [b, 1, 256, 256]),
-        helper.make_tensor_value_info("has_mask_input", F, [1 if layout == "sam" else b]),
-    ]
-    if layout == "sam":
-        inputs.append(helper.make_tensor_value_info("orig_im_size", F, [2]))
-    if extra_input:
-        inputs.append(helper.make_tensor_value_info(extra_input, F, [1]))
-    if drop_input:
-        inputs = [i for i in inputs if i.name != drop_input]
-    g = (np.arange(256, dtype=np.float32) + 0.5)
-    nodes = [
-        _const("i0", np.array([0], np.int64)), _const("i1", np.array([1], np.int64)),
-        _const("i2", np.array([2], np.int64)),
-        _const("roi", np.array([], np.float32)), _const("scales", np.array([1, 1, 4, 4], np.float32)),
-        helper.make_node("Slice", [emb, "i0", "i1", "i1"], ["e64"]),
-        helper.make_node("Resize", ["e64", "roi", "scales"], ["E"], mode="nearest",
-                         coordinate_transformation_mode="asymmetric", nearest_mode="floor"),
-        helper.make_node("Slice", ["point_coords", "i0", "i1", "i1"], ["p"]),  # (B, 1, 2)
-        _const("half", np.array(0.5, np.float32)), _const("quarter", np.array(0.25, np.float32)),
-        helper.make_node("Add", ["p", "half"], ["p_c"]),
-        helper.make_node("Mul", ["p_c", "quarter"], ["c"]),  # low-res continuous coordinates
-        _const("shape4", np.array([-1, 1, 1, 1], np.int64)),
-        helper.make_node("Slice", ["c", "i0", "i1", "i2"], ["cx3"]),
-        helper.make_node("Slice", ["c", "i1", "i2", "i2"], ["cy3"]),
-        helper.make_node("Reshape", ["cx3", "shape4"], ["cx"]),
-        helper.make_node("Reshape", ["cy3", "shape4"], ["cy"]),
-        _const("GX", np.broadcast_to(g[None, :], (256, 256)).reshape(1, 1, 256, 256).copy()),
-        _const("GY", np.broadcast_to(g[:, None], (256, 256)).reshape(1, 1, 256, 256).copy()),
-        helper.make_node("Sub", ["GX", "cx"], ["dx"]), helper.make_node("Sub", ["GY", "cy"], ["dy"]),
-        helper.make_node("Mul", ["dx", "dx"], ["dx2"]), helper.make_node("Mul", ["dy", "dy"], ["dy2"]),
-        helper.make_node("Add", ["dx2", "dy2"], ["d2"]),  # (B, 1, 256, 256)
-        _const("minus2", np.array(-2.0, np.float32)),
-        helper.make_node("Mul", ["d2", "minus2"], ["nd2"]), helper.make_node("Exp", ["nd2"], ["w"]),
-        helper.make_node("Mul", ["w", "E"], ["wE"]),
-        _const("axes23", np.array([2, 3], np.int64)),
-        helper.make_node("ReduceSum", ["wE", "axes23"], ["swE"], keepdims=1),
-        helper.make_node("ReduceSum", ["w", "axes23"], ["sw"], keepdims=1),
-        helper.make_node("Div", ["swE", "sw"], ["v"]),
-        helper.make_node("Sub", ["E", "v"], ["Ev"]), helper.make_node("Abs", ["Ev"], ["diff"]),
-        _const("T", np.array(tolerances[:m], np.float32).reshape(1, m, 1, 1)),
-        _const("K", np.array(sharpness, np.float32)),
-        helper.make_node("Sub", ["T", "diff"], ["tdiff"]), helper.make_node("Mul", ["tdiff", "K"], ["region"]),
-        _const("R2", (np.array(radii, np.float32) ** 2).reshape(1, m, 1, 1)),
-        helper.make_node("Sub", ["R2", "d2"], ["disc"]),
-        helper.make_node("Min", ["region", "disc"], ["low_res_masks"]),
-        helper.make_node("Identity", ["low_res_masks"], ["masks"]),
-        _const("zero", np.array(0.0, np.float32)),
-        helper.make_node("Mul", ["low_res_masks", "zero"], ["zeros"]),
-        _const("IOU", np.array(ious[:m], np.float32).reshape(1, m, 1, 1)),
-        helper.make_node("Add", ["zeros", "IOU"], ["iou4"]),
-        helper.make_node("ReduceMax", ["iou4"], ["iou_predictions"], axes=[2, 3], keepdims=0),
-    ]  # fmt: skip
-    outputs = [helper.make_tensor_value_info("masks", F, [b, m, "h", "w"]),
-               helper.make_tensor_value_info("iou_predictions", F, [b, m])]  # fmt: skip
-    if layout == "sam":
-        outputs.append(helper.make_tensor_value_info("low_res_masks", F, [b, m, 256, 256]))
-    return _save(helper.make_graph(nodes, "decoder", inputs, outputs), path)
-
-
-def make_model(tmp_path, layout="sam", hwc=False, **decoder):
-    enc = make_encoder(tmp_path / f"{layout}_enc.onnx", layout, hwc)
-    dec = make_decoder(tmp_path / f"{layout}_dec.onnx", layout, **decoder)
-    return SamOnnx(enc, dec)
+pytest.importorskip("onnx")
 
 
 def _centroid(mask):
@@ -162,8 +21,8 @@ def _centroid(mask):
 
 
 def test_layout_detection_and_multimask_outputs(tmp_path):
-    sam = make_model(tmp_path, "sam")
-    sam2 = make_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
+    sam = make_sam_model(tmp_path, "sam")
+    sam2 = make_sam_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
     assert (sam.layout, sam.max_batch, sam.low_res_size) == ("sam", 1, 256)
     assert (sam2.layout, sam2.max_batch) == ("sam2", None)
     assert sam.multimask_slice(4) == slice(1, 4) and sam2.multimask_slice(3) == slice(0, 3)
@@ -172,22 +31,22 @@ def test_layout_detection_and_multimask_outputs(tmp_path):
 
 
 def test_decoder_missing_or_unexpected_input_is_named(tmp_path):
-    enc = make_encoder(tmp_path / "enc.onnx")
-    bad = make_decoder(tmp_path / "bad.onnx", drop_input="orig_im_size")
+    enc = make_sam_encoder(tmp_path / "enc.onnx")
+    bad = make_sam_decoder(tmp_path / "bad.onnx", drop_input="orig_im_size")
     with pytest.raises(SamModelError, match=r"bad\.onnx.*missing inputs \['orig_im_size'\]"):
         SamOnnx(enc, bad)
-    extra = make_decoder(tmp_path / "extra.onnx", extra_input="temperature")
+    extra = make_sam_decoder(tmp_path / "extra.onnx", extra_input="temperature")
     with pytest.raises(SamModelError, match=r"unexpected inputs \['temperature'\]"):
         SamOnnx(enc, extra)
 
 
 def test_encoder_that_does_not_fit_the_decoder(tmp_path):
-    enc2 = make_encoder(tmp_path / "enc2.onnx", "sam2")
-    dec = make_decoder(tmp_path / "dec.onnx", "sam")
+    enc2 = make_sam_encoder(tmp_path / "enc2.onnx", "sam2")
+    dec = make_sam_decoder(tmp_path / "dec.onnx", "sam")
     with pytest.raises(SamModelError, match="enc2.onnx.*one output"):
         SamOnnx(enc2, dec)
-    enc = make_encoder(tmp_path / "enc.onnx", "sam")
-    dec2 = make_decoder(tmp_path / "dec2.onnx", "sam2", radii=(6, 10, 3), batch=None)
+    enc = make_sam_encoder(tmp_path / "enc.onnx", "sam")
+    dec2 = make_sam_decoder(tmp_path / "dec2.onnx", "sam2", radii=(6, 10, 3), batch=None)
     with pytest.raises(SamModelError, match=r"lacks outputs \['image_embed', 'high_res_feats_0'"):
         SamOnnx(enc, dec2)
 
@@ -195,7 +54,7 @@ def test_encoder_that_does_not_fit_the_decoder(tmp_path):
 def test_not_an_onnx_file(tmp_path):
     junk = tmp_path / "junk.onnx"
     junk.write_bytes(b"not a model")
-    enc = make_encoder(tmp_path / "enc.onnx")
+    enc = make_sam_encoder(tmp_path / "enc.onnx")
     with pytest.raises(SamModelError, match="junk.onnx: onnxruntime cannot load it"):
         SamOnnx(enc, junk)
     with pytest.raises(FileNotFoundError, match="nope.onnx"):
@@ -206,7 +65,7 @@ def test_not_an_onnx_file(tmp_path):
 
 
 def test_sam_preprocessing_longest_side_pad_and_imagenet_normalisation(tmp_path):
-    model = make_model(tmp_path, "sam")
+    model = make_sam_model(tmp_path, "sam")
     image = np.zeros((200, 300, 3), np.uint8)
     image[..., 0], image[..., 1], image[..., 2] = 255, 128, 0
     x, resized = model.preprocess(image)
@@ -219,11 +78,13 @@ def test_sam_preprocessing_longest_side_pad_and_imagenet_normalisation(tmp_path)
 
 
 def test_sam2_preprocessing_squashes_to_square(tmp_path):
-    model = make_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
+    model = make_sam_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
     image = np.full((200, 300, 3), 255, np.uint8)
     x, resized = model.preprocess(image)
     assert resized == (1024, 1024) and x.shape == (1, 3, 1024, 1024)
-    np.testing.assert_allclose(x[0, :, -1, -1], (1 - np.array([0.485, 0.456, 0.406])) / [0.229, 0.224, 0.225], rtol=1e-5)
+    np.testing.assert_allclose(
+        x[0, :, -1, -1], (1 - np.array([0.485, 0.456, 0.406])) / [0.229, 0.224, 0.225], rtol=1e-5
+    )
 
 
 def test_coordinates_to_model_frame():
@@ -245,8 +106,8 @@ def test_upscale_known_answer(tmp_path, layout):
     """Low-res logits +1 on the left half of the low-res frame (for SAM only in the rows that
     hold the image, -1 in the padding): the boundary lands exactly at the matching column of the
     original image, and every image row is inside."""
-    model = make_model(tmp_path, layout, **({} if layout == "sam" else {"radii": (6, 10, 3), "batch": None}))
-    from extrinsplat.masks.sam import ImageEmbedding
+    model = make_sam_model(tmp_path, layout, **({} if layout == "sam" else {"radii": (6, 10, 3), "batch": None}))
+    from extrinsplat.masks.sam_frame import ImageEmbedding
 
     H, W = 200, 400
     emb = ImageEmbedding({}, (H, W), model.resized_size(H, W))
@@ -273,11 +134,13 @@ def _reference_upscale(low, layout, image_size, resized):
     return np.stack(out)
 
 
-@pytest.mark.parametrize("layout,size", [("sam", (200, 300)), ("sam", (742, 990)), ("sam", (1500, 700)), ("sam2", (371, 495))])
+@pytest.mark.parametrize(
+    "layout,size", [("sam", (200, 300)), ("sam", (742, 990)), ("sam", (1500, 700)), ("sam2", (371, 495))]
+)
 def test_upscale_matches_resize_crop_resize(tmp_path, layout, size):
-    from extrinsplat.masks.sam import ImageEmbedding
+    from extrinsplat.masks.sam_frame import ImageEmbedding
 
-    model = make_model(tmp_path, layout, **({} if layout == "sam" else {"radii": (6, 10, 3), "batch": None}))
+    model = make_sam_model(tmp_path, layout, **({} if layout == "sam" else {"radii": (6, 10, 3), "batch": None}))
     emb = ImageEmbedding({}, size, model.resized_size(*size))
     low = np.random.default_rng(0).normal(0, 5, (3, 256, 256)).astype(np.float32)
     got = model.upscale(low, emb)
@@ -290,7 +153,7 @@ def test_upscale_matches_resize_crop_resize(tmp_path, layout, size):
 @pytest.mark.parametrize("layout,shape", [("sam", (200, 300)), ("sam", (300, 180)), ("sam2", (200, 300))])
 def test_point_prompt_mask_centred_on_the_point(tmp_path, layout, shape):
     kw = {} if layout == "sam" else {"radii": (6, 10, 3), "tolerances": (9, 9, 9), "batch": None}
-    model = make_model(tmp_path, layout, **kw)
+    model = make_sam_model(tmp_path, layout, **kw)
     image = np.full((*shape, 3), 90, np.uint8)
     emb = model.embed(image)
     for x, y in [(100.5, 50.5), (140.0, 170.25), (20.5, 30.5)]:
@@ -309,7 +172,7 @@ def test_point_prompt_mask_centred_on_the_point(tmp_path, layout, shape):
 
 
 def test_box_prompt_and_single_mask_token(tmp_path):
-    model = make_model(tmp_path, "sam")
+    model = make_sam_model(tmp_path, "sam")
     image = np.full((200, 300, 3), 90, np.uint8)
     masks, scores = model.segment(image, box=(60, 40, 120, 90))
     assert masks.shape == (1, 200, 300)
@@ -321,7 +184,7 @@ def test_box_prompt_and_single_mask_token(tmp_path):
 def test_mask_follows_the_image_content(tmp_path):
     """Bright square on dark: a point inside gives a mask cut to the square (tolerance), the
     decoder seeing the image only through the encoder's embedding."""
-    model = make_model(tmp_path, "sam", radii=(500, 500, 500, 500), tolerances=(0.5, 0.5, 0.5, 0.5))
+    model = make_sam_model(tmp_path, "sam", radii=(500, 500, 500, 500), tolerances=(0.5, 0.5, 0.5, 0.5))
     image = np.zeros((256, 256, 3), np.uint8)
     image[64:128, 128:192] = 255  # aligned to the 64x64 embedding cells (4 px here)
     masks, _ = model.segment(image, points=[[150, 100]], multimask=False)
@@ -331,7 +194,7 @@ def test_mask_follows_the_image_content(tmp_path):
 
 
 def test_batched_prompts_match_one_by_one(tmp_path):
-    model = make_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
+    model = make_sam_model(tmp_path, "sam2", radii=(6, 10, 3), batch=None)
     emb = model.embed(np.full((120, 160, 3), 50, np.uint8))
     pts = np.array([[[20.5, 30.5]], [[100.5, 60.5]], [[150.0, 110.0]]])
     low, iou = model.predict_low_res(emb, pts, np.ones((3, 1)))
@@ -342,7 +205,7 @@ def test_batched_prompts_match_one_by_one(tmp_path):
 
 
 def test_hwc_encoder_with_preprocessing_inside(tmp_path):
-    model = make_model(tmp_path, "sam", hwc=True)
+    model = make_sam_model(tmp_path, "sam", hwc=True)
     image = np.full((200, 300, 3), 90, np.uint8)
     x, _ = model.preprocess(image)
     assert x.shape == (683, 1024, 3)
@@ -352,7 +215,7 @@ def test_hwc_encoder_with_preprocessing_inside(tmp_path):
 
 
 def test_bad_prompts_and_images(tmp_path):
-    model = make_model(tmp_path, "sam")
+    model = make_sam_model(tmp_path, "sam")
     emb = model.embed(np.zeros((50, 60, 3), np.uint8))
     with pytest.raises(SamModelError, match="box or at least one point"):
         model.segment(emb)
@@ -362,3 +225,127 @@ def test_bad_prompts_and_images(tmp_path):
         model.segment(emb, points=[[1, 1]], point_labels=[2])
     with pytest.raises(SamModelError, match=r"\(H, W, 3\) RGB"):
         model.embed(np.zeros((50, 60), np.uint8))
+
+
+# -- the transformers.js layout (Xenova / onnx-community SAM and SlimSAM) ----------------------
+
+
+def test_transformers_js_layout_gives_the_official_exports_masks(tmp_path):
+    """The same masks as the official layout's multimask outputs: the SAM processor's resize,
+    normalisation, coordinates and resize-crop-resize of the low-res logits."""
+    hf = make_sam_model(tmp_path, "sam_hf", **SAM_HF_DECODER)
+    sam = make_sam_model(tmp_path, "sam", radii=(6, 10, 6, 3), ious=(0.99, 0.95, 0.93, 0.91))
+    assert (hf.layout, hf.n_masks, hf.max_batch, hf.low_res_size, hf.input_size) == ("sam_hf", 3, None, 256, 1024)
+    image = np.random.default_rng(0).integers(0, 255, (200, 300, 3), dtype=np.uint8)
+    x_hf, resized = hf.preprocess(image)
+    np.testing.assert_array_equal(x_hf, sam.preprocess(image)[0])
+    assert resized == (683, 1024)
+    emb = hf.embed(image)
+    assert sorted(emb.features) == ["image_embeddings", "image_positional_embeddings"]
+    for point in ([100.5, 50.5], [20.0, 170.25]):
+        masks, scores = hf.segment(emb, points=[point], multimask=True)
+        expect, expect_scores = sam.segment(image, points=[point], multimask=True)
+        np.testing.assert_array_equal(masks, expect)
+        np.testing.assert_allclose(scores, expect_scores)
+        one, best = hf.segment(emb, points=[point], multimask=False)  # the best of the three
+        assert one.shape == (1, 200, 300) and best.tolist() == [np.float32(0.95)]
+
+
+def test_transformers_js_prompts_are_a_point_batch(tmp_path):
+    model = make_sam_model(tmp_path, "sam_hf", **SAM_HF_DECODER)
+    emb = model.embed(np.full((120, 160, 3), 50, np.uint8))
+    pts = np.array([[[20.5, 30.5]], [[100.5, 60.5]], [[150.0, 110.0]]])
+    low, iou = model.predict_low_res(emb, pts, np.ones((3, 1)))
+    assert low.shape == (3, 3, 256, 256) and iou.shape == (3, 3)
+    for k in range(3):
+        one, _ = model.predict_low_res(emb, pts[k : k + 1], np.ones((1, 1)))
+        np.testing.assert_allclose(low[k], one[0], atol=1e-5)
+    fixed = make_sam_model(tmp_path, "sam_hf", **{**SAM_HF_DECODER, "batch": 1})
+    assert fixed.max_batch == 1
+    np.testing.assert_allclose(fixed.predict_low_res(emb, pts, np.ones((3, 1)))[0], low, atol=1e-5)
+
+
+def test_transformers_js_layout_takes_points_only(tmp_path):
+    model = make_sam_model(tmp_path, "sam_hf", **SAM_HF_DECODER)
+    emb = model.embed(np.full((50, 60, 3), 90, np.uint8))
+    with pytest.raises(SamModelError, match="point prompts only"):
+        model.segment(emb, box=(10, 10, 30, 30))
+    with pytest.raises(SamModelError, match="point prompts only"):
+        model.segment(emb, points=[[5, 5]], mask_input=np.zeros((1, 1, 256, 256), np.float32))
+    enc = make_sam_encoder(tmp_path / "e.onnx", "sam_hf")
+    with pytest.raises(
+        SamModelError, match=r"not a transformers.js SAM decoder export: missing inputs \['input_labels'\]"
+    ):
+        SamOnnx(enc, make_sam_decoder(tmp_path / "d.onnx", "sam_hf", drop_input="input_labels", **SAM_HF_DECODER))
+    with pytest.raises(SamModelError, match=r"lacks outputs \['image_positional_embeddings'\]"):
+        SamOnnx(make_sam_encoder(tmp_path / "official.onnx", "sam"), tmp_path / "sam_hf_dec.onnx")
+
+
+# -- from_pretrained: Hub ids (a local server speaking the Hub's protocol) and folders ---------
+
+from extrinsplat.hub import HubError  # noqa: E402
+from extrinsplat.masks.sam import sam_files  # noqa: E402
+
+ENC, DEC = "onnx/vision_encoder.onnx", "onnx/prompt_encoder_mask_decoder.onnx"
+
+
+def _hf_files(tmp_path, **decoder):
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    make_sam_encoder(tmp_path / "enc.onnx", "sam_hf")
+    make_sam_decoder(tmp_path / "dec.onnx", "sam_hf", **{**SAM_HF_DECODER, **decoder})
+    return {ENC: (tmp_path / "enc.onnx").read_bytes(), DEC: (tmp_path / "dec.onnx").read_bytes()}
+
+
+def test_from_pretrained_downloads_caches_pins_and_works_offline(tmp_path, hub, monkeypatch):
+    hub.add("Xenova/slimsam-tiny", _hf_files(tmp_path))
+    hub.add("Xenova/slimsam-tiny", _hf_files(tmp_path / "old", radii=(3, 3, 3)), revision="v1")
+    model = SamOnnx.from_pretrained("Xenova/slimsam-tiny")
+    assert model.layout == "sam_hf" and str(tmp_path / "hf") in str(model.encoder_path)
+    assert model.decoder_path.parts[-2:] == ("onnx", "prompt_encoder_mask_decoder.onnx")
+    image = np.full((64, 80, 3), 90, np.uint8)
+    areas = model.segment(image, points=[[40.5, 30.5]], multimask=True)[0].sum(axis=(1, 2))
+    pinned = SamOnnx.from_pretrained("Xenova/slimsam-tiny", revision="v1")
+    assert pinned.decoder_path != model.decoder_path
+    assert pinned.segment(image, points=[[40.5, 30.5]], multimask=True)[0].sum() < areas.sum()
+    hub.stop()  # nothing listens now: offline, the cache serves both revisions
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    assert SamOnnx.from_pretrained("Xenova/slimsam-tiny").decoder_path == model.decoder_path
+    assert sam_files("Xenova/slimsam-tiny", revision="v1") == (pinned.encoder_path, pinned.decoder_path)
+
+
+def test_from_pretrained_errors_name_the_manual_route(tmp_path, hub, monkeypatch):
+    files = _hf_files(tmp_path)
+    hub.add("org/encoder-only", {ENC: files[ENC]})
+    with pytest.raises(HubError, match="none of the known file layouts.*no file onnx/prompt_encoder_mask_decoder.onnx"):
+        SamOnnx.from_pretrained("org/encoder-only")
+    with pytest.raises(HubError, match="no revision 'v9'"):
+        SamOnnx.from_pretrained("org/encoder-only", revision="v9")
+    hub.requests.clear()
+    with pytest.raises(HubError, match="no such repository.*pass that folder") as info:
+        SamOnnx.from_pretrained("org/nothing")
+    assert len(hub.requests) <= 2  # an unknown repository ends the search: no other layout is asked for
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    with pytest.raises(HubError, match="offline.*not in the cache.*into a folder.*pass that folder") as info:
+        SamOnnx.from_pretrained("Xenova/slimsam-77-uniform")
+    assert isinstance(info.value, FileNotFoundError)
+
+
+def test_from_pretrained_reads_folders_of_either_layout(tmp_path, hub):
+    (tmp_path / "tjs" / "onnx").mkdir(parents=True)
+    for name, data in _hf_files(tmp_path).items():
+        (tmp_path / "tjs" / name).write_bytes(data)
+    assert SamOnnx.from_pretrained(tmp_path / "tjs").layout == "sam_hf"
+    official = tmp_path / "official"
+    official.mkdir()
+    make_sam_encoder(official / "sam_vit_b.encoder.onnx")
+    make_sam_decoder(official / "sam_vit_b.decoder.onnx")
+    model = SamOnnx.from_pretrained(official)  # one *encoder*.onnx and one *decoder*.onnx
+    assert model.layout == "sam" and model.encoder_path.name == "sam_vit_b.encoder.onnx"
+    make_sam_decoder(official / "other.decoder.onnx")
+    with pytest.raises(HubError, match="none of the known file layouts"):
+        SamOnnx.from_pretrained(official)
+    (tmp_path / "q" / "onnx").mkdir(parents=True)
+    for name, data in _hf_files(tmp_path).items():
+        (tmp_path / "q" / name.replace(".onnx", "_quantized.onnx")).write_bytes(data)
+    assert sam_files(tmp_path / "q", variant="quantized")[0].name == "vision_encoder_quantized.onnx"
+    assert not hub.requests

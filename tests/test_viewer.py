@@ -32,7 +32,7 @@ FLAGS = [
     "--disable-sync",
     "--no-first-run",
 ]
-VIEWPORT = (800, 600)  # the demo cameras' 4:3
+VIEWPORT = (1280, 640)  # wide: the demo scene in the middle, the panel on the right
 SHOTS = os.environ.get("EXTRINSPLAT_VIEWER_SHOTS")  # a folder: keep the screenshots (docs/images)
 
 
@@ -188,20 +188,20 @@ def _shot(page, name: str | None = None) -> np.ndarray:
 
 
 def _frame_of(server, version: int) -> None:
-    """Wait until every browser has been sent a frame of the state's `version`."""
-    _wait(lambda: all(w.shown_version >= version for w in server._workers.values()), 20, f"a frame of version {version}")
+    """Wait until every browser has been sent the frame of its camera and the state's `version` (or later)."""
+    _wait(lambda: server.state.version >= version and server.frames_current(), 20, f"a frame of version {version}")
 
 
 def _highlight_score(before, after, expected, panel_x):
     """(precision, recall, count) of the pixels that stayed bright (highlighted) against the expected mask.
 
-    Highlighted: changed, and kept >= 60 % of their brightness (the rest keep 30 %, see
+    Highlighted: changed, and kept >= 45 % of their brightness (the rest keep 30 %, see
     viewer.state.DIM); only the view left of the panel counts.
     """
     b, a = before.sum(2), after.sum(2)
     region = np.zeros(b.shape, bool)
     region[:, : int(panel_x)] = True
-    lit = region & (np.abs(after - before).sum(2) > 12) & (a >= 0.6 * b) & (b > 90)
+    lit = region & (np.abs(after - before).sum(2) > 12) & (a >= 0.45 * b) & (b > 90)
     near = ndimage.binary_dilation(expected, iterations=4)
     inside = region & expected & (b > 90)
     precision = (lit & near).sum() / max(lit.sum(), 1)
@@ -290,3 +290,35 @@ def test_browser_query_and_drawn_box(browser_page):
     _frame_of(server, state.version)
     expected, _ = _expected_mask(server, client, state.selection)
     _check_highlight(page, server, before, expected, panel_x, "viewer_new_object.png")
+
+
+def test_cli_select_starts_an_index_folder(demo_dir, tmp_path, capsys):
+    from extrinsplat.build.cli import main
+    from extrinsplat.build.pipeline import open_built
+
+    out = tmp_path / "new_index"
+    state = open_state(demo_dir)
+    truth = xs.query(state.index, "mug", state.encoder)
+    box = ",".join(f"{v:.1f}" for v in _projected_box(state.gaussians.subset(truth.gaussians), state.cameras[0], 0.15))
+    name = state.cameras[0].name
+    args = [
+        "select",
+        str(demo_dir / "scene"),
+        "--view",
+        name,
+        "--box",
+        box,
+        "--nouns",
+        "thermos, flask",
+        "--out",
+        str(out),
+    ]
+    assert main([*args, "--rounds", "1"]) == 0
+    assert "L0_1: " in capsys.readouterr().out
+    built = open_built(out)
+    assert built.index.object_ids == ("L0_1",) and len(built.scene.gaussians) == len(state.gaussians)
+    assert xs.query(built.index, "thermos", built.encoder).object_ids == ("L0_1",)
+    assert (
+        main(["select", str(demo_dir / "scene"), "--view", "nope", "--box", box, "--nouns", "x", "--out", str(out)])
+        == 2
+    )

@@ -20,8 +20,18 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from extrinsplat.semantics.cache import VLMCache, describe_cached
+from extrinsplat.semantics.http import retry_after_seconds
 from extrinsplat.semantics.hypotheses import ask_hypotheses
-from extrinsplat.semantics.vlm import GeminiVLM, OllamaVLM, OpenAICompatibleVLM, RetryPolicy, VLMCache, VLMError, _retry_after_seconds, describe_cached, encode_image, vlm_from_env
+from extrinsplat.semantics.vlm import (
+    GeminiVLM,
+    OllamaVLM,
+    OpenAICompatibleVLM,
+    RetryPolicy,
+    VLMError,
+    encode_image,
+    vlm_from_env,
+)
 
 KEY = "sk-test-SECRET-0123456789abcdef"
 MODEL = "tiny-vl:1b"
@@ -78,9 +88,14 @@ class OpenAIProtocol(Protocol):
         return images, texts[0]
 
     def ok(self, model, text):
-        return {"id": "chatcmpl-1", "object": "chat.completion", "created": 0, "model": model,
-                "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
-                "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15}}
+        return {
+            "id": "chatcmpl-1",
+            "object": "chat.completion",
+            "created": 0,
+            "model": model,
+            "choices": [{"index": 0, "message": {"role": "assistant", "content": text}, "finish_reason": "stop"}],
+            "usage": {"prompt_tokens": 10, "completion_tokens": 5, "total_tokens": 15},
+        }
 
 
 class GeminiProtocol(Protocol):
@@ -108,13 +123,23 @@ class GeminiProtocol(Protocol):
         return images, texts[0]
 
     def ok(self, model, text):
-        return {"candidates": [{"content": {"parts": [{"text": text}], "role": "model"},
-                                "finishReason": "STOP", "index": 0}],
-                "usageMetadata": {"promptTokenCount": 10, "candidatesTokenCount": 5}, "modelVersion": model}
+        return {
+            "candidates": [
+                {"content": {"parts": [{"text": text}], "role": "model"}, "finishReason": "STOP", "index": 0}
+            ],
+            "usageMetadata": {"promptTokenCount": 10, "candidatesTokenCount": 5},
+            "modelVersion": model,
+        }
 
     def error(self, status, message):
-        names = {400: "INVALID_ARGUMENT", 401: "UNAUTHENTICATED", 404: "NOT_FOUND", 429: "RESOURCE_EXHAUSTED",
-                 500: "INTERNAL", 503: "UNAVAILABLE"}
+        names = {
+            400: "INVALID_ARGUMENT",
+            401: "UNAUTHENTICATED",
+            404: "NOT_FOUND",
+            429: "RESOURCE_EXHAUSTED",
+            500: "INTERNAL",
+            503: "UNAVAILABLE",
+        }
         return {"error": {"code": status, "message": message, "status": names.get(status, "UNKNOWN")}}
 
 
@@ -134,8 +159,13 @@ class OllamaProtocol(Protocol):
         return [base64.b64decode(i, validate=True) for i in message["images"]], message["content"]
 
     def ok(self, model, text):
-        return {"model": model, "created_at": "2024-01-01T00:00:00Z",
-                "message": {"role": "assistant", "content": text}, "done": True, "done_reason": "stop"}
+        return {
+            "model": model,
+            "created_at": "2024-01-01T00:00:00Z",
+            "message": {"role": "assistant", "content": text},
+            "done": True,
+            "done_reason": "stop",
+        }
 
     def error(self, status, message):
         return {"error": message}
@@ -334,11 +364,11 @@ def test_429_with_retry_after_seconds_is_honoured(server):
 def test_retry_after_as_http_date():
     now = 1_700_000_000.0
     date = email.utils.formatdate(now + 30, usegmt=True)
-    assert _retry_after_seconds(date, now=now) == pytest.approx(30.0)
-    assert _retry_after_seconds("12", now=now) == 12.0
-    assert _retry_after_seconds(email.utils.formatdate(now - 30, usegmt=True), now=now) == 0.0
-    assert _retry_after_seconds("soon", now=now) is None
-    assert _retry_after_seconds(None) is None
+    assert retry_after_seconds(date, now=now) == pytest.approx(30.0)
+    assert retry_after_seconds("12", now=now) == 12.0
+    assert retry_after_seconds(email.utils.formatdate(now - 30, usegmt=True), now=now) == 0.0
+    assert retry_after_seconds("soon", now=now) is None
+    assert retry_after_seconds(None) is None
 
 
 def test_429_with_an_http_date_waits_until_then(server):
@@ -352,14 +382,20 @@ def test_429_with_an_http_date_waits_until_then(server):
 def test_a_retry_after_beyond_the_limit_is_a_clear_error_not_an_hour_of_waiting(server):
     sleeps = Sleeps()
     server.script = [("status", 429, {"Retry-After": "3600"}, "daily quota exceeded")]
-    with pytest.raises(VLMError, match=r"asks to wait 3600 s.*daily quota exceeded|daily quota exceeded.*asks to wait 3600 s"):
+    with pytest.raises(
+        VLMError, match=r"asks to wait 3600 s.*daily quota exceeded|daily quota exceeded.*asks to wait 3600 s"
+    ):
         client_for(server, sleeps).describe([np.zeros((4, 4, 3), np.uint8)], "p")
     assert sleeps == [] and len(server.requests) == 1
 
 
 def test_5xx_are_retried_with_growing_jittered_backoff(server):
     sleeps = Sleeps()
-    server.script = [("status", 500, {}, "internal"), ("status", 503, {}, "overloaded"), ("status", 502, {}, "bad gateway")]
+    server.script = [
+        ("status", 500, {}, "internal"),
+        ("status", 503, {}, "overloaded"),
+        ("status", 502, {}, "bad gateway"),
+    ]
     vlm = client_for(server, sleeps, retry=RetryPolicy(max_retries=3, backoff_base_s=0.01, backoff_max_s=1.0))
     assert vlm.describe([np.zeros((4, 4, 3), np.uint8)], "p") == ANSWER
     assert len(server.requests) == 4
@@ -397,7 +433,8 @@ def test_a_slow_server_hits_the_read_timeout_and_the_retry_gets_the_answer(serve
     server.script = [("slow", 1.0)] * 3
     with pytest.raises(VLMError, match="read timeout"):
         client_for(server, read_timeout_s=0.2, retry=RetryPolicy(max_retries=1, backoff_base_s=0.0)).describe(
-            [np.zeros((4, 4, 3), np.uint8)], "p")
+            [np.zeros((4, 4, 3), np.uint8)], "p"
+        )
 
 
 def test_nothing_listening_is_a_connection_error_after_retries():
@@ -407,9 +444,16 @@ def test_nothing_listening_is_a_connection_error_after_retries():
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     sleeps = Sleeps()
-    vlm = OllamaVLM(MODEL, f"http://127.0.0.1:{port}", retry=RetryPolicy(max_retries=2, backoff_base_s=0.01),
-                    sleep=sleeps, connect_timeout_s=1.0)
-    with pytest.raises(VLMError, match="gave up after 3 attempts.*ConnectionError .connection refused.; is the server running") as info:
+    vlm = OllamaVLM(
+        MODEL,
+        f"http://127.0.0.1:{port}",
+        retry=RetryPolicy(max_retries=2, backoff_base_s=0.01),
+        sleep=sleeps,
+        connect_timeout_s=1.0,
+    )
+    with pytest.raises(
+        VLMError, match="gave up after 3 attempts.*ConnectionError .connection refused.; is the server running"
+    ) as info:
         vlm.describe([np.zeros((4, 4, 3), np.uint8)], "p")
     assert len(sleeps) == 2
     assert info.value.fatal  # never reached: every other object would fail alike, so a build stops at once
@@ -524,8 +568,15 @@ def test_openai_refusal_and_content_parts():
 # --- configuration -----------------------------------------------------------------------------
 
 
-ENV_NAMES = ["EXTRINSPLAT_VLM_API", "EXTRINSPLAT_VLM_URL", "EXTRINSPLAT_VLM_MODEL", "EXTRINSPLAT_VLM_API_KEY",
-             "OPENAI_API_KEY", "GEMINI_API_KEY", "GOOGLE_API_KEY"]
+ENV_NAMES = [
+    "EXTRINSPLAT_VLM_API",
+    "EXTRINSPLAT_VLM_URL",
+    "EXTRINSPLAT_VLM_MODEL",
+    "EXTRINSPLAT_VLM_API_KEY",
+    "OPENAI_API_KEY",
+    "GEMINI_API_KEY",
+    "GOOGLE_API_KEY",
+]
 
 
 @pytest.fixture
@@ -555,7 +606,11 @@ def test_vlm_from_env(clean_env):
     clean_env.delenv("EXTRINSPLAT_VLM_API_KEY")
     clean_env.setenv("GEMINI_API_KEY", KEY)
     vlm = vlm_from_env()
-    assert isinstance(vlm, GeminiVLM) and vlm.has_api_key and vlm.endpoint().endswith("/models/gpt-4o-mini:generateContent")
+    assert (
+        isinstance(vlm, GeminiVLM)
+        and vlm.has_api_key
+        and vlm.endpoint().endswith("/models/gpt-4o-mini:generateContent")
+    )
     clean_env.setenv("EXTRINSPLAT_VLM_API", "claude")
     with pytest.raises(ValueError, match="EXTRINSPLAT_VLM_API='claude'"):
         vlm_from_env()
@@ -690,14 +745,113 @@ def test_retry_after_dates_without_a_zone_are_gmt(monkeypatch):
     stamp = time.gmtime(now + 30)
     asctime = time.strftime("%a %b %d %H:%M:%S %Y", stamp)  # the third HTTP date form: no zone, GMT
     try:
-        assert _retry_after_seconds(asctime, now=now) == pytest.approx(30.0)
-        assert _retry_after_seconds(email.utils.formatdate(now + 30).replace("+0000", "-0000"), now=now) == pytest.approx(30.0)
+        assert retry_after_seconds(asctime, now=now) == pytest.approx(30.0)
+        assert retry_after_seconds(
+            email.utils.formatdate(now + 30).replace("+0000", "-0000"), now=now
+        ) == pytest.approx(30.0)
     finally:
         monkeypatch.undo()
         time.tzset()
 
 
 def test_retry_policy_values_are_checked():
-    for bad in (dict(max_retries=-1), dict(max_retries=1.5), dict(backoff_base_s=float("nan")), dict(max_retry_after_s=-1)):
+    for bad in (
+        dict(max_retries=-1),
+        dict(max_retries=1.5),
+        dict(backoff_base_s=float("nan")),
+        dict(max_retry_after_s=-1),
+    ):
         with pytest.raises(ValueError):
             RetryPolicy(**bad)
+
+
+class TrickleServer:
+    """A server on 127.0.0.1 that answers every connection one byte every `interval_s`: the status
+    line and headers at once and then the body (``headers_first``), or everything from the first
+    byte on. Each byte comes well within any read timeout; only a deadline on the whole answer ends it."""
+
+    def __init__(self, headers_first: bool = True, interval_s: float = 0.5):
+        import socket
+
+        body = json.dumps({"choices": [{"message": {"content": ANSWER}}]}).encode() * 20
+        head = f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {len(body)}\r\n\r\n".encode()
+        self.head, self.body = (head, body) if headers_first else (b"", head + body)
+        self.interval_s = interval_s
+        self.stop = threading.Event()
+        self.sock = socket.create_server(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}/v1"
+        self.thread = threading.Thread(target=self.serve, daemon=True)
+        self.thread.start()
+
+    def serve(self):
+        while not self.stop.is_set():
+            try:
+                conn, _ = self.sock.accept()
+            except OSError:
+                continue
+            threading.Thread(target=self.trickle, args=(conn,), daemon=True).start()
+
+    def trickle(self, conn):
+        with conn:
+            try:
+                conn.settimeout(1.0)
+                conn.recv(1 << 20)  # the request (its first part is enough)
+                conn.sendall(self.head)
+                for i in range(len(self.body)):
+                    if self.stop.wait(self.interval_s):
+                        return
+                    conn.sendall(self.body[i : i + 1])
+            except OSError:  # the client gave up and closed the connection
+                pass
+
+    def close(self):
+        self.stop.set()
+        self.sock.close()
+        self.thread.join(2.0)
+
+
+@pytest.mark.parametrize("headers_first", [True, False], ids=["body", "status-line"])
+def test_a_trickling_server_is_cut_at_the_read_deadline(headers_first):
+    # the deadline of a request is its connect and read timeouts together (see the module docstring)
+    server = TrickleServer(headers_first)
+    vlm = OpenAICompatibleVLM(
+        MODEL,
+        server.url,
+        api_key=None,
+        connect_timeout_s=0.5,
+        read_timeout_s=1.0,
+        retry=RetryPolicy(max_retries=0),
+        sleep=Sleeps(),
+    )
+    box = {}
+
+    def ask():
+        start = time.monotonic()
+        try:
+            vlm.describe([np.zeros((4, 4, 3), np.uint8)], "p")
+        except VLMError as exc:
+            box["error"] = exc
+        box["elapsed"] = time.monotonic() - start
+
+    try:
+        thread = threading.Thread(target=ask, daemon=True)
+        thread.start()
+        thread.join(6.0)
+        assert not thread.is_alive(), "a server sending a byte every 0.5 s held the request past its deadline"
+    finally:
+        server.close()
+    assert box["elapsed"] < 1.5 + 0.5 + 0.5  # the deadline, one trickle interval, and slack
+    assert "read timeout" in str(box.get("error")) and "127.0.0.1" in str(box["error"])
+
+
+@pytest.mark.parametrize("where", ["start", "middle"])
+def test_an_answer_that_is_not_utf8_is_refused_naming_the_server_and_the_byte(server, where):
+    text = ANSWER.replace("/", "/\udcff/", 1) if where == "middle" else "\udcff" + ANSWER
+    data = json.dumps(server.protocol.ok(MODEL, text), ensure_ascii=False).encode("utf-8", "surrogateescape")
+    offset = data.index(b"\xff")
+    server.script = [("garbage", data)]
+    with pytest.raises(VLMError, match=rf"not valid UTF-8 .*byte {offset}\b") as info:
+        client_for(server).describe([np.zeros((4, 4, 3), np.uint8)], "p")
+    assert server.url in str(info.value) and "\ufffd" not in str(info.value)
+    assert len(server.requests) == 1  # the same answer would come again: not retried

@@ -25,6 +25,7 @@ from extrinsplat.io.cameras import Camera, CameraFormatError, load_cameras, scal
 from extrinsplat.io.gaussians import Gaussians
 from extrinsplat.io.ply import PlyFormatError, load_ply, save_ply
 from extrinsplat.masks.prompted import select_by_prompt
+from extrinsplat.viewer import view
 from extrinsplat.raster import (
     GSPLAT,
     INRIA,
@@ -48,5 +49,5 @@ __all__ = [
     "GroupsFormatError", "ObjectGroups", "group_objects", "load_groups",
     "EncoderMismatchError", "ExtrinsicIndex", "IndexFileError", "SceneMismatchError", "Selection",
     "build_index", "load_index", "query",
-    "semantics", "edit", "masks", "select_by_prompt", "build_scene_index", "load_scene",
+    "semantics", "edit", "masks", "select_by_prompt", "view", "build_scene_index", "load_scene",
 ]  # fmt: skip

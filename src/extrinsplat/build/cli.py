@@ -22,9 +22,12 @@ from extrinsplat.build.commands import (
     cmd_edit,
     cmd_eval_lerf,
     cmd_eval_scannet,
+    cmd_eval_views,
     cmd_info,
     cmd_query,
     cmd_render,
+    cmd_select,
+    cmd_view,
 )
 from extrinsplat.semantics.vlm import VLMError
 
@@ -67,6 +70,17 @@ def _floats(n: int, what: str):
         return values
 
     return parse
+
+
+def _point_list(text: str) -> np.ndarray:
+    """'x,y[,x,y...]' as an (n, 2) float array."""
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected x,y[,x,y...] numbers, got {text!r}") from None
+    if not values or len(values) % 2 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected pairs x,y[,x,y...] of finite numbers, got {text!r}")
+    return np.asarray(values).reshape(-1, 2)
 
 
 def _rotation(text: str):
@@ -166,7 +180,12 @@ def build_parser() -> argparse.ArgumentParser:
     rend.set_defaults(func=cmd_render)
 
     build = sub.add_parser("build", help="build the searchable index of a trained scene (resumable)")
-    build.add_argument("scene", help="INRIA output folder, COLMAP folder (images/, sparse/0) or nerfstudio folder")
+    build.add_argument(
+        "scene",
+        nargs="+",
+        help="INRIA output folder, COLMAP folder (images/, sparse/0) or nerfstudio folder; several: a batch, "
+        "each built into OUT/<its folder name> over one cluster",
+    )
     build.add_argument("--out", required=True, help="output folder (an earlier build there is resumed)")
     build.add_argument("--iteration", type=int, help="INRIA iteration to read (default: the latest)")
     build.add_argument("--ply", help="the trained PLY, when it is not where the folder keeps it")
@@ -232,6 +251,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="write into a non-empty folder that holds no earlier build (its own entries are never replaced)",
     )
     build.add_argument("--quiet", action="store_true", help="no progress bars and no report")
+    cluster = build.add_mutually_exclusive_group()
+    cluster.add_argument(
+        "--dask", metavar="ADDRESS", help="group on this Dask scheduler, e.g. tcp://host:8786 (the dask extra)"
+    )
+    cluster.add_argument(
+        "--workers", type=_positive_int, metavar="N", help="group on a local Dask cluster of N worker processes"
+    )
     build.set_defaults(func=cmd_build)
 
     q = sub.add_parser("query", help="select the Gaussians of the objects a text names")
@@ -289,6 +315,31 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     e.set_defaults(func=cmd_edit)
 
+    vw = sub.add_parser("view", help="the web viewer: queries highlighted, objects, boxes drawn into new objects")
+    vw.add_argument("source", help="an index folder (written by `extrinsplat build` or the demo) or a PLY")
+    vw.add_argument("--host", default="127.0.0.1", help="interface to serve on (default: this machine only)")
+    vw.add_argument("--port", type=_non_negative_int, default=8080, help="TCP port (0: a free one; default 8080)")
+    vw.add_argument(
+        "--render",
+        choices=("splats", "server"),
+        default="splats",
+        help="splats: the browser draws the Gaussians (WebGL); server: frames of this project's rasterizer",
+    )
+    vw.add_argument("--max-side", type=_positive_int, default=640, help="--render server: frame size, pixels")
+    vw.set_defaults(func=cmd_view)
+
+    sl = sub.add_parser("select", help="index one object from a box and/or points in one photo (prompted selection)")
+    sl.add_argument("scene", help="the trained scene folder")
+    sl.add_argument("--view", required=True, help="the photo's camera name, e.g. frame_0001")
+    sl.add_argument("--box", type=_floats(4, "x0,y0,x1,y1"), help="x0,y0,x1,y1 in pixels of the photo file")
+    sl.add_argument("--points", type=_point_list, help="x,y[,x,y...] object points in pixels of the photo file")
+    sl.add_argument("--nouns", required=True, help="comma-separated nouns of the object, e.g. 'doll,figurine'")
+    sl.add_argument("--out", required=True, help="the index folder to add the object to (made when absent)")
+    sl.add_argument("--rounds", type=_non_negative_int, default=3, help="propagation rounds (default 3)")
+    sl.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")
+    sl.add_argument("--images", help="the photos' folder, when the folder does not say")
+    sl.set_defaults(func=cmd_select)
+
     ev = sub.add_parser("eval", help="benchmark protocols (LERF-OVS, ScanNet) as OpenGaussian runs them")
     evs = ev.add_subparsers(dest="protocol_set", required=True)
     el = evs.add_parser("lerf", help="LERF-OVS: rendered selections against LangSplat's label polygons")
@@ -327,6 +378,20 @@ def build_parser() -> argparse.ArgumentParser:
     es.add_argument("--json", help="report file (default OUT_DIR/eval_scannet_<classes>.json)")
     es.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
     es.set_defaults(func=cmd_eval_scannet)
+    evw = evs.add_parser("views", help="a selection's rendered masks against hand-made view masks (NVOS protocol)")
+    evw.add_argument("scene", help="the trained scene folder")
+    evw.add_argument("--masks", required=True, help="the mask folder (label PNGs and masks.json)")
+    evw.add_argument("--object", required=True, help="the object's name in masks.json, e.g. doll")
+    evw.add_argument("--ids", required=True, help="the selection's Gaussian ids (.npy or whitespace-separated text)")
+    evw.add_argument("--split", choices=("tune", "holdout"), help="only the views of this split (default both)")
+    evw.add_argument(
+        "--threshold", type=float, default=0.5, help="a pixel is selected at this share of its weight (default 0.5)"
+    )
+    evw.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")
+    evw.add_argument("--images", help="the photos' folder, when the folder does not say")
+    evw.add_argument("--json", help="also write the report to this file")
+    evw.add_argument("--overwrite", action="store_true", help="replace an existing --json file")
+    evw.set_defaults(func=cmd_eval_views, eta=None)
     return parser
 
 

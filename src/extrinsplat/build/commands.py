@@ -17,6 +17,7 @@ import numpy as np
 
 from extrinsplat import edit
 from extrinsplat import index as index_api  # its query is looked up at each call
+from extrinsplat.build.cluster import dask_client
 from extrinsplat.build.pipeline import build_scene_index, load_scene, open_built
 from extrinsplat.build.progress import plural
 from extrinsplat.build.scene import cameras_at_resolution, describe_scene, trained_resolution
@@ -256,7 +257,22 @@ def cmd_build(args) -> int:
     if args.encoder == "clip" and not (args.clip_model or args.clip):
         raise ValueError("--encoder clip needs --clip (a Hub id or folder) or --clip-model (CLIP's text tower as ONNX)")
     vlm = _vlm_of(args)
-    scene = load_scene(args.scene, args.iteration, ply=args.ply, images=args.images, scale=args.scale)
+    scenes = [args.scene] if isinstance(args.scene, str) else list(args.scene)
+    if len(scenes) > 1 and (args.ply or args.masks):
+        raise ValueError("a batch of scenes takes neither --ply nor --masks (each scene's own files are used)")
+    names = [Path(s).resolve().name for s in scenes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"a batch needs scene folders of distinct names (each is built into OUT/<name>): {names}")
+    with dask_client(getattr(args, "dask", None), getattr(args, "workers", None)) as client:
+        for scene_dir, name in zip(scenes, names):
+            out = args.out if len(scenes) == 1 else str(Path(args.out) / name)
+            _build_one(args, scene_dir, out, vlm, client)
+    return 0
+
+
+def _build_one(args, scene_dir: str, out: str, vlm, client) -> None:
+    """One scene of `extrinsplat build` into `out`, on `client` when given."""
+    scene = load_scene(scene_dir, args.iteration, ply=args.ply, images=args.images, scale=args.scale)
     masks = args.masks[0] if args.masks and len(args.masks) == 1 else args.masks
     sam = (args.sam_encoder, args.sam_decoder) if args.sam_encoder else None
     if args.sam:  # downloaded (or read from the Hub cache) now; the model loads when masks are made
@@ -282,9 +298,9 @@ def cmd_build(args) -> int:
         allow_missing=args.allow_missing,
         overwrite=args.overwrite,
         quiet=args.quiet,
+        client=client,
     )
     print(f"{result.index_path}: {plural(len(result.index), 'object')}; contact sheet {result.out_dir / 'index.html'}")
-    return 0
 
 
 # -- query ---------------------------------------------------------------------------------------
@@ -676,4 +692,120 @@ def cmd_eval_scannet(args) -> int:
         print(f"  {name:<16} IoU {result.class_iou[name]:.3f}  Acc {result.class_acc[name]:.3f}")
     print(f"mIoU {result.miou:.4f}  mAcc {result.macc:.4f}")
     _write_report(args, f"eval_scannet_{args.classes}.json", result.summary())
+    return 0
+
+
+def cmd_eval_views(args) -> int:
+    """`extrinsplat eval views SCENE --masks DIR --object NAME --ids FILE`: a selection against view masks.
+
+    The NVOS / SPIn-NeRF protocol of `extrinsplat.evaluation.views`: in every view with a mask of
+    the object, a pixel is selected where the selection holds at least --threshold of its
+    rendered weight; IoU and accuracy per view, their means and the worst view, per split.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options of the subcommand (see build_parser).
+
+    Returns
+    -------
+    int
+        The exit code, 0.
+
+    Raises
+    ------
+    ValueError, OSError
+        For options that do not fit and files that cannot be used (main prints them as one line).
+    """
+    from extrinsplat.evaluation.views import load_view_masks, score_views
+
+    if not 0.0 < args.threshold <= 1.0:
+        raise ValueError(f"--threshold must be in (0, 1], got {args.threshold}")
+    _check_eval_args(args)
+    masks = load_view_masks(args.masks, args.object, split=args.split)
+    if not masks:
+        raise ValueError(f"{args.masks}: no view of the {args.split!r} split has a mask of {args.object!r}")
+    scene = load_scene(args.scene, ply=args.ply, images=args.images)
+    names = {c.name for c in scene.cameras}
+    missing = sorted(set(masks) - names)
+    if missing:
+        raise ValueError(f"{args.masks}: views {', '.join(missing)} are not cameras of the scene")
+    ids = _read_ids(Path(args.ids), len(scene.gaussians))
+    result = score_views(scene.gaussians, scene.cameras, ids, masks, threshold=args.threshold)
+    print(f"{args.object}: {ids.size:,} Gaussians scored in {len(result.per_view)} views (share >= {args.threshold})")
+    for name, s in result.per_view.items():
+        print(f"  {name:<20} {s.split:<8} IoU {s.iou:.3f}  Acc {s.accuracy:.3f}")
+    report = result.summary()
+    for split in sorted({s.split for s in result.per_view.values()} - {""}):
+        part = result.subset(split)
+        report[f"{split}_miou"] = round(part.miou, 4)
+        print(f"{split:<8} mIoU {part.miou:.4f} ({len(part.per_view)} views)")
+    print(f"mIoU {result.miou:.4f}  worst {report['min_iou']:.4f}  mAcc {result.macc:.4f}")
+    if args.json:
+        _write_report(args, "", report)
+    return 0
+
+
+def cmd_view(args) -> int:
+    """`extrinsplat view INDEX_DIR|PLY`: the web viewer (extrinsplat.viewer), until Ctrl-C."""
+    try:
+        from extrinsplat.viewer import open_state
+        from extrinsplat.viewer.server import ViewerServer
+    except ImportError as e:  # viser is the optional extra
+        raise ValueError(f"the viewer needs viser: pip install 'extrinsplat[viewer]' ({e})") from None
+    state = open_state(args.source)
+    ViewerServer(state, host=args.host, port=args.port, render=args.render, max_side=args.max_side).serve_forever()
+    return 0
+
+
+def _photo_size(cam) -> tuple[int, int] | None:
+    """(width, height) of a camera's photo file as it opens, or None without one."""
+    if not cam.image_path or not Path(cam.image_path).is_file():
+        return None
+    from PIL import Image
+
+    with Image.open(cam.image_path) as im:
+        return im.size
+
+
+def cmd_select(args) -> int:
+    """`extrinsplat select SCENE --view NAME --box ... --nouns ... --out DIR`: a prompted object, indexed."""
+    from extrinsplat.build.encoders import make_encoder
+    from extrinsplat.build.manifest import write_json
+    from extrinsplat.viewer import ViewerState, parse_nouns
+
+    nouns = parse_nouns(args.nouns)
+    if not nouns:
+        raise ValueError("--nouns: give at least one noun, e.g. --nouns 'mug,cup'")
+    if args.box is None and args.points is None:
+        raise ValueError("give --box x0,y0,x1,y1 and/or --points x,y[,x,y...]")
+    scene = load_scene(args.scene, ply=args.ply, images=args.images)
+    out = Path(args.out)
+    if (out / "index.npz").is_file():
+        built = open_built(out)
+        built.index.check_scene(scene.gaussians)
+        index, encoder = built.index, built.encoder
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        index, encoder = None, make_encoder({"kind": "minilm"})
+        write_json(out / "scene.json", scene.source)
+    names = [c.name for c in scene.cameras]
+    if args.view not in names:
+        raise ValueError(f"--view {args.view!r}: no such camera; the cameras are {', '.join(names[:8])}...")
+    v = names.index(args.view)
+    cam = scene.cameras[v]
+    size = _photo_size(cam)
+    # the prompt is in the pixels of the photo file; the camera may be at the trained resolution
+    sx, sy = (cam.width / size[0], cam.height / size[1]) if size else (1.0, 1.0)
+    box = None if args.box is None else np.asarray(args.box, np.float64) * [sx, sy, sx, sy]
+    points = None if args.points is None else np.asarray(args.points, np.float64).reshape(-1, 2) * [sx, sy]
+    state = ViewerState(scene.gaussians, scene.cameras, index, encoder, out, scene.image)
+    t0 = time.perf_counter()
+    result = state.prompt(v, box=box, points=points, rounds=args.rounds)
+    oid = state.add_pending(nouns)
+    print(
+        f"{oid}: {result.gaussians.size:,} Gaussians from view {args.view!r} ({len(result.views)} views, "
+        f"{time.perf_counter() - t0:.1f} s), nouns {', '.join(nouns)}"
+    )
+    print(f"wrote {out / 'index.npz'} ({len(state.index)} objects) and the masks in {out / 'prompted' / oid}")
     return 0

@@ -226,14 +226,18 @@ class _Run:
         """After a failed first run, leave the folder as it was before, when no work is lost by it.
 
         Only when this run wrote the manifest and the folder holds nothing but what the start
-        writes (START_FILES) and the entries that were there before; a folder this run made is
-        removed.
+        writes (START_FILES), empty folders and the entries that were there before; a folder this
+        run made is removed.
         """
         if not self.first or not self.out.is_dir():
             return
         foreign = set(self.manifest.get("foreign") or ())
         ours = [name for name in os.listdir(self.out) if name not in foreign]
-        if any(name not in self.START_FILES for name in ours):
+
+        def empty_folder(path: Path) -> bool:
+            return path.is_dir() and not path.is_symlink() and not any(p.is_file() for p in path.rglob("*"))
+
+        if any(name not in self.START_FILES and not empty_folder(self.out / name) for name in ours):
             return  # a stage wrote files: they may be resumed
         for name in ours:
             path = self.out / name

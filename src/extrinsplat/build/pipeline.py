@@ -65,7 +65,6 @@ __all__ = [
     "PipelineError",
     "Scene",
     "build_scene_index",
-    "check_vlm",
     "format_report",
     "load_scene",
     "make_encoder",
@@ -99,6 +98,7 @@ def build_scene_index(
     overwrite: bool = False,
     quiet: bool = False,
     log: Callable[[str], None] | None = None,
+    client=None,
 ) -> BuildResult:
     """Build the index of a scene into `out_dir`, resuming what an earlier run left.
 
@@ -154,6 +154,10 @@ def build_scene_index(
         No progress bars and no printed report.
     log : callable, optional
         ``log(str)`` receives the report lines (default: print them unless `quiet`).
+    client : distributed.Client, optional
+        Group the objects on this Dask cluster (grouping.group_objects_dask; the workers read
+        the label folders themselves). The groups are the same bit for bit, so a build made
+        with or without it resumes with the other.
 
     Returns
     -------
@@ -198,6 +202,7 @@ def build_scene_index(
             vlm_workers,
             allow_missing,
             overwrite,
+            client,
         )
     except Exception:
         run.undo_start()  # a first run that failed before any work leaves the folder as it was
@@ -225,13 +230,14 @@ def _build(
     vlm_workers,
     allow_missing,
     overwrite,
+    client=None,
 ) -> BuildResult:
     """The stages of build_scene_index in order, into the opened run."""
     t_start = time.perf_counter()
     scene, scene_key = _open_scene(run, scene, overwrite)
 
     labels, masks_key = masks_stage(run, scene, scene_key, masks, sam, sam_settings, views, allow_missing)
-    settings = GroupSettings(views=views, tau_h=tau_h, tau_alpha=tau_alpha, neutral=neutral)
+    settings = GroupSettings(views=views, tau_h=tau_h, tau_alpha=tau_alpha, neutral=neutral, client=client)
     groups, groups_key = groups_stage(run, scene, scene_key, labels, masks_key, settings)
     objects = [oid for oid, n in zip(groups.object_ids, groups.sizes()) if n > 0]
     if not objects:
@@ -284,7 +290,7 @@ def _check_inputs(masks, sam, hypotheses, clip_model, clip_merges, views, tau_h,
     for name, value in (("tau_h", tau_h), ("tau_alpha", tau_alpha)):  # an entropy in bits, an opacity
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= float(value) <= 1.0:
             meaning = "a binary entropy in bits" if name == "tau_h" else "an opacity"
-            raise PipelineError(f"{name} must be a number in [0, 1] ({meaning}), got {value!r}")
+            raise PipelineError(f"{name} must be in [0, 1] ({meaning}), got {value!r}")
     if views is not None and not (isinstance(views, int) and not isinstance(views, bool)):
         try:
             list(views)
@@ -295,7 +301,7 @@ def _check_inputs(masks, sam, hypotheses, clip_model, clip_merges, views, tau_h,
     folders = [masks] if isinstance(masks, (str, os.PathLike)) else masks if _paths(masks) else []
     for folder in folders:
         if not Path(folder).is_dir():
-            raise PipelineError(f"{folder}: no such label folder (--masks)")
+            raise PipelineError(f"{folder}: no such folder (the label folder of --masks)")
     if sam is not None and isinstance(sam, (tuple, list)):
         for what, path in zip(("SAM encoder", "SAM decoder"), sam):
             if isinstance(path, (str, os.PathLike)) and not Path(path).is_file():

@@ -21,7 +21,7 @@ import os
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,10 +33,11 @@ from extrinsplat.build.errors import PipelineError
 from extrinsplat.build.manifest import _Run, read_json_object, write_json
 from extrinsplat.build.progress import announce_compilation, plural
 from extrinsplat.build.scene import IN_FOLDER_SCENE, Scene, save_scene_files
-from extrinsplat.grouping import ObjectGroups, group_objects, load_groups
+from extrinsplat.grouping import ObjectGroups, group_objects, group_objects_dask, load_groups
 from extrinsplat.index import ExtrinsicIndex, build_index, load_index
 from extrinsplat.io.files import write_atomically
 from extrinsplat.io.views import resolve_views
+from extrinsplat.semantics.cache import VLMCache, vlm_name
 from extrinsplat.semantics.hypotheses import (
     HypothesisError,
     HypothesisFailure,
@@ -47,7 +48,7 @@ from extrinsplat.semantics.hypotheses import (
     validate_hypotheses,
 )
 from extrinsplat.semantics.keyviews import key_view_images
-from extrinsplat.semantics.vlm import VLM, VLMCache, vlm_name
+from extrinsplat.semantics.vlm import VLM
 
 # =============================================================================================
 # Scene
@@ -145,12 +146,16 @@ class GroupSettings:
         Opacity threshold of the neutral points.
     neutral : str
         Which neutral points are removed (see group_objects).
+    client : distributed.Client, optional
+        Group on this Dask cluster (group_objects_dask: the same groups bit for bit, so it is
+        no part of the stage's key and a build resumes across it).
     """
 
     views: int | Sequence[int] | None = None
     tau_h: float = 0.9
     tau_alpha: float = 0.1
     neutral: str = "both"
+    client: Any = field(default=None, compare=False)
 
 
 def groups_stage(
@@ -199,7 +204,9 @@ def groups_stage(
     timings: dict = {}
     announce_compilation("extrinsplat.raster", quiet=run.quiet)  # the first views include it
     with run.progress("grouping", len(used_views)) as bar:
-        groups = group_objects(
+        distributed = settings.client is not None
+        lift = (lambda *a, **k: group_objects_dask(settings.client, *a, **k)) if distributed else group_objects
+        groups = lift(
             scene.gaussians,
             scene.cameras,
             labels,

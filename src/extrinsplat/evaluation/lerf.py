@@ -37,6 +37,7 @@ import cv2
 import numpy as np
 
 from extrinsplat.io.cameras import MAX_IMAGE_SIDE, MAX_PIXELS, Camera
+from extrinsplat.io.files import read_bounded
 from extrinsplat.io.gaussians import Gaussians
 from extrinsplat.raster import INRIA, RasterSettings, render
 
@@ -44,6 +45,8 @@ PROTOCOLS = ("opengaussian", "per_frame_mean", "langsplat_2d")
 # Polygon points (pixels) beyond this are damage: cv2 takes them as int32 indices
 MAX_POLYGON_COORDINATE = 1 << 24
 DEFAULT_THRESHOLDS = {"opengaussian": 0.7, "per_frame_mean": 0.7, "langsplat_2d": 0.4}
+LABEL_FILE_MAX_BYTES = 64 << 20
+"""The largest label file read, bytes (LangSplat's hold a few polygons: kilobytes)."""
 
 # The evaluated frames of each LERF-OVS scene (those with a label file), as listed by
 # OpenGaussian's scripts/compute_lerf_iou.py.
@@ -192,7 +195,8 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
     Parameters
     ----------
     path : str or os.PathLike
-        The JSON file.
+        The JSON file: a regular file of at most `LABEL_FILE_MAX_BYTES` (others are refused
+        unread).
 
     Returns
     -------
@@ -206,11 +210,13 @@ def load_lerf_annotation(path: str | os.PathLike) -> FrameAnnotation:
     """
     path = Path(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        data = json.loads(read_bounded(path, LABEL_FILE_MAX_BYTES, "label file").decode("utf-8"))
     except FileNotFoundError:
         raise AnnotationFormatError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise AnnotationFormatError(f"{path}: not a readable JSON file ({e})") from e
+    except ValueError as e:  # not a regular file (a FIFO), or past the budget: refused unread
+        raise AnnotationFormatError(str(e)) from None
     except RecursionError:
         raise AnnotationFormatError(f"{path}: not a usable JSON file (nested too deeply)") from None
     if not isinstance(data, dict):

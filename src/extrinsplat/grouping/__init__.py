@@ -4,14 +4,18 @@ Every object of every level becomes a set of Gaussians, from one rasterization p
 neutral points removed.
 
     from extrinsplat.grouping import group_objects, ObjectGroups, load_groups
+    groups = group_objects_dask(client, g, cams, label_source)   # on a distributed.Client
 
 Modules: groups (ObjectGroups and its file format), accumulate (the per-Gaussian slot pool that
-streams the views), decide (F = {W1 > W0}, neutral points, the members), group (group_objects).
+streams the views), decide (F = {W1 > W0}, neutral points, the members), group (group_objects), distributed
+(group_objects_dask: the same groups, bit for bit, over a Dask cluster; needs the `dask` extra).
 """
 
 from extrinsplat.grouping.decide import NEUTRAL_MODES, binary_entropy, neutral_mask
+from extrinsplat.grouping.distributed import group_objects_dask
 from extrinsplat.grouping.group import group_objects, mask_areas
 from extrinsplat.grouping.groups import GroupsFormatError, ObjectGroups, load_groups
+from extrinsplat.grouping.refine import refine_group, visibility_votes
 
 __all__ = [
     "NEUTRAL_MODES",
@@ -19,7 +23,10 @@ __all__ = [
     "ObjectGroups",
     "binary_entropy",
     "group_objects",
+    "group_objects_dask",
     "load_groups",
     "mask_areas",
     "neutral_mask",
+    "refine_group",
+    "visibility_votes",
 ]

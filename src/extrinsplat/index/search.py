@@ -16,6 +16,7 @@ is Eq. (6) exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -66,7 +67,7 @@ class Selection:
     scores: np.ndarray
     nouns: tuple[str, ...]
     gaussians: np.ndarray
-    margins: np.ndarray = None
+    margins: np.ndarray | None = None
     rule: str = "paper"
     closest: int = -1
     closest_id: str | None = None
@@ -153,8 +154,9 @@ def query(
         The encoder the index was built with (same name and dim).
     threshold : float, optional
         eta, a cosine in [-1, 1], of the paper's rule: giving it selects rule "paper" unless
-        `rule` says otherwise. None: the encoder's default_threshold, unless `top_k` alone is
-        given (ranking mode: the `top_k` best whatever their score).
+        `rule` says otherwise (with rule="relative" it replaces the rule's noun-level eta).
+        None: the encoder's default_threshold, unless `top_k` alone is given (ranking mode: the
+        `top_k` best whatever their score).
     top_k : int, optional
         Keep at most the k best matches.
     best_if_none : bool, default False
@@ -195,39 +197,90 @@ def query(
         eta = float(encoder.default_threshold if threshold is None else threshold)
     constants = rules.relative_constants(encoder) if rule == "relative" else None
     if constants is not None and threshold is not None:
-        constants = rules.RelativeRule(eta, constants.floor, constants.runner_up_margin, constants.canonical_margin)
+        constants = dataclasses.replace(constants, eta=eta)
+    extras = [None] * len(texts)
     if rule == "relative":
-        heads = [rules.head_phrase(t) for t in texts]
-        extra = [h for h in heads if h is not None]
-        vectors = (
-            np.asarray(encoder.encode(texts + extra), np.float32) if texts else np.zeros((0, index.dim), np.float32)
-        )
-        scores, best = object_scores(index, vectors)
-        canonical = vectors @ canonical_vectors(encoder).T  # (T + H, C)
-        full_scores, full_best, full_canon = (
-            scores[: len(texts)],
-            best[: len(texts)],
-            canonical[: len(texts)].max(axis=1),
-        )
-        j = len(texts)
-        for i, h in enumerate(heads):
-            if h is None:
-                continue
-            better = scores[j] > full_scores[i]  # each object keeps its better score: the text's or its head's
-            full_scores[i] = np.where(better, scores[j], full_scores[i])
-            full_best[i] = np.where(better, best[j], full_best[i])
-            full_canon[i] = max(full_canon[i], canonical[j].max())
-            j += 1
-        scores, best, canon = full_scores, full_best, full_canon
+        scores, best, canon, extras = _relative_scores(index, texts, encoder)
     else:
         scores, best = object_scores(index, np.asarray(encoder.encode(texts), np.float32))
         canon = np.zeros(len(texts), np.float32)
     flat_nouns = [n for ns in index.nouns for n in ns]
     answers = [
-        _select(index, t, s, b, c, rule, eta, constants, top_k, best_if_none, flat_nouns)
-        for t, s, b, c in zip(texts, scores, best, canon)
+        _select(index, t, s, b, c, rule, eta, constants, top_k, best_if_none, flat_nouns, x)
+        for t, s, b, c, x in zip(texts, scores, best, canon, extras)
     ]
     return answers[0] if single else answers
+
+
+def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
+    """The relative rule's inputs for T texts, from one encoder call over the texts and their phrases.
+
+    Returns (scores, best, canonical, extras): each object's better score of the text and its
+    head phrase (T, O) with that noun's row, the texts' best canonical cosine (T,), and per text
+    the (full, centroid, landmark) arrays of `rules.decide` (landmark None without landmarks).
+    """
+    if not texts:
+        z = np.zeros((0, len(index)), np.float32)
+        return z, z.astype(np.int64), np.zeros(0, np.float32), []
+    heads = [rules.head_phrase(t) for t in texts]
+    marks = [rules.landmark_phrases(t) for t in texts]
+    batch = list(texts)
+    head_row, mark_rows = [], []
+    for h, ms in zip(heads, marks):
+        head_row.append(len(batch) if h is not None else -1)
+        batch += [h] if h is not None else []
+        mark_rows.append(range(len(batch), len(batch) + len(ms)))
+        batch += ms
+    vectors = np.asarray(encoder.encode(batch), np.float32)
+    all_scores, all_best = object_scores(index, vectors)
+    canonical = (vectors @ canonical_vectors(encoder).T).max(axis=1)  # (len(batch),)
+    centroids = vectors[: len(texts)] @ noun_centroids(index).T  # (T, O)
+    scores, best = all_scores[: len(texts)].copy(), all_best[: len(texts)].copy()
+    canon = canonical[: len(texts)].copy()
+    extras = []
+    for i in range(len(texts)):
+        full = all_scores[i]
+        j = head_row[i]
+        if j >= 0:
+            better = all_scores[j] > scores[i]  # each object keeps its better score: the text's or its head's
+            scores[i] = np.where(better, all_scores[j], scores[i])
+            best[i] = np.where(better, all_best[j], best[i])
+            canon[i] = max(canon[i], canonical[j])
+        landmark = all_scores[list(mark_rows[i])].max(axis=0) if len(mark_rows[i]) else None
+        extras.append((full, centroids[i], landmark))
+    return scores, best, canon, extras
+
+
+_CENTROIDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def noun_centroids(index: ExtrinsicIndex) -> np.ndarray:
+    """Each object's noun centroid: the unit mean of its noun embeddings, computed once per index.
+
+    Parameters
+    ----------
+    index : ExtrinsicIndex
+        The index.
+
+    Returns
+    -------
+    (O, D) float32
+        Unit rows (read-only, shared between calls); a zero row for an object without nouns.
+    """
+    cached = _CENTROIDS.get(index)
+    if cached is None or cached[0] is not index.embeddings:
+        emb = _embeddings32(index)
+        counts = np.diff(index.noun_offsets)
+        sums = np.zeros((len(index), index.dim), np.float32)
+        if emb.shape[0]:
+            has = counts > 0
+            sums[has] = np.add.reduceat(emb, index.noun_offsets[:-1][has], axis=0)
+        norms = np.linalg.norm(sums, axis=1, keepdims=True)
+        centroids = np.divide(sums, norms, out=np.zeros_like(sums), where=norms > 0)
+        centroids.setflags(write=False)
+        cached = (index.embeddings, centroids)
+        _CENTROIDS[index] = cached
+    return cached[1]
 
 
 _CANONICAL: dict[tuple[str, int], np.ndarray] = {}
@@ -254,13 +307,19 @@ def canonical_vectors(encoder) -> np.ndarray:
     return _CANONICAL[key]
 
 
-def _select(index, text, scores, best, canonical, rule, eta, constants, top_k, best_if_none, flat_nouns) -> Selection:
-    """One text's Selection from its (O,) scores and best-noun rows: I_m (Eq. (6)), G_final (Eq. (7))."""
+def _select(
+    index, text, scores, best, canonical, rule, eta, constants, top_k, best_if_none, flat_nouns, extra=None
+) -> Selection:
+    """One text's Selection from its (O,) scores and best-noun rows: I_m (Eq. (6)), G_final (Eq. (7)).
+
+    `extra`: the relative rule's (full, centroid, landmark) arrays of `rules.decide`, or None.
+    """
     valid = np.isfinite(scores)
     if eta is None:  # ranking mode: every object with nouns, best first
         passing, margins, rule = valid, np.where(valid, 0.0, -np.inf).astype(np.float32), "rank"
     else:
-        passing, margins = rules.decide(rule, scores, canonical, eta, constants)
+        full, centroid, landmark = extra if extra is not None else (None, None, None)
+        passing, margins = rules.decide(rule, scores, canonical, eta, constants, full, centroid, landmark)
     closest = -1
     if valid.any():
         closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties

@@ -14,7 +14,8 @@ from extrinsplat.masks.prompted import (
     select_by_prompt,
     selection_alpha,
 )
-from extrinsplat.masks.sam import SamModelError, SamOnnx, load_sam, segment
+from extrinsplat.masks.sam import SamOnnx, load_sam, segment
+from extrinsplat.masks.sam_frame import SamModelError
 
 __all__ = [
     "AssociatedMasks", "adjusted_rand_index", "associate_masks", "proximity_order",

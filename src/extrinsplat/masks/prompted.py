@@ -42,6 +42,7 @@ from PIL import Image
 from scipy import ndimage
 
 from extrinsplat.grouping.group import group_objects
+from extrinsplat.grouping.refine import refine_group, visibility_votes
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import Gaussians
 from extrinsplat.io.views import resolve_views
@@ -245,6 +246,76 @@ def _segment(segmenter, image, **prompt) -> np.ndarray:
     return out.astype(bool) if out.dtype == bool else out > 0.5 if out.dtype.kind == "f" else out > 0
 
 
+def fill_small_holes(mask: np.ndarray, max_fraction: float) -> np.ndarray:
+    """A mask with its holes filled where a hole is smaller than max_fraction of the mask's area.
+
+    A box's segmenter often leaves out small parts of a different colour inside the object (a
+    doll's eyes and mouth); an enclosed hole that small is the object's. Larger holes (what lies
+    behind a ring, a gap between an object's parts) are kept.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    max_fraction : float
+        Largest hole filled, as a fraction of the mask's area (pixels), >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a superset of `mask`.
+    """
+    mask = np.asarray(mask, bool)
+    holes = ndimage.binary_fill_holes(mask) & ~mask
+    if not holes.any():
+        return mask
+    lab, n = ndimage.label(holes)
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    small = sizes <= max_fraction * mask.sum()
+    small[0] = False
+    return mask | small[lab]
+
+
+def depth_clip(mask: np.ndarray, depth: np.ndarray, lo: float, hi: float, tol: float) -> np.ndarray:
+    """A mask less the pixels whose rendered scene depth lies outside [lo / (1 + tol), hi * (1 + tol)].
+
+    A segmenter grown from a silhouette spills onto neighbours of like colour; those behind the
+    object (a wall, a door) or well in front of it show in the scene's own depth.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    depth : numpy.ndarray
+        (H, W) float rendered expected depth of the whole scene (0 where nothing is drawn).
+    lo, hi : float
+        The object's depth range in this view, scene units.
+    tol : float
+        Relative tolerance, >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a subset of `mask` (pixels of depth 0 are kept).
+    """
+    depth = np.asarray(depth)
+    out = (depth < lo / (1.0 + tol)) | (depth > hi * (1.0 + tol))
+    return np.asarray(mask, bool) & ~(out & (depth > 0))
+
+
+def _object_depth_range(g, cam, ids, depth, rel_tol: float = 0.05, q: float = 0.02):
+    """(lo, hi) quantiles q, 1 - q of the view depth of the selected centres seen in this view, or None."""
+    uv, z = cam.project(np.asarray(g.means, np.float64)[ids])
+    with np.errstate(invalid="ignore"):
+        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+    zs = z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
+    if zs.size < 10:
+        return None
+    return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+
+
 # -- rendering and prompts from a selection -----------------------------------------------
 
 
@@ -429,8 +500,14 @@ def _jaccard(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else np.intersect1d(a, b, assume_unique=True).size / union
 
 
-def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings) -> np.ndarray:
-    """Sorted ids of the Gaussians of one object given its masks {view: (H, W) bool}."""
+def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings, margin=None, visibility_tol=None, depths=None):
+    """Sorted ids of the Gaussians of one object given its masks {view: (H, W) bool}.
+
+    With `margin` and/or `visibility_tol`, the group is refined (grouping.refine): members of
+    margin (W1 - W0) / (W1 + W0) below `margin` dropped, and members seen (unoccluded, their
+    centre within visibility_tol of the rendered depth) outside the masks in more views than
+    inside them dropped.
+    """
     order = sorted(masks)
     groups = group_objects(
         g,
@@ -441,7 +518,20 @@ def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings) -> np.ndarr
         neutral=neutral,
         settings=settings,
     )
-    return groups.gaussians(0).astype(np.int64) if len(groups) else np.zeros(0, np.int64)
+    if not len(groups):
+        return np.zeros(0, np.int64)
+    ids = groups.gaussians(0).astype(np.int64)
+    if margin is not None:
+        m = groups.members
+        margins = np.asarray(groups.diagnostics["member_margin"])[m.indptr[0] : m.indptr[1]]
+        ids = refine_group(g, ids, margins=margins, margin=margin)
+    if visibility_tol is not None and len(ids):
+        for v in masks:
+            if v not in depths:
+                depths[v] = render(g, cams[v], settings=settings).depth
+        inside, outside = visibility_votes(g, cams, masks, ids, depths, visibility_tol)
+        ids = ids[outside <= inside]
+    return ids
 
 
 def select_by_prompt(
@@ -460,6 +550,8 @@ def select_by_prompt(
     tau_h: float = 0.9,
     tau_alpha: float = 0.1,
     neutral: str = "both",
+    margin: float | None = None,
+    visibility_tol: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -495,6 +587,14 @@ def select_by_prompt(
         Entropy and opacity thresholds of neutral points, as in ``group_objects``.
     neutral : str, optional
         Neutral-point mode, as in ``group_objects``.
+    margin : float, optional
+        Beyond the paper: keep only Gaussians of (W1 - W0) / (W1 + W0) >= margin (None: the
+        paper's W1 > W0).
+    visibility_tol : float, optional
+        Beyond the paper: after every lift, drop the Gaussians whose centre is seen (no deeper
+        than the rendered depth by this fraction of it) outside the masks in more views than
+        inside them: background seen through the object (`grouping.refine.visibility_votes`).
+        None (default): the paper's rule alone; 0.1 is a good value on real scenes.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -535,7 +635,9 @@ def select_by_prompt(
     masks = {view: _segment(segmenter, image(view), **prompt)}
     if not masks[view].any():
         raise ValueError(f"the prompt gives an empty mask in view {view} ({cam.name!r})")
-    ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings)
+    depths: dict[int, np.ndarray] = {}
+    rules = dict(margin=margin, visibility_tol=visibility_tol, depths=depths)
+    ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
     if len(ids) == 0:
         raise ValueError(
             f"the prompt's mask in view {view} ({cam.name!r}) holds no Gaussian of the scene: "
@@ -557,7 +659,7 @@ def select_by_prompt(
             mask = _segment(segmenter, image(v), box=pbox, points=ppts, labels=plabs, init_mask=alpha)
             if mask.any():
                 masks[v] = mask
-        new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings)
+        new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
         jac = _jaccard(ids, new_ids)
         ids = new_ids
         areas = {v: int(m.sum()) for v, m in masks.items()}

@@ -24,8 +24,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from extrinsplat.io.files import write_atomically
-from extrinsplat.semantics.vlm import VLM, Image, VLMCache, VLMError, describe_cached
+from extrinsplat.io.files import read_bounded, write_atomically
+from extrinsplat.semantics.cache import VLMCache, describe_cached
+from extrinsplat.semantics.vlm import VLM, Image, VLMError
+
+HYPOTHESES_MAX_BYTES = 64 << 20
+"""The largest hypotheses file read, bytes (a scene's nouns take kilobytes; parsing JSON takes many times its size)."""
+
+MAX_NOUNS_PER_OBJECT = 256
+"""The most nouns one object may list in a hypotheses file (the paper asks the VLM for five)."""
 
 log = logging.getLogger("extrinsplat.hypotheses")
 
@@ -41,7 +48,7 @@ def make_prompt(n: int = 5) -> str:
     Parameters
     ----------
     n : int, optional
-        Nouns to ask for, >= 1 (the paper asks for five).
+        Nouns to ask for, 1..`MAX_NOUNS_PER_OBJECT` (the paper asks for five).
 
     Returns
     -------
@@ -51,10 +58,10 @@ def make_prompt(n: int = 5) -> str:
     Raises
     ------
     ValueError
-        For n < 1.
+        For n outside 1..`MAX_NOUNS_PER_OBJECT` (more could not be saved).
     """
-    if n < 1:
-        raise ValueError(f"n must be >= 1, got {n}")
+    if not 1 <= n <= MAX_NOUNS_PER_OBJECT:
+        raise ValueError(f"n must be in 1..{MAX_NOUNS_PER_OBJECT}, got {n}")
     count = _NUMBER_WORDS[n] if n < len(_NUMBER_WORDS) else str(n)
     form = "/".join(["noun"] * n)
     return (
@@ -399,8 +406,9 @@ def validate_hypotheses(
 ) -> dict[str, list[str]]:
     """A checked, clean copy of hypotheses.
 
-    Ids must be non-empty strings, each with a list of at least one non-empty noun; whitespace
-    is collapsed and duplicates dropped.
+    Ids must be non-empty strings, each with a list of 1 to `MAX_NOUNS_PER_OBJECT` non-empty
+    nouns; whitespace is collapsed and duplicates dropped (the first of each kept). Linear in the
+    number of nouns.
 
     Parameters
     ----------
@@ -431,18 +439,21 @@ def validate_hypotheses(
             raise HypothesisError(
                 f"{where}: object {object_id}: expected a list of nouns, got {type(nouns).__name__} {nouns!r:.60}"
             )
-        kept: list[str] = []
+        if len(nouns) > MAX_NOUNS_PER_OBJECT:
+            raise HypothesisError(
+                f"{where}: object {object_id} has {len(nouns)} nouns, more than {MAX_NOUNS_PER_OBJECT} "
+                "(a few per object are enough)"
+            )
+        kept: dict[str, None] = {}  # insertion-ordered: duplicates dropped in O(1) each, the first kept
         for noun in nouns:
             if not isinstance(noun, str) or not noun.strip():
                 raise HypothesisError(f"{where}: object {object_id}: {noun!r} is not a non-empty string")
-            noun = " ".join(noun.split())
-            if noun not in kept:
-                kept.append(noun)
+            kept.setdefault(" ".join(noun.split()))
         if not kept:
             raise HypothesisError(f"{where}: object {object_id} has no nouns")
         if object_id.strip() != object_id:
             raise HypothesisError(f"{where}: object id {object_id!r} has spaces around it")
-        clean[object_id] = kept
+        clean[object_id] = list(kept)
     if object_ids is not None:
         known = set(object_ids)
         unknown = [i for i in clean if i not in known]
@@ -481,18 +492,21 @@ def load_hypotheses(path: str | os.PathLike, object_ids: Iterable[str] | None = 
     FileNotFoundError
         For a missing file.
     HypothesisError
-        For a file that cannot be read, is not valid JSON, repeats an id or fails
+        For a file that cannot be read, is not a regular file or larger than
+        `HYPOTHESES_MAX_BYTES` (refused unread), is not valid JSON, repeats an id or fails
         `validate_hypotheses`.
     """
     path = Path(path)
     try:
-        text = path.read_bytes().decode("utf-8-sig")
+        text = read_bounded(path, HYPOTHESES_MAX_BYTES, "hypotheses file").decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise HypothesisError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except FileNotFoundError:
         raise FileNotFoundError(f"{path}: no such hypotheses file") from None
     except OSError as exc:
         raise HypothesisError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not a regular file (a FIFO), or past the budget: refused unread
+        raise HypothesisError(str(exc)) from None
     try:
         data = json.loads(text, object_pairs_hook=_no_repeats)
     except json.JSONDecodeError as exc:

@@ -58,6 +58,56 @@ def largest_views(areas: np.ndarray, n: int = 3) -> np.ndarray:
     return order[areas[order] > 0][:n].astype(np.int64)
 
 
+KEY_VIEW_RULES = ("largest", "whole")
+
+
+def whole_views(masks: dict, n: int = 3, border_px: int = 1, min_area_ratio: float = 0.25) -> np.ndarray:
+    """Key views a VLM can read: the object whole in the picture first, then large.
+
+    The paper's rule (`largest_views`) picks the largest masks, on a real capture close-ups that
+    cut the object off at the image border. This rule ranks first the views whose mask keeps
+    `border_px` pixels off every image edge (the object is whole) and is at least
+    `min_area_ratio` of the largest mask's area (large enough to read), largest first; then
+    every other view with a mask, largest first. Occlusion is not judged (a mask covers only
+    what is visible, so a strongly occluded view has a small mask and ranks low).
+
+    Parameters
+    ----------
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool mask of the object}.
+    n : int, optional
+        Views to choose, >= 1.
+    border_px : int, optional
+        Width of the border strip a whole object's mask must not touch, in pixels.
+    min_area_ratio : float, optional
+        Smallest area of a preferred view, as a share of the largest mask's area.
+
+    Returns
+    -------
+    numpy.ndarray
+        (<= n,) int64 view indices; ties broken by the lower index; empty masks never chosen.
+
+    Raises
+    ------
+    ValueError
+        For n < 1.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    areas = {int(v): int(np.count_nonzero(m)) for v, m in masks.items()}
+    largest = max(areas.values(), default=0)
+    rows = []
+    for v, m in masks.items():
+        m = np.asarray(m, bool)
+        if areas[int(v)] == 0:
+            continue
+        b = max(1, int(border_px))
+        touches = m[:b].any() or m[-b:].any() or m[:, :b].any() or m[:, -b:].any()
+        preferred = not touches and areas[int(v)] >= min_area_ratio * largest
+        rows.append((0 if preferred else 1, -areas[int(v)], int(v)))
+    return np.array([v for *_, v in sorted(rows)][:n], np.int64)
+
+
 def outline_thickness(height: int, width: int) -> int:
     """Outline width for an image of this size: 0.4 % of the longest side, at least 2.
 
@@ -320,6 +370,7 @@ def key_view_images(
     margin: float = 0.5,
     min_crop_side: int = 128,
     encode: str | None = "jpeg",
+    rule: str = "largest",
 ) -> dict[str, list]:
     """The key-view images of every object (ExtrinSplat, CVPR 2026, Sec. 3.4).
 
@@ -346,6 +397,10 @@ def key_view_images(
         "jpeg" (quality 92, no chroma subsampling, so the outline stays green) or "png" returns
         encoded bytes, what a VLM is sent (JPEG is several times smaller); None returns the
         uint8 arrays.
+    rule : {"largest", "whole"}, optional
+        How the key views are chosen: the paper's largest masks (``groups.key_views``), or
+        `whole_views` over every view with a mask (needs ``groups.views``; reads every such
+        label image).
 
     Returns
     -------
@@ -369,7 +424,19 @@ def key_view_images(
         chosen = [position[name] for name in objects]
     names = tuple(getattr(groups, "view_names", ()))
     plan: dict[int, list[int]] = {}
-    views_of = {o: [int(v) for v in groups.key_views(o, n)] for o in chosen}
+    if rule not in KEY_VIEW_RULES:
+        raise ValueError(f"rule must be one of {KEY_VIEW_RULES}, got {rule!r}")
+    if rule == "largest":
+        views_of = {o: [int(v) for v in groups.key_views(o, n)] for o in chosen}
+    else:
+        views_of = {}
+        for o in chosen:
+            level, k = int(groups.levels[o]), int(groups.labels[o])
+            masks = {}
+            for v in groups.views(o)[0]:
+                lab = _fetch(labels, int(v), "label image", names[v] if v < len(names) else f"#{v}")
+                masks[int(v)] = (lab if lab.ndim == 2 else lab[level]) == k
+            views_of[o] = [int(v) for v in whole_views(masks, n)]
     for o, views in views_of.items():
         for v in views:
             plan.setdefault(v, []).append(o)

@@ -12,11 +12,15 @@ or PNG/JPEG bytes. Three clients speak the public HTTP APIs with ``requests``:
   ``inline_data`` parts and the ``x-goog-api-key`` header;
 - :class:`OllamaVLM`: Ollama's native ``POST {base}/api/chat`` with a list of base64 images.
 
-Every client has connect/read timeouts and bounded retries with exponential backoff and jitter
-on connection errors, timeouts, 408, 429 and 5xx, honouring ``Retry-After`` (seconds or an HTTP
-date). Other 4xx answers (bad key, unknown model) raise :class:`VLMError` at once, with the
-status and the server's own message. The API key never appears in ``repr``, log records or
-exception messages: it is scrubbed from every text that leaves a client.
+Every client sends through the bounded transport of `extrinsplat.semantics.http`: connect/read
+timeouts on each socket operation and a deadline on the whole request (the two together, kept
+while headers and body arrive, however slowly), bounded retries with exponential backoff and
+jitter on connection errors, timeouts, 408, 429 and 5xx, honouring ``Retry-After`` (seconds or an
+HTTP date), no redirects, and at most `MAX_RESPONSE_BYTES`. Other 4xx answers (bad key, unknown
+model) raise :class:`VLMError` at once, with the status and the server's own message; so does an
+answer that is not valid UTF-8 JSON (naming the server and the byte). The API key never appears
+in ``repr``, log records or exception messages: it is scrubbed from every text that leaves a
+client. Answers are cached on disk by `extrinsplat.semantics.cache`.
 
 Environment variables (arguments win over them):
 
@@ -35,19 +39,12 @@ from __future__ import annotations
 
 import abc
 import base64
-import datetime
-import email.utils
-import hashlib
 import io
 import json
 import logging
 import os
-import random
-import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 from urllib.parse import urlsplit
 
@@ -55,7 +52,17 @@ import numpy as np
 import requests
 from PIL import Image as PILImage
 
-from extrinsplat.io.files import write_atomically
+from extrinsplat.semantics.http import (
+    BodyTooLong,
+    HTTPTransport,
+    NotUTF8Error,
+    RequestFailed,
+    RetryPolicy,
+    checked_key,
+    json_body,
+    server_message,
+    status_hint,
+)
 
 log = logging.getLogger("extrinsplat.vlm")
 
@@ -159,29 +166,6 @@ def encode_image(image: Image, fmt: str = "png", jpeg_quality: int = 92) -> tupl
     raise ValueError(f"image format must be 'png' or 'jpeg', got {fmt!r}")
 
 
-def image_digest(image: Image) -> bytes:
-    """SHA-256 of an image as the cache sees it.
-
-    The pixels (with shape) of an array, the bytes of encoded data; for arrays independent of
-    the PNG / JPEG encoder version.
-
-    Parameters
-    ----------
-    image : numpy.ndarray or bytes
-        An array or encoded bytes.
-
-    Returns
-    -------
-    bytes
-        The 32-byte digest.
-    """
-    if isinstance(image, (bytes, bytearray, memoryview)):
-        return hashlib.sha256(b"bytes:" + bytes(image)).digest()
-    array = np.ascontiguousarray(np.asarray(image))
-    header = f"array:{array.dtype.str}:{array.shape}:".encode()
-    return hashlib.sha256(header + array.tobytes()).digest()
-
-
 # ---------------------------------------------------------------------------------------------
 # Environment
 
@@ -251,150 +235,8 @@ def vlm_from_env(**kwargs: Any) -> HTTPVLM | None:
 # ---------------------------------------------------------------------------------------------
 # HTTP clients
 
-
-def _retry_after_seconds(value: str | None, now: float | None = None) -> float | None:
-    """Seconds to wait from a Retry-After header (delta-seconds or HTTP date).
-
-    None if absent or unreadable.
-    """
-    if not value:
-        return None
-    value = value.strip()
-    try:
-        return max(0.0, float(value))
-    except ValueError:
-        pass
-    try:
-        when = email.utils.parsedate_to_datetime(value)
-    except (TypeError, ValueError, IndexError):
-        return None
-    if when is None:
-        return None
-    if when.tzinfo is None:  # asctime and "-0000" dates: HTTP dates are GMT, not local time
-        when = when.replace(tzinfo=datetime.timezone.utc)
-    return max(0.0, when.timestamp() - (time.time() if now is None else now))
-
-
-def _server_message(response: requests.Response, limit: int = 300) -> str:
-    """The error text a server put in its answer, shortened.
-
-    {"error": {"message"}} (OpenAI, Gemini), {"error": "..."} (Ollama), {"message"} or
-    {"detail"}, else the body.
-    """
-    try:
-        body = response.json()
-    except (ValueError, RecursionError):
-        body = None
-    if isinstance(body, dict):
-        error = body.get("error")
-        if isinstance(error, dict) and error.get("message"):
-            text = str(error["message"])
-            if error.get("status"):
-                text += f" ({error['status']})"
-            return text[:limit]
-        for field in ("error", "message", "detail"):
-            if isinstance(body.get(field), str) and body[field]:
-                return body[field][:limit]
-    text = (response.text or "").strip().replace("\n", " ")
-    return text[:limit] + ("..." if len(text) > limit else "") if text else "(empty body)"
-
-
-def _status_hint(status: int) -> str:
-    if status == 401:
-        return "the API key is missing or was refused"
-    if status == 403:
-        return "the API key has no access to this model or endpoint"
-    if status == 404:
-        return "unknown model or wrong base URL"
-    if status == 413:
-        return "request too large: send fewer or smaller key views"
-    if status == 400:
-        return "the server refused the request (check the model name, the API key and the image size)"
-    return "the server refused the request"
-
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """Bounded retries with exponential backoff and jitter.
-
-    The delay before retry i (0-based) is d = min(backoff_max_s, backoff_base_s * 2**i), drawn
-    uniformly in [d/2, d] (jitter), or the server's Retry-After when that is longer.
-
-    Attributes
-    ----------
-    max_retries : int
-        At most this many more attempts after the first, >= 0.
-    backoff_base_s, backoff_max_s : float
-        Backoff base and cap, in seconds.
-    max_retry_after_s : float
-        A Retry-After above this, in seconds, ends the request with an error instead of waiting.
-
-    Raises
-    ------
-    ValueError
-        On construction, for a negative or non-integer value.
-    """
-
-    max_retries: int = 4
-    backoff_base_s: float = 1.0
-    backoff_max_s: float = 30.0
-    max_retry_after_s: float = 120.0
-
-    def __post_init__(self) -> None:
-        if not (isinstance(self.max_retries, int) and self.max_retries >= 0):
-            raise ValueError(f"max_retries must be an integer >= 0, got {self.max_retries!r}")
-        for name in ("backoff_base_s", "backoff_max_s", "max_retry_after_s"):
-            if not float(getattr(self, name)) >= 0.0:  # NaN fails too
-                raise ValueError(f"{name} must be >= 0 seconds, got {getattr(self, name)!r}")
-
-    def delay(self, attempt: int, retry_after_s: float | None, rng: random.Random) -> float:
-        """The delay before a retry.
-
-        Parameters
-        ----------
-        attempt : int
-            The retry, 0-based.
-        retry_after_s : float or None
-            The server's Retry-After, in seconds.
-        rng : random.Random
-            The jitter's generator.
-
-        Returns
-        -------
-        float
-            Seconds to wait.
-        """
-        d = min(self.backoff_max_s, self.backoff_base_s * 2.0**attempt)
-        d = d / 2.0 + rng.uniform(0.0, d / 2.0)
-        return max(d, retry_after_s or 0.0)
-
-
-_RETRYABLE_EXCEPTIONS = (
-    requests.ConnectionError,
-    requests.Timeout,
-    requests.exceptions.ChunkedEncodingError,
-    requests.exceptions.ContentDecodingError,
-)
-
-
 # The most a response body may hold (an answer of five nouns is a few hundred bytes).
 MAX_RESPONSE_BYTES = 16 << 20
-
-
-def _checked_key(key: str | None) -> str | None:
-    """The key without surrounding whitespace (a pasted newline).
-
-    A ValueError that does not show it when it holds spaces or control characters inside
-    (requests would put the whole header, key included, into its error).
-    """
-    if key is None:
-        return None
-    key = key.strip()
-    if any(c.isspace() or ord(c) < 32 or ord(c) == 127 for c in key):
-        raise ValueError(
-            "the API key holds spaces or control characters; check how it was set (EXTRINSPLAT_VLM_API_KEY)"
-        )
-    return key or None
 
 
 class HTTPVLM(abc.ABC):
@@ -412,7 +254,8 @@ class HTTPVLM(abc.ABC):
     api_key : str, optional
         Default `api_key_from_env` (base_url).
     connect_timeout_s, read_timeout_s : float, optional
-        Timeouts of each request, in seconds.
+        Timeouts of each socket operation, in seconds; a request (headers and body) ends by
+        their sum from its start, however slowly a server sends.
     retry : RetryPolicy, optional
         Default ``RetryPolicy()``.
     temperature : float or None, optional
@@ -459,16 +302,23 @@ class HTTPVLM(abc.ABC):
         self.base_url = (base_url or os.environ.get(ENV_URL) or self.default_url).rstrip("/")
         if urlsplit(self.base_url).scheme not in ("http", "https"):
             raise ValueError(f"base URL must start with http:// or https://, got {self.base_url!r}")
-        self._api_key = _checked_key(api_key if api_key is not None else api_key_from_env(self.base_url))
-        self.timeout = (float(connect_timeout_s), float(read_timeout_s))
-        self.retry = retry or RetryPolicy()
+        self._api_key = checked_key(api_key if api_key is not None else api_key_from_env(self.base_url))
         self.temperature = temperature
         self.max_tokens = max_tokens
         self.image_format = image_format
-        self._sleep = sleep
-        self._rng = random.Random(seed)
-        self._rng_lock = threading.Lock()
-        self._local = threading.local()
+        timeout = (float(connect_timeout_s), float(read_timeout_s))
+        label = f"{type(self).__name__} {self.model!r}"
+        self._http = HTTPTransport(self.base_url, timeout, retry or RetryPolicy(), sleep, seed, label, self._scrub)
+
+    @property
+    def timeout(self) -> tuple[float, float]:
+        """The (connect, read) timeouts of each socket operation, in seconds; their sum is a request's deadline."""
+        return self._http.timeout
+
+    @property
+    def retry(self) -> RetryPolicy:
+        """The retry policy."""
+        return self._http.retry
 
     # -- what subclasses provide --------------------------------------------------------------
 
@@ -532,17 +382,22 @@ class HTTPVLM(abc.ABC):
         payload = self.payload(list(images), prompt)
         response = self._post(payload)
         try:
-            body = response.json()
+            body = json_body(response)
+        except NotUTF8Error as exc:  # refused: replacement characters would pass as nouns
+            raise self._error(
+                f"answered HTTP {response.status_code} with a body that is {exc}; JSON must be UTF-8",
+                response.status_code,
+            ) from None
         except (ValueError, RecursionError):
             raise self._error(
-                f"answered HTTP {response.status_code} with a body that is not JSON: {_server_message(response, 120)}",
+                f"answered HTTP {response.status_code} with a body that is not JSON: {server_message(response, 120)}",
                 response.status_code,
             ) from None
         try:
             text = self.answer_text(body)
         except (KeyError, IndexError, TypeError, AttributeError) as exc:
             raise self._error(
-                f"answer has an unexpected shape ({type(exc).__name__}: {exc}): {_server_message(response, 200)}",
+                f"answer has an unexpected shape ({type(exc).__name__}: {exc}): {server_message(response, 200)}",
                 response.status_code,
             ) from None
         if not isinstance(text, str) or not text.strip():
@@ -584,14 +439,9 @@ class HTTPVLM(abc.ABC):
             Fatal: the server cannot be reached, refuses the key (401, 403), or lists its models
             and this one is not among them.
         """
-        url = self.models_url()
-        timeout = (min(self.timeout[0], timeout_s), min(self.timeout[1], timeout_s))
         try:
-            response = self._session().get(
-                url, headers=self.headers(), timeout=timeout, allow_redirects=False, stream=True
-            )
-            _read_body(response, time.monotonic() + timeout_s)
-        except (requests.RequestException, _BodyTooLong) as exc:
+            response = self._http.get(self.models_url(), self.headers(), timeout_s, MAX_RESPONSE_BYTES)
+        except (requests.RequestException, BodyTooLong) as exc:
             raise self._error(
                 f"the server does not answer at {self.base_url} ({type(exc).__name__}); is it running, and is the "
                 "base URL right?",
@@ -599,14 +449,14 @@ class HTTPVLM(abc.ABC):
             ) from None
         status = response.status_code
         if status in (401, 403):
-            raise self._error(f"HTTP {status}, {_status_hint(status)}: {_server_message(response)}", status, True)
+            raise self._error(f"HTTP {status}, {status_hint(status)}: {server_message(response)}", status, True)
         if status == 404 and self.models_url().endswith(f"/models/{self.model}"):  # Gemini: no such model
             raise self._error(f"HTTP 404: the server does not know the model {self.model!r}", status, True)
         if not 200 <= status < 300:
             return  # reachable; it lists no models here
         try:
-            names = self.model_names(response.json())
-        except ValueError:
+            names = self.model_names(json_body(response))
+        except (ValueError, RecursionError):
             return
         if names is not None and not self.knows(names):
             shown = ", ".join(sorted(names)[:8]) + (", ..." if len(names) > 8 else "")
@@ -623,115 +473,13 @@ class HTTPVLM(abc.ABC):
             self._scrub(f"{type(self).__name__} {self.model!r} at {self.endpoint()}: {message}"), status, fatal
         )
 
-    def _session(self) -> requests.Session:
-        session = getattr(self._local, "session", None)
-        if session is None:
-            session = self._local.session = requests.Session()
-        return session
-
-    def _jittered_delay(self, attempt: int, retry_after_s: float | None) -> float:
-        with self._rng_lock:
-            return self.retry.delay(attempt, retry_after_s, self._rng)
-
     def _post(self, payload: dict) -> requests.Response:
         """POST with the retry policy; the successful (2xx) response, or VLMError."""
-        url, headers = self.endpoint(), {"Content-Type": "application/json", **self.headers()}
-        data = json.dumps(payload).encode()
-        attempts = self.retry.max_retries + 1
-        for attempt in range(attempts):
-            retry_after = None
-            try:
-                # no redirects: a POST would turn into a GET, and a header key follow to the new host
-                response = self._session().post(
-                    url, data=data, headers=headers, timeout=self.timeout, allow_redirects=False, stream=True
-                )
-                _read_body(response, time.monotonic() + sum(self.timeout))
-            except requests.exceptions.SSLError as exc:  # TLS to a plain-HTTP server, a bad certificate
-                raise self._error(
-                    f"TLS failed ({exc}); check http:// or https:// in the base URL", fatal=True
-                ) from None
-            except _RETRYABLE_EXCEPTIONS as exc:
-                refused = isinstance(exc, requests.ConnectionError) and "refused" in str(exc).lower()
-                if isinstance(exc, requests.ReadTimeout):
-                    reason = "read timeout"
-                else:
-                    reason = "connection refused" if refused else f"no answer: {exc}"
-                problem = f"{type(exc).__name__} ({reason})"
-                status = None
-            except _BodyTooLong as exc:
-                raise self._error(str(exc), fatal=True) from None
-            except requests.RequestException as exc:  # a bad header or URL: every request would fail so
-                raise self._error(f"the request could not be made ({type(exc).__name__}: {exc})", fatal=True) from None
-            else:
-                status = response.status_code
-                self._reached = True
-                if 200 <= status < 300:
-                    return response
-                if 300 <= status < 400:
-                    raise self._error(
-                        f"HTTP {status}: the server redirects to {response.headers.get('Location')!r}; "
-                        "give that URL as the base URL",
-                        status,
-                        fatal=True,
-                    )
-                message = _server_message(response)
-                if not (status in (408, 429) or status >= 500):
-                    # Gemini answers a bad key with 400 INVALID_ARGUMENT "API key not valid"
-                    fatal = status in (401, 403, 404) or (status == 400 and "api key" in message.lower())
-                    raise self._error(f"HTTP {status}, {_status_hint(status)}: {message}", status, fatal)
-                problem = f"HTTP {status}: {message}"
-                retry_after = _retry_after_seconds(response.headers.get("Retry-After"))
-                response.close()
-            if attempt == attempts - 1:
-                break
-            if retry_after is not None and retry_after > self.retry.max_retry_after_s:
-                raise self._error(
-                    f"{problem}; the server asks to wait {retry_after:.0f} s, more than "
-                    f"max_retry_after_s={self.retry.max_retry_after_s:g}",
-                    status,
-                )
-            delay = self._jittered_delay(attempt, retry_after)
-            log.warning(
-                self._scrub(
-                    f"{type(self).__name__} {self.model!r}: {problem}; retry "
-                    f"{attempt + 1}/{attempts - 1} in {delay:.2f} s"
-                )
-            )
-            self._sleep(delay)
-        # a server that never answered this client and refuses connections is not there: every
-        # other request would fail alike (a build stops at once instead of retrying each object)
-        never_reached = status is None and "connection refused" in problem and not getattr(self, "_reached", False)
-        hint = f"; is the server running at {self.base_url}?" if never_reached else ""
-        raise self._error(f"gave up after {attempts} attempts; last: {problem}{hint}", status, fatal=never_reached)
-
-
-class _BodyTooLong(Exception):
-    pass
-
-
-def _read_body(response: requests.Response, deadline: float) -> None:
-    """Read a streamed response's body into it, within a size and a time limit.
-
-    Afterwards response.content and .json() work. At most MAX_RESPONSE_BYTES and until
-    `deadline` (time.monotonic()): the timeouts bound each read, not a server that trickles
-    bytes.
-    """
-    chunks, size = [], 0
-    raw = response.raw
-    # read1 returns what one socket read brings (iter_content would wait for 64 KiB, one
-    # timeout per read): the deadline is checked after every read, however slowly bytes come
-    reader = raw.read1 if hasattr(raw, "read1") else None
-    pieces = iter(lambda: reader(1 << 16, decode_content=True), b"") if reader else response.iter_content(1 << 16)
-    for chunk in pieces:
-        chunks.append(chunk)
-        size += len(chunk)
-        if size > MAX_RESPONSE_BYTES:
-            response.close()
-            raise _BodyTooLong(f"the answer is longer than {MAX_RESPONSE_BYTES >> 20} MB; not a VLM answer")
-        if time.monotonic() > deadline:
-            response.close()
-            raise requests.ReadTimeout("the answer took longer than the connect and read timeouts together")
-    response._content = b"".join(chunks)
+        headers = {"Content-Type": "application/json", **self.headers()}
+        try:
+            return self._http.post(self.endpoint(), json.dumps(payload).encode(), headers, MAX_RESPONSE_BYTES)
+        except RequestFailed as exc:
+            raise self._error(str(exc), exc.status, exc.fatal) from None
 
 
 def _b64(data: bytes) -> str:
@@ -975,164 +723,3 @@ class OllamaVLM(HTTPVLM):
 
 #: The HTTP client class of each API name that ``EXTRINSPLAT_VLM_API`` and ``--vlm-api`` accept.
 CLIENTS: dict[str, type[HTTPVLM]] = {"openai": OpenAICompatibleVLM, "gemini": GeminiVLM, "ollama": OllamaVLM}
-
-
-# ---------------------------------------------------------------------------------------------
-# Cache
-
-
-def vlm_name(vlm: Any) -> str:
-    """The model part of a cache key.
-
-    Parameters
-    ----------
-    vlm : object
-        The client.
-
-    Returns
-    -------
-    str
-        Its `model` attribute, else its class name.
-    """
-    model = getattr(vlm, "model", None)
-    return model if isinstance(model, str) and model else type(vlm).__name__
-
-
-class VLMCache:
-    """Answers on disk, one small JSON file per (model, prompt, images).
-
-    Entries are written atomically (temporary file, fsync, rename): a run that stops half way
-    leaves only whole entries, and the next run asks only for what is missing. The key is a
-    SHA-256 over the model name, the prompt and each image's digest; no API key or header is
-    ever stored. An unreadable entry is reported in the log and treated as missing (it is
-    rewritten by the next answer).
-
-    Parameters
-    ----------
-    directory : str or os.PathLike
-        The cache's folder, created if needed.
-    """
-
-    VERSION = 1
-
-    def __init__(self, directory: str | os.PathLike):
-        self.directory = Path(directory)
-        self.directory.mkdir(parents=True, exist_ok=True)
-
-    def __repr__(self) -> str:
-        return f"VLMCache({str(self.directory)!r})"
-
-    @staticmethod
-    def key(model: str, prompt: str, images: Sequence[Image]) -> str:
-        """The cache key of a request.
-
-        Parameters
-        ----------
-        model : str
-            The model name (`vlm_name`).
-        prompt : str
-            The prompt.
-        images : sequence of numpy.ndarray or bytes
-            The images.
-
-        Returns
-        -------
-        str
-            64 hex digits.
-        """
-        h = hashlib.sha256()
-        for field in (f"v{VLMCache.VERSION}", model, prompt):
-            encoded = field.encode("utf-8")
-            h.update(len(encoded).to_bytes(8, "little") + encoded)  # length-prefixed: no ambiguity
-        for image in images:
-            h.update(image_digest(image))
-        return h.hexdigest()
-
-    def path(self, key: str) -> Path:
-        """The entry file of a key: ``<directory>/<key[:2]>/<key>.json``."""
-        return self.directory / key[:2] / f"{key}.json"
-
-    def get(self, key: str) -> str | None:
-        """The stored answer of a key, or None when there is no readable entry."""
-        path = self.path(key)
-        try:
-            entry = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            return None
-        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
-            log.warning(f"{path}: unreadable cache entry ignored ({type(exc).__name__}: {exc})")
-            return None
-        if not isinstance(entry, dict) or entry.get("key") != key or not isinstance(entry.get("answer"), str):
-            log.warning(f"{path}: cache entry of an unexpected shape ignored")
-            return None
-        return entry["answer"]
-
-    def put(self, key: str, model: str, prompt: str, answer: str) -> Path:
-        """Store an answer atomically, replacing any entry of the key.
-
-        Parameters
-        ----------
-        key : str
-            The cache key (`VLMCache.key`).
-        model, prompt : str
-            Stored with the answer, for people reading the file.
-        answer : str
-            The answer.
-
-        Returns
-        -------
-        pathlib.Path
-            The entry file.
-        """
-        path = self.path(key)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        entry = {"version": self.VERSION, "key": key, "model": model, "prompt": prompt, "answer": answer}
-        data = json.dumps(entry, ensure_ascii=False, indent=1).encode("utf-8")
-        return write_atomically(path, lambda f: f.write(data), overwrite=True)
-
-    def __len__(self) -> int:
-        return sum(1 for _ in self.directory.glob("??/*.json"))
-
-
-def describe_cached(
-    vlm: VLM, images: Sequence[Image], prompt: str, cache: VLMCache | None, accept: Callable[[str], bool] | None = None
-) -> tuple[str, bool]:
-    """Ask a VLM through a cache.
-
-    Parameters
-    ----------
-    vlm : VLM
-        The client.
-    images : sequence of numpy.ndarray or bytes
-        The images.
-    prompt : str
-        The prompt.
-    cache : VLMCache or None
-        The cache; None: this is ``vlm.describe``.
-    accept : callable, optional
-        A new answer is stored only if ``accept(answer)`` is true (default: always), so that an
-        unusable answer is asked again by the next run.
-
-    Returns
-    -------
-    answer : str
-        The answer.
-    from_cache : bool
-        Whether it came from the cache.
-
-    Raises
-    ------
-    VLMError
-        When the request fails for good.
-    """
-    if cache is None:
-        return vlm.describe(images, prompt), False
-    model = vlm_name(vlm)
-    key = cache.key(model, prompt, images)
-    answer = cache.get(key)
-    if answer is not None:
-        return answer, True
-    answer = vlm.describe(images, prompt)
-    if accept is None or accept(answer):
-        cache.put(key, model, prompt, answer)
-    return answer, False

@@ -1,5 +1,7 @@
-"""A local web viewer (viser): the scene, its training cameras, text queries highlighted, the object
-list, previews and exports of a selection, and new objects from a box drawn in the view.
+"""A local web viewer (viser) of a scene and its index.
+
+The scene, its training cameras, text queries highlighted, the object list, previews and exports
+of a selection, and new objects from a box drawn in the view.
 
     import extrinsplat as xs
     xs.view("demo_out")                 # an index folder; or a PLY (no queries)
@@ -20,7 +22,16 @@ from pathlib import Path
 from extrinsplat.viewer.objects import add_object, parse_nouns, save_prompted_object
 from extrinsplat.viewer.state import Answer, ViewerState
 
-__all__ = ["Answer", "ViewerServer", "ViewerState", "add_object", "open_state", "parse_nouns", "save_prompted_object", "view"]
+__all__ = [
+    "Answer",
+    "ViewerServer",
+    "ViewerState",
+    "add_object",
+    "open_state",
+    "parse_nouns",
+    "save_prompted_object",
+    "view",
+]
 
 
 def __getattr__(name):

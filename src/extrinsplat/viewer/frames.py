@@ -1,5 +1,7 @@
-"""Cameras between the browser and the scene: the viewer's camera as a `Camera`, training cameras as
-poses, the nearest training camera, and a rectangle drawn on the screen carried into a photo.
+"""Cameras between the browser and the scene.
+
+The viewer's camera as a `Camera`, training cameras as poses, the nearest training camera, and
+a rectangle drawn on the screen carried into a photo.
 
 The browser's camera (viser) is a pose in the world, camera-to-world rotation `wxyz` and centre
 `position`, in OpenCV axes (x right, y down, z forward), with a vertical field of view `fov`
@@ -89,8 +91,10 @@ def camera_pose(cam: Camera) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def nearest_camera(cameras, position, wxyz) -> int:
-    """The training camera closest to a pose: distance over the cameras' spread plus (1 - cos) of the angle
-    between the viewing directions.
+    """The training camera closest to a pose.
+
+    The cost is the distance over the cameras' spread plus (1 - cos) of the angle between the
+    viewing directions.
 
     Parameters
     ----------
@@ -149,7 +153,9 @@ def screen_to_view(src: Camera, dst: Camera, xy: np.ndarray, means: np.ndarray) 
     inside = np.all((uv >= lo - pad) & (uv <= hi + pad), axis=1)
     depths = z[front][inside] if inside.any() else z[front]
     depth = float(np.median(depths)) if depths.size else 1.0
-    rays = np.column_stack([(px[:, 0] - src.K[0, 2]) / src.K[0, 0], (px[:, 1] - src.K[1, 2]) / src.K[1, 1], np.ones(len(px))])
+    rays = np.column_stack(
+        [(px[:, 0] - src.K[0, 2]) / src.K[0, 0], (px[:, 1] - src.K[1, 2]) / src.K[1, 1], np.ones(len(px))]
+    )
     world = (rays * depth - src.t) @ src.R  # camera -> world: R^T (p - t)
     p = world @ dst.R.T + dst.t
     return p[:, :2] / np.maximum(p[:, 2:], 1e-9) * [dst.K[0, 0], dst.K[1, 1]] + [dst.K[0, 2], dst.K[1, 2]]

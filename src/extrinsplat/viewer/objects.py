@@ -108,7 +108,9 @@ def add_object(
             raise ValueError(f"the index was built with {index.encoder_name!r}; the encoder given is {encoder.name!r}")
     vectors = np.asarray(encoder.encode(nouns), np.float32)
     if vectors.shape != (len(nouns), encoder.dim) or not np.all(np.isfinite(vectors)):
-        raise ValueError(f"encoder {encoder.name} returned shape {vectors.shape}, expected ({len(nouns)}, {encoder.dim})")
+        raise ValueError(
+            f"encoder {encoder.name} returned shape {vectors.shape}, expected ({len(nouns)}, {encoder.dim})"
+        )
     label = _next_label(index, level)
     object_id = f"L{level}_{label}"
     row = sp.csr_matrix((np.ones(ids.size, bool), ids, [0, ids.size]), shape=(1, n_gaussians))

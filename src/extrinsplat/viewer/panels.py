@@ -1,5 +1,7 @@
-"""The viewer's panel: search, the selection's preview and exports, new objects from a box or clicks,
-the object list and the training cameras; and the pointer gestures in the view.
+"""The viewer's panel and the pointer gestures in the view.
+
+Search, the selection's preview and exports, new objects from a box or clicks, the object list
+and the training cameras.
 
 Gestures: Shift + drag draws a box, Ctrl (Cmd) + click adds a point; both run the prompted
 selection (`select_by_prompt`) on the training photo nearest to the browser's camera.

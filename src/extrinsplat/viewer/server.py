@@ -41,7 +41,7 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def splat_arrays(g) -> dict:
-    """viser's arrays of a scene: centres (N, 3), covariances (N, 3, 3), rgbs (N, 3) and opacities (N, 1).
+    """Viser's arrays of a scene: centres (N, 3), covariances (N, 3, 3), rgbs (N, 3) and opacities (N, 1).
 
     The covariance is R S S^T R^T with R the rotation of the unit quaternion and S = diag(scales);
     the colour is the view-independent SH term, C0 sh_dc + 0.5, clipped to [0, 1].
@@ -86,9 +86,19 @@ class _FrameWorker:
         self.done = False
         self.frames = 0
         self.shown_version = -1  # the state's version of the last frame sent
+        self.shown = None  # the key of the last frame sent
         self.last_seconds = float("nan")
         self.thread = threading.Thread(target=self._loop, name=f"frames-{client.client_id}", daemon=True)
         self.thread.start()
+
+    def key(self) -> tuple:
+        """(what a frame shows now: the state's version and the camera, the camera)."""
+        cam = self.viewer.client_camera(self.client)
+        return (self.viewer.state.version, cam.width, cam.height, cam.viewmat.tobytes(), cam.K.tobytes()), cam
+
+    def current(self) -> bool:
+        """Whether the last frame sent shows the present state from the present camera."""
+        return self.shown == self.key()[0]
 
     def _loop(self) -> None:
         seen = None
@@ -98,9 +108,8 @@ class _FrameWorker:
             if self.done:
                 return
             try:
-                cam = self.viewer.client_camera(self.client)
+                key, cam = self.key()
                 version, g = self.viewer.state.display()
-                key = (version, cam.width, cam.height, cam.viewmat.tobytes(), cam.K.tobytes())
                 if key == seen:
                     continue
                 t0 = time.perf_counter()
@@ -108,7 +117,7 @@ class _FrameWorker:
                 self.client.scene.set_background_image(to_uint8(rgb), format="jpeg", jpeg_quality=90)
                 self.last_seconds = time.perf_counter() - t0
                 self.frames += 1
-                seen = key
+                seen = self.shown = key
                 self.shown_version = version
                 self.viewer.frames_shown += 1
             except Exception:  # noqa: BLE001  (a client that left mid-frame; the next wake tries again)
@@ -142,7 +151,9 @@ class ViewerServer:
         For an unknown render mode.
     """
 
-    def __init__(self, state: ViewerState, host="127.0.0.1", port=0, render="splats", max_side=640, background=(0, 0, 0)):
+    def __init__(
+        self, state: ViewerState, host="127.0.0.1", port=0, render="splats", max_side=640, background=(0, 0, 0)
+    ):
         if render not in RENDER_MODES:
             raise ValueError(f"render must be one of {RENDER_MODES}, got {render!r}")
         import viser  # the optional extra: pip install "extrinsplat[viewer]"
@@ -264,6 +275,10 @@ class ViewerServer:
         if worker is not None:
             worker.done = True
             worker.wake.set()
+
+    def frames_current(self) -> bool:
+        """Server mode: whether every browser has been sent the frame of its present camera and state."""
+        return all(w.current() for w in list(self._workers.values()))
 
     def clients(self) -> dict:
         """The connected browsers, {client id: viser.ClientHandle}."""

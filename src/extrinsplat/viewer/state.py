@@ -1,5 +1,7 @@
-"""What the viewer shows, without the browser: the scene, the current selection and how it is previewed,
-text queries, the staged removals, exports, and objects added by a prompt.
+"""What the viewer shows, without the browser.
+
+The scene, the current selection and how it is previewed, text queries, the staged removals,
+exports, and objects added by a prompt.
 
 Every change bumps `ViewerState.version`; `ViewerState.display()` gives the Gaussians to draw
 for it (the selection tinted and the rest dimmed, or the selection alone, or the scene without
@@ -136,7 +138,9 @@ class ViewerState:
         """
         text = str(text).strip()
         if self.index is None or not text:
-            self._set([], Answer("no index: nothing to search" if self.index is None else "type a query", matched=False))
+            self._set(
+                [], Answer("no index: nothing to search" if self.index is None else "type a query", matched=False)
+            )
             return self.answer
         sel = query(self.index, text, self.encoder)
         if len(sel):
@@ -312,7 +316,9 @@ class ViewerState:
         name = self.cameras[view].name
         self._set(
             result.gaussians,
-            Answer(f"new selection in {name}: {result.gaussians.size:,} Gaussians; type its nouns and add it", [], True),
+            Answer(
+                f"new selection in {name}: {result.gaussians.size:,} Gaussians; type its nouns and add it", [], True
+            ),
         )
         return result
 

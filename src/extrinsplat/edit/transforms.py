@@ -1,12 +1,4 @@
-"""Edits of a selection of Gaussians: remove, keep, move, recolour, and highlight renders.
-
-The open-vocabulary editing of ExtrinSplat (CVPR 2026), supplementary "Open-Vocabulary 3D Object
-Editing": a query's Gaussians are removed, moved or restyled in the 3D scene itself.
-
-A selection is a set of Gaussian ids (an index array, as a query returns, or a boolean mask of
-length N). Every function returns new Gaussians and leaves its input unchanged; write the
-result with `extrinsplat.save_ply`, which writes the INRIA PLY layout that common 3DGS viewers
-open.
+"""Edits of a selection that return new Gaussians: remove, keep, move, rotate, scale, recolour, tint.
 
 Geometry. `translate`, `rotate` and `scale` act on the selected Gaussians as rigid motions (or a
 uniform scaling) of the world about a centre: means move, quaternions compose with the rotation,
@@ -22,93 +14,25 @@ blends the colour towards `rgb` in every direction: colour' = (1 - s) colour + s
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
-from extrinsplat.io.cameras import Camera
+from extrinsplat.edit.selection import _vector3, selection_center, selection_ids
 from extrinsplat.io.gaussians import Gaussians
-from extrinsplat.raster import INRIA, RasterSettings, render
 from extrinsplat.raster.projection import SH_C0, SH_C1, SH_C2, SH_C3
 
-# ------------------------------------------------------------------------------ selections
-
-
-def selection_ids(g: Gaussians, ids) -> np.ndarray:
-    """The selection as sorted unique Gaussian ids.
-
-    Parameters
-    ----------
-    g : Gaussians
-        The scene, N Gaussians.
-    ids : array_like
-        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
-
-    Returns
-    -------
-    numpy.ndarray
-        (n,) int64 sorted unique ids.
-
-    Raises
-    ------
-    ValueError
-        For ids outside 0..N-1, non-integer ids, a non-1-D array or a mask of the wrong length.
-    """
-    ids = np.asarray(ids)
-    n = len(g)
-    if ids.dtype == bool:
-        if ids.shape != (n,):
-            raise ValueError(f"selection mask must have shape ({n},), got {ids.shape}")
-        return np.flatnonzero(ids).astype(np.int64)
-    if ids.ndim != 1:
-        raise ValueError(f"selection ids must be a 1-D array, got shape {ids.shape}")
-    if ids.size == 0:
-        return np.zeros(0, np.int64)
-    if not np.issubdtype(ids.dtype, np.integer):
-        raise ValueError(f"selection ids must be integers, got {ids.dtype}")
-    ids = ids.astype(np.int64)
-    if ids.size > 1 and not np.all(ids[1:] > ids[:-1]):  # query answers are sorted already
-        ids = np.unique(ids)
-    if ids[0] < 0 or ids[-1] >= n:
-        raise ValueError(f"selection ids must be in 0..{n - 1}, got range [{ids[0]}, {ids[-1]}]")
-    return ids
-
-
-def selection_center(g: Gaussians, ids, method: str = "opacity_mean") -> np.ndarray:
-    """The centre of a selection.
-
-    Parameters
-    ----------
-    g : Gaussians
-        The scene, N Gaussians.
-    ids : array_like
-        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
-    method : {"opacity_mean", "bbox"}, optional
-        "opacity_mean": the mean of the selected means weighted by opacity (the plain mean when
-        every selected opacity is 0); "bbox": the centre of their axis-aligned bounding box.
-
-    Returns
-    -------
-    numpy.ndarray
-        (3,) float64 centre, in world units.
-
-    Raises
-    ------
-    ValueError
-        For an empty selection or an unknown method.
-    """
-    ids = selection_ids(g, ids)
-    if ids.size == 0:
-        raise ValueError("selection_center: the selection is empty")
-    means = g.means[ids].astype(np.float64)
-    if method == "bbox":
-        return (means.min(axis=0) + means.max(axis=0)) / 2
-    if method != "opacity_mean":
-        raise ValueError(f"selection_center: method must be 'opacity_mean' or 'bbox', got {method!r}")
-    weights = g.opacities[ids].astype(np.float64)
-    if weights.sum() <= 0:
-        return means.mean(axis=0)
-    return weights @ means / weights.sum()
+__all__ = [
+    "keep",
+    "recolor",
+    "remove",
+    "rotate",
+    "rotate_sh",
+    "rotation_matrix",
+    "scale",
+    "sh_basis",
+    "sh_rotation_matrix",
+    "tint",
+    "translate",
+]
 
 
 def remove(g: Gaussians, ids) -> Gaussians:
@@ -324,13 +248,6 @@ def rotation_matrix(rotation) -> np.ndarray:
 
 def _copy(g: Gaussians) -> Gaussians:
     return g.replace(**{name: getattr(g, name).copy() for name in ("means", "quats", "scales", "opacities", "sh")})
-
-
-def _vector3(v, name: str) -> np.ndarray:
-    v = np.asarray(v, dtype=np.float64)
-    if v.shape != (3,) or not np.isfinite(v).all():
-        raise ValueError(f"{name} must be 3 finite numbers, got {v!r}")
-    return v
 
 
 def _quat_from_matrix(r: np.ndarray) -> np.ndarray:
@@ -586,85 +503,3 @@ def _strength(s, name: str = "strength") -> float:
     if not 0.0 <= s <= 1.0:
         raise ValueError(f"{name} must be in [0, 1], got {s!r}")
     return s
-
-
-# ---------------------------------------------------------------------------------- renders
-
-
-@dataclass
-class HighlightRender:
-    """Pictures of a selection in one view.
-
-    Attributes
-    ----------
-    highlight : numpy.ndarray
-        (H, W, 3) float32 RGB: the scene with every other Gaussian dimmed (and the selection
-        optionally tinted), so the selection stands out where it is seen.
-    alone : numpy.ndarray
-        (H, W, 3) float32 RGB: the selected Gaussians alone over the background.
-    alpha : numpy.ndarray
-        (H, W) float32 accumulated opacity of the selected Gaussians alone.
-    """
-
-    highlight: np.ndarray
-    alone: np.ndarray
-    alpha: np.ndarray
-
-
-def highlight_render(
-    g: Gaussians,
-    cam: Camera,
-    ids,
-    dim: float = 0.3,
-    color=(1.0, 0.8, 0.0),
-    strength: float = 0.35,
-    background=(0.0, 0.0, 0.0),
-    alone_background=(1.0, 1.0, 1.0),
-    settings: RasterSettings = INRIA,
-) -> HighlightRender:
-    """Render the selection highlighted over the dimmed scene, and the selection alone.
-
-    The highlight is one render of the whole scene, so occlusion is that of the scene; `alone`
-    and `alpha` render the selection only (what the LERF protocols threshold).
-
-    Parameters
-    ----------
-    g : Gaussians
-        The scene, N Gaussians.
-    ids : array_like
-        The selection: (n,) integer Gaussian ids in 0..N-1, or an (N,) boolean mask.
-    cam : Camera
-        The view.
-    dim : float, optional
-        Brightness kept by the other Gaussians (colour x dim), in [0, 1].
-    color : array_like, optional
-        (3,) RGB tint of the selected Gaussians, in [0, 1].
-    strength : float, optional
-        Tint strength in [0, 1]; 0 keeps their own colours.
-    background : array_like, optional
-        (3,) RGB background of the highlight, in [0, 1].
-    alone_background : array_like, optional
-        (3,) RGB background of the selection alone, in [0, 1].
-    settings : RasterSettings, optional
-        Rasterizer conventions.
-
-    Returns
-    -------
-    HighlightRender
-        The highlight, the selection alone and its opacity, each (H, W[, 3]) float32.
-
-    Raises
-    ------
-    ValueError
-        For an invalid selection, dim, color or strength.
-    """
-    ids = selection_ids(g, ids)
-    dim = _strength(dim, "dim")
-    others = np.ones(len(g), bool)
-    others[ids] = False
-    sh = g.sh.copy()
-    sh[others] = _tinted_sh(g.sh[others], np.zeros(3), 1.0 - dim)
-    sh[ids] = _tinted_sh(g.sh[ids], _rgb(color, "color"), _strength(strength))
-    highlight = render(g.replace(sh=sh), cam, settings=settings, background=background).rgb
-    alone = render(g.subset(ids), cam, settings=settings, background=alone_background)
-    return HighlightRender(highlight, alone.rgb, alone.alpha)

@@ -1,0 +1,484 @@
+"""Designs for the contributions pass (issue 29), each measured against today's code in one process.
+
+Compared calls alternate (old, new, new, old, ...), and each figure is the median (and min) over
+the views and repetitions of each pair's own ratio, in wall time and in the process's CPU time
+(steadier where the machine runs more busy processes than it has cores), so that drift cancels.
+Per workload (orbit views of the real guitar or biker splat with 15 / 50 / 150 clustered labels,
+as bench_raster.py, or the synthetic room with its true levels):
+
+  bit check     the prototype kernel's merged weights against today's, bit for bit, every view
+  lane counts   masked-sum lanes per view of each slot design (count_masked_sums): today's; with
+                label uniformity checked over the rows each entry reaches (design 3, blocks);
+                with one slot per distinct tuple of the levels' labels (design 1: counted only,
+                its level sums are sums of tuple sums and round differently from today's); both;
+                and today's less the slots whose columns the Gaussian's alpha ellipse misses
+  stages        contributions split into projection + binning, the records kernel, the merge (and
+                its two halves: rows by depth rank with duplicates summed, then the CSR by
+                Gaussian id, the part that feeding the grouping straight from the records
+                (design 2) would skip) and the centre labels
+  ratios        contributions / render, paired; and two floors of any slot design: the same call
+                with label images uniform at every level (no tile mixed: no masked sum, one record
+                per entry and level), with 3 levels and with 1
+  column cut    the records kernel skipping slots the alpha ellipse misses (colcut_kernel)
+                against today's, on the same captured tile lists
+
+    python benchmarks/bench_designs.py --workload guitar --views 8 --repeats 5
+    python benchmarks/bench_designs.py --workload biker --views 6
+    python benchmarks/bench_designs.py --workload room --views 3 --repeats 3
+    python benchmarks/bench_designs.py --workload room --counts-only
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import numba
+import numpy as np
+
+import extrinsplat as xs
+from bench_raster import DATA, biker_workload, cluster_labels, orbit, room_workload
+from extrinsplat.raster import composite as C
+from extrinsplat.raster.api import RECORDS_PER_LEVEL, RESERVE_FRACTION, rasterize_setup
+from extrinsplat.raster.labels import centre_labels, prepare_labels
+from extrinsplat.raster.projection import CONIC_A, CONIC_B, CONIC_C, ELLIPSE, MEAN_U
+from extrinsplat.raster.records import merge_records
+from extrinsplat.raster.settings import INRIA, kernel_params
+from machine import machine_line, peak_rss_mb
+
+F32, ZERO, ONE = np.float32, C.ZERO, C.ONE
+LEFT_OUT, WHOLE, PART, FIRST_PART, REST = C.LEFT_OUT, C.WHOLE, C.PART, C.FIRST_PART, C.REST
+
+
+@numba.njit(cache=True, inline="always")
+def entry_columns(packed, g, x0):
+    """Bit i set: tile column i (pixel centres x0 + i + 0.5) may lie inside Gaussian g's alpha
+    ellipse d^T [[a, b], [b, c]] d <= r2, whose x half-extent is sqrt(r2 c / (a c - b^2)); one
+    pixel of margin each side (the binning's rows need 1e-3 for the kernels' rounding); every
+    column where the ellipse is degenerate."""
+    a, b, c = np.float64(packed[g, CONIC_A]), np.float64(packed[g, CONIC_B]), np.float64(packed[g, CONIC_C])
+    r2 = np.float64(packed[g, ELLIPSE])
+    det = a * c - b * b
+    if not ((det > 0.0) & (c > 0.0) & (r2 < 1e30)):
+        return np.int64(0xFFFF)
+    x_ext = np.sqrt(max(r2, 0.0) * c / det)
+    mx = np.float64(packed[g, MEAN_U]) - x0 - 0.5
+    lo, hi = max(0.0, np.floor(mx - x_ext) - 1.0), min(15.0, np.ceil(mx + x_ext) + 1.0)
+    if hi < lo:
+        return np.int64(0)
+    n = np.int64(hi) - np.int64(lo) + 1
+    return ((np.int64(1) << n) - 1) << np.int64(lo)
+
+
+@numba.njit(parallel=True, cache=True, fastmath=C.FMA)
+def colcut_kernel(
+    tiles, tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed,
+    opacities, params, exact, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
+):  # fmt: skip
+    """composite._contrib_kernel, skipping the slots whose columns the entry's alpha ellipse misses.
+
+    A slot none of whose pixels lies in the columns the Gaussian's alpha >= alpha_min ellipse
+    reaches (entry_columns) receives an exact zero from its masked sum, which writes no record:
+    its sum is skipped. Every other value is computed as today, so the records are today's.
+    """
+    n_levels = labels.shape[0]
+    for i_tile in numba.prange(tiles.shape[0]):
+        t = tiles[i_tile]
+        px, py, T, e = C._tile_state()
+        w = np.empty(256, F32)
+        slot_of_pixel = np.empty((n_levels, 256), np.int64)
+        slot_label = np.empty((n_levels, 256), np.int64)
+        n_slots = np.empty(n_levels, np.int64)
+        C._tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
+        total_slots = n_slots.sum()
+        masks = np.zeros((total_slots, 256), F32)
+        slot_col = np.empty(total_slots, np.int64)
+        slot_kind = np.empty(total_slots, np.int64)
+        slot_span = np.empty((total_slots, 2), np.int64)
+        slot_bits = np.full(total_slots, 0xFFFF, np.int64)  # the tile columns of the slot's pixels
+        s0 = 0
+        for lv in range(n_levels):
+            k = n_slots[lv]
+            if k == 1:
+                slot_col[s0] = level_offsets[lv] + slot_label[lv, 0]
+                slot_kind[s0] = LEFT_OUT if C._is_left_out(lv, slot_label[lv, 0], zero_from) else WHOLE
+                s0 += 1
+                continue
+            place, has_rest = C._tile_slot_order(lv, k, zero_from, slot_label, slot_of_pixel)
+            for s in range(k):
+                j = s0 + place[s]
+                slot_col[j] = level_offsets[lv] + slot_label[lv, s]
+                slot_kind[j] = FIRST_PART if place[s] == 0 else PART
+                if C._is_left_out(lv, slot_label[lv, s], zero_from):
+                    slot_kind[j] = LEFT_OUT
+                slot_span[j, 0], slot_span[j, 1] = 256, 0
+                slot_bits[j] = 0
+            if has_rest:
+                slot_kind[s0 + k - 1] = REST
+            for p in range(256):
+                s = slot_of_pixel[lv, p]
+                if s >= 0:
+                    j = s0 + place[s]
+                    masks[j, p] = ONE
+                    slot_span[j, 0] = min(slot_span[j, 0], (p // 16) * 16)
+                    slot_span[j, 1] = max(slot_span[j, 1], (p // 16 + 1) * 16)
+                    slot_bits[j] |= np.int64(1) << (p % 16)
+            s0 += k
+        x0, y0, n_live = C._init_tile(t, grid_x, width, height, px, py, T)
+        out, end, overflow = rec_start[t], rec_end[t], False
+        for j in range(tile_start[t], tile_start[t + 1]):
+            if (n_live == 0) | overflow:
+                break
+            g, p0, p1 = C._entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
+            n_live -= C._weights_span(p0, p1, T, w, e, params)
+            total = C._span_sum(w, p0, p1)
+            if total == ZERO:
+                continue
+            cols = entry_columns(packed, g, x0) if total_slots > n_levels else np.int64(0xFFFF)
+            level_sum = ZERO
+            for s in range(total_slots):
+                kind = slot_kind[s]
+                if kind == LEFT_OUT:
+                    continue
+                if (slot_bits[s] & cols) == 0:  # the ellipse misses the slot: an exact zero
+                    if kind == FIRST_PART:
+                        level_sum = ZERO
+                    continue
+                acc = total
+                if kind == REST:
+                    acc = total - level_sum
+                if (kind == PART) | (kind == FIRST_PART) | ((kind == REST) & (acc < total * C.REST_MIN_FRACTION)):
+                    q0, q1 = max(p0, slot_span[s, 0]), min(p1, slot_span[s, 1])
+                    acc = C._span_masked_sum(masks, s, w, q0, q1) if q1 > q0 else ZERO
+                if kind == FIRST_PART:
+                    level_sum = acc
+                elif kind == PART:
+                    level_sum += acc
+                if acc > ZERO:
+                    if out == end:
+                        overflow = True
+                        break
+                    rec_rank[out] = g
+                    rec_col[out] = slot_col[s]
+                    rec_weight[out] = acc
+                    out += 1
+        rec_count[t] = -1 if overflow else out - rec_start[t]
+
+
+@numba.njit(parallel=True, cache=True)
+def count_masked_sums(tile_start, ids, rows, packed, grid_x, width, height, labels, out):
+    """Per tile, the masked-sum lanes (pixels) of each design, counted over every entry (as if no
+    tile stopped early, the same for all): out[t] = (entry lanes (the compositing's), today's,
+    with row runs, with joint-label tuples, with both). Today: the slots of each mixed level
+    whose rows meet the entry's, less its largest (REST, total - the others), each over the rows
+    both reach. Row runs: none where the entry's rows hold one label of the level. Joint tuples:
+    the same over the distinct tuples of the mixed levels' slots (one masked sum per tuple, less
+    the largest; the level sums then come from adding tuple sums)."""
+    n_levels = labels.shape[0]
+    n_tiles = tile_start.shape[0] - 1
+    for t in numba.prange(n_tiles):
+        slot_of_pixel = np.empty((n_levels, 256), np.int64)
+        slot_label = np.empty((n_levels, 256), np.int64)
+        n_slots = np.empty(n_levels, np.int64)
+        C._tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
+        x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
+        n_x, n_y = min(16, width - x0), min(16, height - y0)
+        # kinds of "group": (level, slot) for lv < n_levels, tuples as level n_levels
+        present = np.zeros((n_levels + 1, 256, 16), np.bool_)
+        size = np.zeros((n_levels + 1, 256), np.int64)
+        tup_key = np.empty((256, n_levels), np.int64)
+        n_tup = 0
+        for r in range(n_y):
+            for i in range(n_x):
+                p = 16 * r + i
+                for lv in range(n_levels):
+                    if n_slots[lv] > 1:
+                        present[lv, slot_of_pixel[lv, p], r] = True
+                        size[lv, slot_of_pixel[lv, p]] += 1
+                k = 0
+                while k < n_tup:
+                    same = True
+                    for lv in range(n_levels):
+                        if n_slots[lv] > 1:
+                            same &= tup_key[k, lv] == slot_of_pixel[lv, p]
+                    if same:
+                        break
+                    k += 1
+                if k == n_tup:
+                    for lv in range(n_levels):
+                        tup_key[k, lv] = slot_of_pixel[lv, p] if n_slots[lv] > 1 else 0
+                    n_tup += 1
+                present[n_levels, k, r] = True
+                size[n_levels, k] += 1
+        counts = np.zeros(6, np.int64)
+        # per slot and row: the columns of its pixels (bit i: column i)
+        col_bits = np.zeros((n_levels, 256, 16), np.int64)
+        for lv in range(n_levels):
+            if n_slots[lv] > 1:
+                for r in range(n_y):
+                    for i in range(n_x):
+                        col_bits[lv, slot_of_pixel[lv, 16 * r + i], r] |= np.int64(1) << i
+        n_group = np.empty(n_levels + 1, np.int64)
+        largest = np.empty(n_levels + 1, np.int64)
+        first = np.empty((n_levels + 1, 256), np.int64)
+        last = np.empty((n_levels + 1, 256), np.int64)
+        for lv in range(n_levels + 1):
+            n_group[lv] = n_tup if lv == n_levels else n_slots[lv]
+            largest[lv] = np.argmax(size[lv, : n_group[lv]]) if n_group[lv] > 0 else 0
+            for s in range(n_group[lv]):
+                first[lv, s], last[lv, s] = 16, 0
+                for r in range(16):
+                    if present[lv, s, r]:
+                        first[lv, s], last[lv, s] = min(first[lv, s], r), r + 1
+        for j in range(tile_start[t], tile_start[t + 1]):
+            r0, r1 = np.int64(rows[j, 0]), min(np.int64(rows[j, 1]), n_y)
+            counts[0] += 16 * (rows[j, 1] - rows[j, 0])
+            if r1 <= r0:
+                continue
+            # the entry's columns: those whose pixel centres the alpha ellipse's x extent reaches
+            # (x_ext = sqrt(r2 c / (a c - b^2))), one pixel of margin each side
+            g = ids[j]
+            a, b, c = np.float64(packed[g, 2]), np.float64(packed[g, 3]), np.float64(packed[g, 4])
+            r2 = np.float64(packed[g, 5])
+            det = a * c - b * b
+            x_ext = np.sqrt(max(r2, 0.0) * c / det) if det > 0 else 1e9
+            mx = np.float64(packed[g, 0]) - x0 - 0.5
+            c_lo, c_hi = max(0, int(np.floor(mx - x_ext)) - 1), min(15, int(np.ceil(mx + x_ext)) + 1)
+            entry_bits = np.int64(0)
+            for i in range(c_lo, c_hi + 1):
+                entry_bits |= np.int64(1) << i
+            for lv in range(n_levels):
+                if n_slots[lv] < 2:
+                    continue
+                for s in range(n_slots[lv]):
+                    if s == largest[lv]:
+                        continue
+                    bits = np.int64(0)
+                    for r in range(r0, r1):
+                        bits |= col_bits[lv, s, r]
+                    if bits & entry_bits:
+                        counts[5] += 16 * max(0, min(r1, last[lv, s]) - max(r0, first[lv, s]))
+            for lv in range(n_levels + 1):
+                if n_group[lv] < 2:
+                    continue
+                lanes, meet = 0, 0
+                for s in range(n_group[lv]):
+                    hit = False
+                    for r in range(r0, r1):
+                        hit |= present[lv, s, r]
+                    meet += hit
+                    if s != largest[lv]:
+                        lanes += 16 * max(0, min(r1, last[lv, s]) - max(r0, first[lv, s]))
+                if lv < n_levels:
+                    counts[1] += lanes
+                    counts[2] += lanes if meet > 1 else 0
+                else:
+                    counts[3] += lanes
+                    counts[4] += lanes if meet > 1 else 0
+        out[t, :] = counts
+
+
+def tile_records(kernel, bins, cam, labels, level_offsets, zero_from, settings=INRIA):
+    """api._tile_records with the kernel as an argument (same room, same rerun of full tiles)."""
+    srt, (grid_x, grid_y) = bins.sorted, bins.grid
+    entries_per_tile = np.diff(bins.tile_start)
+    room = entries_per_tile * (RECORDS_PER_LEVEL * labels.shape[0])
+    rec_start = np.cumsum(room) - room
+    used = int(room.sum())
+    reserve = int(RESERVE_FRACTION * used)
+    records = tuple(np.empty(used + reserve, d) for d in (np.int32, np.int32, np.float32))
+    rec_end, rec_count = rec_start + room, np.empty_like(room)
+
+    def run(tiles, records):
+        kernel(
+            tiles, bins.tile_start, bins.entries, bins.rows, grid_x, cam.width, cam.height, labels,
+            level_offsets, zero_from, srt.packed, srt.opacities, kernel_params(settings),
+            settings.exact_exp, rec_start, rec_end, *records, rec_count,
+        )  # fmt: skip
+
+    run(np.arange(grid_x * grid_y), records)
+    again = np.flatnonzero(rec_count < 0)
+    if again.size:
+        needed = entries_per_tile[again] * C._count_tile_slots(labels, grid_x, again)
+        rec_start[again] = used + np.cumsum(needed) - needed
+        rec_end[again] = rec_start[again] + needed
+        extra = int(needed.sum())
+        if extra > reserve:
+            records = tuple(np.concatenate([a[:used], np.empty(extra, a.dtype)]) for a in records)
+        run(again, records)
+    return (rec_start, rec_count, *records)
+
+
+def frozen_bins(g, cam):
+    """The view's projection and tile lists, copied out of the shared scratch buffers."""
+    import copy
+
+    _, bins = rasterize_setup(g, cam, INRIA, colours=False)
+    b = copy.copy(bins)
+    b.tile_start, b.entries, b.rows, b.order = (
+        np.array(a) for a in (bins.tile_start, bins.entries, bins.rows, bins.order)
+    )
+    b.sorted = copy.copy(bins.sorted)
+    b.sorted.packed, b.sorted.opacities = np.array(bins.sorted.packed), np.array(bins.sorted.opacities)
+    return b
+
+
+def merge_split(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n_cols, level0_end):
+    """records.merge_records timed in its two halves (s): the rank-ordered rows with their
+    duplicates summed, and the CSR over Gaussian ids made from them (the part design 2, feeding
+    the grouping's pool from the records, would skip; the first half it would have to replace)."""
+    from extrinsplat.raster import records as R
+
+    t0 = time.perf_counter()
+    n_chunks = max(1, numba.get_num_threads())
+    m_ranks, m = order.shape[0], int(rec_count.sum())
+    row_start, cols, weights = np.empty(m_ranks + 1, np.int64), np.empty(m, np.int32), np.empty(m, np.float32)
+    counts = np.empty((n_chunks, m_ranks), np.int32)
+    R._records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights)
+    rank_length, rank_total = np.empty(m_ranks, np.int64), np.empty(m_ranks, np.float64)
+    R._sum_duplicates(row_start, cols, weights, level0_end, n_cols, max(1, min(m_ranks, 8 * n_chunks)), True,
+                      rank_length, rank_total)  # fmt: skip
+    t1 = time.perf_counter()
+    visible_ranks = np.flatnonzero(rank_total > 0)
+    total, indptr = np.empty(n, np.float64), np.empty(n + 1, np.int32)
+    R._ids_from_ranks(order, visible_ranks, rank_length, rank_total, total, indptr)
+    indices, data = np.empty(indptr[-1], np.int32), np.empty(indptr[-1], np.float32)
+    R._rows_by_id(order, visible_ranks, row_start, rank_length, cols, weights, indptr, indices, data)
+    t2 = time.perf_counter()
+    return t1 - t0, t2 - t1, m, int(indptr[-1])
+
+
+def merged(records, bins, n, level_offsets):
+    w, total, vis = merge_records(*records, bins.order, n, int(level_offsets[-1]), int(level_offsets[1]), True)
+    return w, total
+
+
+def guitar_workload(n_views: int):
+    g = xs.load_ply(DATA / "splats" / "guitar.ply")
+    lo, hi = np.percentile(g.means, [1, 99], axis=0)
+    cams = orbit((lo + hi) / 2, 1.15 * np.linalg.norm(hi - lo), n_views, 1280, 720)
+    gl = cluster_labels(g)
+    labels = [xs.render_labels(g, c, gl).labels for c in cams]
+    return f"guitar ({len(g):,} Gaussians, 1280x720)", g, cams, labels
+
+
+def pairs(fa, fb, reps):
+    """[(old wall, new wall, old CPU, new CPU)] (s) of reps pairs of calls, the order swapped every
+    other pair. The CPU time (the process's, all threads) is steadier than the wall time where the
+    machine is shared by more busy processes than it has cores."""
+    out = []
+    for k in range(reps):
+        first, second = (fa, fb) if k % 2 == 0 else (fb, fa)
+        c0, t0 = time.process_time(), time.perf_counter()
+        first()
+        c1, t1 = time.process_time(), time.perf_counter()
+        second()
+        c2, t2 = time.process_time(), time.perf_counter()
+        a, b, ca, cb = t1 - t0, t2 - t1, c1 - c0, c2 - c1
+        out.append((a, b, ca, cb) if k % 2 == 0 else (b, a, cb, ca))
+    return out
+
+
+def summary(name, ps):
+    """Print and return the paired ratios new / old of `pairs` output (wall and CPU time)."""
+    ps = np.array(ps)
+    r, rc = ps[:, 1] / ps[:, 0], ps[:, 3] / np.maximum(ps[:, 2], 1e-9)
+    print(
+        f"  {name:<46} old {1e3 * np.median(ps[:, 0]):7.2f} ms  new {1e3 * np.median(ps[:, 1]):7.2f} ms  "
+        f"paired wall: median {np.median(r):.3f} min {r.min():.3f}; CPU: median {np.median(rc):.3f} "
+        f"min {rc.min():.3f}  (n={len(r)})"
+    )
+    return dict(median=float(np.median(r)), min=float(r.min()), cpu_median=float(np.median(rc)))
+
+
+def measure_view(g, cam, labels, repeats, counts_only, out):
+    """Check, count and time one view; appends to the lists of `out`."""
+    lab, off, _ = prepare_labels(labels, cam)
+    bins = frozen_bins(g, cam)
+    zf = lab.shape[0]  # as contributions(): no label-0 slot left out
+    old = tile_records(C._contrib_kernel, bins, cam, lab, off, zf)
+    new = tile_records(colcut_kernel, bins, cam, lab, off, zf)
+    (wo, to), (wn, tn) = merged(old, bins, len(g), off), merged(new, bins, len(g), off)
+    same = (wo.indptr.tobytes() == wn.indptr.tobytes()) & (wo.indices.tobytes() == wn.indices.tobytes())
+    same &= (wo.data.tobytes() == wn.data.tobytes()) & (to.tobytes() == tn.tobytes())
+    print(f"  {cam.name}: the column cut gives today's weights bit for bit: {bool(same)}")
+    c = np.zeros((bins.tile_start.shape[0] - 1, 6), np.int64)
+    srt = bins.sorted
+    count_masked_sums(bins.tile_start, bins.entries, bins.rows, srt.packed, bins.grid[0], cam.width, cam.height, lab, c)
+    out["counts"] += c.sum(0)
+    if counts_only:
+        return
+
+    def kernel(k):
+        return lambda: tile_records(k, bins, cam, lab, off, zf)
+
+    def call(lab_images):
+        return lambda: xs.contributions(g, cam, lab_images)
+
+    out["kernel"] += pairs(kernel(C._contrib_kernel), kernel(colcut_kernel), repeats)
+    out["ratio"] += pairs(lambda: xs.render(g, cam), call(labels), repeats)
+    # floors: the same call where every tile is uniform at every level (label 1 everywhere: no
+    # masked sum, one record per entry and level), and with one such level (one record per entry)
+    ones = np.ones_like(labels)
+    out["uniform3"] += pairs(lambda: xs.render(g, cam), call(ones), repeats)
+    out["uniform1"] += pairs(lambda: xs.render(g, cam), call(ones[:1]), repeats)
+    for _ in range(repeats):  # stages of contributions (the public call's, 3 levels)
+        t0 = time.perf_counter()
+        _, b2 = rasterize_setup(g, cam, INRIA, colours=False)
+        t1 = time.perf_counter()
+        rec = tile_records(C._contrib_kernel, b2, cam, lab, off, zf)
+        t2 = time.perf_counter()
+        w, total, vis = merge_records(*rec, b2.order, len(g), int(off[-1]), int(off[1]), True)
+        t3 = time.perf_counter()
+        centre_labels(b2, lab, vis, len(g))
+        t4 = time.perf_counter()
+        a, b, m, nnz = merge_split(*rec, b2.order, len(g), int(off[-1]), int(off[1]))
+        out["stages"].append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, a, b, m, nnz))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--workload", choices=["guitar", "biker", "room"], default="guitar")
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--room-gaussians", type=int, default=1_000_000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--counts-only", action="store_true", help="only the bit-for-bit check and the lane counts")
+    args = ap.parse_args(argv)
+    numba.set_num_threads(args.threads)
+    print(machine_line())
+    if args.workload == "guitar":
+        name, g, cams, labels = guitar_workload(args.views)
+    elif args.workload == "biker":
+        name, g, cams, labels = biker_workload(args.views)
+    else:
+        name, g, cams, labels = room_workload(args.views, args.room_gaussians)
+    print(f"{name}, {len(cams)} views, {args.repeats} repeats, {args.threads} threads")
+    out = dict(counts=np.zeros(6, np.int64), kernel=[], ratio=[], uniform3=[], uniform1=[], stages=[])
+    for i, cam in enumerate(cams):
+        measure_view(g, cam, labels[i], args.repeats, args.counts_only, out)
+    n, counts = len(cams), out["counts"] / len(cams) / 1e6
+    print(
+        f"masked-sum lanes per view, M (every entry, as if no tile stopped early; the compositing "
+        f"evaluates {counts[0]:.2f}): today {counts[1]:.2f}, row runs {counts[2]:.2f}, joint tuples "
+        f"{counts[3]:.2f}, both {counts[4]:.2f}, column cut {counts[5]:.2f}"
+    )
+    if args.counts_only:
+        return 0
+    s = 1e3 * np.median(np.array(out["stages"]), axis=0)
+    print(
+        f"stages of contributions, median ms: setup {s[0]:.2f}, kernel {s[1]:.2f}, merge {s[2]:.2f}, "
+        f"centres {s[3]:.2f}; merge halves: rank rows + duplicates {s[4]:.2f}, CSR by id {s[5]:.2f}; "
+        f"{s[6] / 1e6:,.0f}k records -> {s[7] / 1e6:,.0f}k weights per view"
+    )
+    summary("contributions (3 levels) / render", out["ratio"])
+    summary("floor: 3 levels, every tile uniform / render", out["uniform3"])
+    summary("floor: 1 level, every tile uniform / render", out["uniform1"])
+    summary("records kernel: column cut / today", out["kernel"])
+    print(f"peak memory {peak_rss_mb():.0f} MB over {n} views")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""The prompted route on the real Snow Miku scene, scored against the hand-checked masks.
+
+From one box in one training photo (never a held-out one), `select_by_prompt` selects the doll,
+the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
+it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
+the paper's rule and for the visibility vote, on the "tune" and "holdout" splits separately.
+
+    python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,visibility] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import extrinsplat as xs
+from extrinsplat.evaluation.views import load_view_masks, score_views
+from extrinsplat.masks.prompted import select_by_prompt
+
+HERE = Path(__file__).resolve().parent
+MASKS = HERE / "data" / "snowmiku_masks"
+SIZE, HOLDOUT_EVERY = (248, 186), 8
+# (object, training photo, box x0, y0, x1, y1 at 248x186)
+PROMPTS = [
+    ("doll", "20240212_003920", (56, 18, 190, 162)),
+    ("door", "20240212_003937", (160, 0, 248, 186)),
+    ("bed", "20240212_003920", (0, 112, 218, 186)),
+]
+RULES = {"paper": {}, "visibility": {"visibility_tol": 0.1}}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
+    p.add_argument("--rules", default="paper,visibility")
+    p.add_argument("--objects", default="doll,door,bed")
+    p.add_argument("--json", type=Path)
+    args = p.parse_args(argv)
+    if not (args.data / "trained" / "point_cloud.ply").is_file():
+        print(f"skipped: no scene in {args.data}", file=sys.stderr)
+        return 2
+    g = xs.load_ply(args.data / "trained" / "point_cloud.ply")
+    cams = sorted(xs.load_cameras(args.data / "sparse" / "0", images_dir=args.data / "images"), key=lambda c: c.name)
+    cams = xs.scale_cameras(cams, SIZE)
+    names = [c.name for c in cams]
+    heldout = set(range(0, len(cams), HOLDOUT_EVERY))
+    propagate = [v for v in range(4, len(cams), 8) if v not in heldout]
+    report = {}
+    for obj, view, box in PROMPTS:
+        if obj not in args.objects.split(","):
+            continue
+        assert names.index(view) not in heldout
+        masks = load_view_masks(MASKS, obj)
+        for rule in args.rules.split(","):
+            t0 = time.perf_counter()
+            sel = select_by_prompt(g, cams, None, view, box=box, views=propagate, rounds=3, **RULES[rule])
+            seconds = time.perf_counter() - t0
+            s = score_views(g, cams, sel.gaussians, masks)
+            row = {"seconds": round(seconds, 1), "gaussians": len(sel.gaussians), **s.summary()}
+            row.update(tune_miou=round(s.subset("tune").miou, 4), holdout_miou=round(s.subset("holdout").miou, 4))
+            report[f"{obj}/{rule}"] = row
+            print(f"{obj:5s} {rule:10s} mIoU {row['miou']:.3f} (tune {row['tune_miou']:.3f}, holdout "
+                  f"{row['holdout_miou']:.3f}) min {row['min_iou']:.3f} mAcc {row['macc']:.3f} "
+                  f"{row['gaussians']:,} Gaussians {seconds:.0f} s", flush=True)  # fmt: skip
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
