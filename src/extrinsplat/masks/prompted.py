@@ -52,6 +52,8 @@ __all__ = [
     "PromptRound",
     "PromptedSelection",
     "grabcut_segment",
+    "depth_clip",
+    "fill_small_holes",
     "load_view_image",
     "sam_segmenter",
     "select_by_prompt",
@@ -552,6 +554,8 @@ def select_by_prompt(
     neutral: str = "both",
     margin: float | None = None,
     visibility_tol: float | None = None,
+    fill_holes: float | None = None,
+    depth_tol: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -595,6 +599,14 @@ def select_by_prompt(
         than the rendered depth by this fraction of it) outside the masks in more views than
         inside them: background seen through the object (`grouping.refine.visibility_votes`).
         None (default): the paper's rule alone; 0.1 is a good value on real scenes.
+    fill_holes : float, optional
+        Beyond the paper: fill every hole of each view's mask smaller than this fraction of the
+        mask's area (`fill_small_holes`: the object's parts of another colour). None: masks as
+        the segmenter gives them.
+    depth_tol : float, optional
+        Beyond the paper: in the propagated views, drop the mask's pixels whose rendered scene
+        depth is outside the depth range of the selection's visible centres there, widened by
+        this fraction (`depth_clip`). None: no clipping.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -633,6 +645,8 @@ def select_by_prompt(
     pts, labs = _checked_points(points, labels, cam.width, cam.height)
     prompt = dict(box=box, points=pts if len(pts) else None, labels=labs if len(pts) else None, init_mask=None)
     masks = {view: _segment(segmenter, image(view), **prompt)}
+    if fill_holes is not None:
+        masks[view] = fill_small_holes(masks[view], fill_holes)
     if not masks[view].any():
         raise ValueError(f"the prompt gives an empty mask in view {view} ({cam.name!r})")
     depths: dict[int, np.ndarray] = {}
@@ -657,6 +671,14 @@ def select_by_prompt(
             if segmenter is grabcut_segment:  # its colour models decide; no sure pixels
                 ppts = plabs = None
             mask = _segment(segmenter, image(v), box=pbox, points=ppts, labels=plabs, init_mask=alpha)
+            if fill_holes is not None:
+                mask = fill_small_holes(mask, fill_holes)
+            if depth_tol is not None and mask.any():
+                if v not in depths:
+                    depths[v] = render(g, cams[v], settings=settings).depth
+                span = _object_depth_range(g, cams[v], ids, depths[v])
+                if span is not None:
+                    mask = depth_clip(mask, depths[v], *span, depth_tol)
             if mask.any():
                 masks[v] = mask
         new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
