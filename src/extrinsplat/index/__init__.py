@@ -10,6 +10,7 @@ Modules: `codec` (coding the groups' ids), `format` (ExtrinsicIndex and its file
 """
 
 from extrinsplat.index.build import build_index
+from extrinsplat.index.extend import add_object
 from extrinsplat.index.format import (
     EncoderMismatchError,
     ExtrinsicIndex,
@@ -21,6 +22,7 @@ from extrinsplat.index.format import (
 from extrinsplat.index.search import Selection, object_scores, query
 
 __all__ = [
+    "add_object",
     "EncoderMismatchError",
     "ExtrinsicIndex",
     "IndexFileError",

@@ -19,14 +19,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from extrinsplat.viewer.objects import add_object, parse_nouns, save_prompted_object
+from extrinsplat.viewer.objects import parse_nouns, save_prompted_object
 from extrinsplat.viewer.state import Answer, ViewerState
 
 __all__ = [
     "Answer",
     "ViewerServer",
     "ViewerState",
-    "add_object",
     "open_state",
     "parse_nouns",
     "save_prompted_object",

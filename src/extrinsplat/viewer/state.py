@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 
 from extrinsplat.edit import keep, remove, tint
-from extrinsplat.index import query, scene_hash
+from extrinsplat.index import add_object, query, scene_hash
 from extrinsplat.io.gaussians import Gaussians
 from extrinsplat.io.ply import save_ply
 from extrinsplat.masks.prompted import select_by_prompt
 from extrinsplat.raster import render
-from extrinsplat.viewer.objects import add_object, save_prompted_object
+from extrinsplat.viewer.objects import save_prompted_object
 
 __all__ = ["MODES", "Answer", "ViewerState"]
 
