@@ -7,10 +7,19 @@ They come from a label folder, from images given in memory, or from SAM, associa
     SAM            automatic masks per view in OUT/masks_sam/ (one file per view, so a stopped run
                    resumes at the next view), associated across the views through the scene
                    (masks.association) into OUT/masks/level<k>/
+
+With a Dask client the automatic masks are made on its workers, one task per view: each worker
+process loads the ONNX model once (`worker_sam`) and reads the photos itself; the label images
+come back to the client, which writes OUT/masks_sam/ as they arrive. The association stays on
+the client: it visits the views one after another, each view matched against the objects that
+the views before it built.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
+import functools
 import hashlib
 import io
 import os
@@ -23,6 +32,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from extrinsplat.build.cluster import map_unordered
 from extrinsplat.build.errors import PipelineError
 from extrinsplat.build.manifest import _Run, file_stat
 from extrinsplat.build.scene import Scene, original_cameras
@@ -103,6 +113,7 @@ def masks_stage(
     sam_settings: AutoMaskSettings | None,
     views: int | Sequence[int] | None,
     allow_missing: bool,
+    client: Any = None,
 ) -> tuple[Any, str]:
     """The label images of the build: a label folder, label images in memory, or SAM masks.
 
@@ -125,6 +136,8 @@ def masks_stage(
         The views used (see io.views.resolve_views): only they need label files.
     allow_missing : bool
         Views used without a label file get empty labels.
+    client : distributed.Client, optional
+        Make the SAM masks on this Dask cluster (the same label images; see `sam_masks_stage`).
 
     Returns
     -------
@@ -144,7 +157,7 @@ def masks_stage(
     if masks is None and sam is None:
         raise PipelineError("no masks: give a label folder (--masks) or SAM ONNX files (--sam-encoder, --sam-decoder)")
     if masks is None:
-        return sam_masks_stage(run, scene, scene_key, sam, sam_settings, views)
+        return sam_masks_stage(run, scene, scene_key, sam, sam_settings, views, client)
     t0 = time.perf_counter()
     if _is_path_like(masks):
         used = resolve_views(views, len(cams))
@@ -185,6 +198,7 @@ def sam_masks_stage(
     sam: tuple | SamOnnx,
     sam_settings: AutoMaskSettings | None,
     views: int | Sequence[int] | None,
+    client: Any = None,
 ) -> tuple[Any, str]:
     """Automatic SAM masks per view (OUT/masks_sam/), associated across views (OUT/masks/).
 
@@ -206,6 +220,12 @@ def sam_masks_stage(
         The automatic masks' settings (default AutoMaskSettings()).
     views : None, int or sequence of int
         The views segmented and associated.
+    client : distributed.Client, optional
+        Segment the views on this Dask cluster, one task per view: each worker loads the model
+        once from its files (the paths must be readable there, as must the photos) with the
+        onnxruntime providers and threads of `sam`, so the label images are those of the
+        plain build. The association stays here (it is sequential: each view is matched
+        against the objects of the views before it).
 
     Returns
     -------
@@ -241,13 +261,23 @@ def sam_masks_stage(
             run.clear("masks_sam")
             write_atomically(stamp, lambda f: f.write(files_key.encode()), overwrite=True)
         todo = [v for v in used if not (local_dir / f"{cams[v].name}.npy").is_file()]
-        model = sam if isinstance(sam, SamOnnx) else load_sam(*model_files)
         with run.progress("masks (SAM)", len(used)) as bar:
             bar.set(len(used) - len(todo))
-            for v in todo:
-                labels = generate_label_images(model, scene.image(v), settings)
-                _save_npy(local_dir / f"{cams[v].name}.npy", labels)
-                bar.update()
+            if client is not None:
+                spec = sam_spec(sam if isinstance(sam, SamOnnx) else model_files)
+                photos = dataclasses.replace(scene, gaussians=None)  # the workers need the photos only
+                with contextlib.closing(
+                    map_unordered(client, _sam_view_task, todo, shared=(photos, spec, settings), name="sam-masks")
+                ) as done:
+                    for v, labels in done:
+                        _save_npy(local_dir / f"{cams[v].name}.npy", labels)
+                        bar.update()
+            else:
+                model = sam if isinstance(sam, SamOnnx) else load_sam(*model_files)
+                for v in todo:
+                    labels = generate_label_images(model, scene.image(v), settings)
+                    _save_npy(local_dir / f"{cams[v].name}.npy", labels)
+                    bar.update()
         run.add("masks (SAM)", time.perf_counter() - t0)
         run.finish("sam", sam_key, ["masks_sam"], views=len(used))
         run.status["masks (SAM)"] = f"{len(todo)} views"
@@ -255,6 +285,59 @@ def sam_masks_stage(
         run.status["masks (SAM)"] = "skipped (done)"
     key = _association_stage(run, scene, scene_key, sam_key, used)
     return load_label_folders(run.out / "masks", cams, allow_missing=True), key
+
+
+def sam_spec(sam: SamOnnx | Sequence) -> tuple:
+    """What a worker loads a SAM model from: its files, their sizes and times, providers, threads.
+
+    Parameters
+    ----------
+    sam : SamOnnx or (encoder ONNX, decoder ONNX)
+        A loaded model (its files and onnxruntime options are read from it) or its two files
+        (loaded as `load_sam` loads them).
+
+    Returns
+    -------
+    tuple
+        ``(encoder path, decoder path, stats, providers, threads)``, hashable: the key of
+        `worker_sam`'s cache (a file replaced under the same path is loaded again).
+    """
+    if isinstance(sam, SamOnnx):
+        paths = (str(sam.encoder_path), str(sam.decoder_path))
+        providers = tuple(sam.encoder.get_providers())
+        threads = int(sam.encoder.get_session_options().intra_op_num_threads) or None
+    else:
+        paths, providers, threads = tuple(str(p) for p in sam), None, None
+    stats = tuple((os.stat(p).st_size, os.stat(p).st_mtime_ns) for p in paths)
+    return (*paths, stats, providers, threads)
+
+
+@functools.lru_cache(maxsize=2)
+def worker_sam(encoder: str, decoder: str, stats: tuple, providers: tuple | None, threads: int | None) -> SamOnnx:
+    """The SAM model of `sam_spec`'s key, loaded once per process (a Dask worker's cache).
+
+    Parameters
+    ----------
+    encoder, decoder : str
+        The ONNX files.
+    stats : tuple
+        Their (size, mtime_ns): part of the cache key only.
+    providers : tuple of str or None
+        onnxruntime execution providers (None: the CPU).
+    threads : int or None
+        onnxruntime intra-op threads (None: onnxruntime's default).
+
+    Returns
+    -------
+    SamOnnx
+        The model, shared by every later task of this process with the same key.
+    """
+    return load_sam(encoder, decoder, providers=list(providers) if providers else None, threads=threads)
+
+
+def _sam_view_task(photos: Scene, spec: tuple, settings: AutoMaskSettings, v: int) -> tuple[int, np.ndarray]:
+    """On a worker: the automatic label images (3, H, W) of view v, from the photo's file."""
+    return v, generate_label_images(worker_sam(*spec), photos.image(v), settings)
 
 
 def _association_stage(run: _Run, scene: Scene, scene_key: str, sam_key: str, used: list[int]) -> str:

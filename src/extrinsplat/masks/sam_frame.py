@@ -4,7 +4,7 @@ Part of the segmenter of ExtrinSplat's data preparation (CVPR 2026, Sec. 3.2); `
 runs the ONNX files and describes the export layouts. Every layout has a square input frame of
 side S (1024): SAM's and transformers.js' resize the longest side to S, keeping the aspect ratio,
 and pad bottom-right with zeros; SAM 2's resizes to S x S, ignoring it. Both normalise with
-ImageNet's mean and standard deviation.
+ImageNet's mean and standard deviation (inside the encoder for samexporter's --use-preprocess).
 
 Coordinates given to this module follow the project convention: (x, y) in pixels of the
 original image, pixel (row i, col j) centred at (j + 0.5, i + 0.5); boxes are (x0, y0, x1, y1)
