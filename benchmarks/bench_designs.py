@@ -170,11 +170,13 @@ def colcut_kernel(
 def count_masked_sums(tile_start, ids, rows, packed, grid_x, width, height, labels, out):
     """Per tile, the masked-sum lanes (pixels) of each design, counted over every entry (as if no
     tile stopped early, the same for all): out[t] = (entry lanes (the compositing's), today's,
-    with row runs, with joint-label tuples, with both). Today: the slots of each mixed level
-    whose rows meet the entry's, less its largest (REST, total - the others), each over the rows
-    both reach. Row runs: none where the entry's rows hold one label of the level. Joint tuples:
-    the same over the distinct tuples of the mixed levels' slots (one masked sum per tuple, less
-    the largest; the level sums then come from adding tuple sums)."""
+    with row runs, with joint-label tuples, with both, with the column cut). Today: the slots of
+    each mixed level whose rows meet the entry's, less its largest (REST, total - the others),
+    each over the rows both reach. Row runs: none where the entry's rows hold one label of the
+    level. Joint tuples: the same over the distinct tuples of the mixed levels' slots (one masked
+    sum per tuple, less the largest; the level sums then come from adding tuple sums). Column
+    cut: today's, less the slots none of whose pixels in the entry's rows lies in the columns of
+    the entry's alpha ellipse (entry_columns' rule, written out)."""
     n_levels = labels.shape[0]
     n_tiles = tile_start.shape[0] - 1
     for t in numba.prange(n_tiles):

@@ -12,6 +12,9 @@ labels, mask areas, margins, entropies, counts), then times the plain call and t
 a LocalCluster of 1 and of 2 worker processes (one thread each; NUMBA_NUM_THREADS = cores /
 workers), the calls in turn, --repeats times, and reports the best of each and the overhead
 (Dask / plain). Cluster start-up is not timed; the first (compiling) call of each is not timed.
+Each worker's memory is reported too: its resident set before its first task (the interpreter,
+distributed and NumPy) and its peak resident set after all the calls (getrusage's ru_maxrss,
+the scene's replica, the map and reduce tasks and Numba's compiled kernels included).
 
     python benchmarks/bench_distributed.py                      # both cases
     python benchmarks/bench_distributed.py --case real --repeats 5 --json out.json
@@ -75,6 +78,19 @@ def real_case(folder: Path):
     return g, cams, load_label_folders(folder, cams)
 
 
+def worker_rss_mb() -> float:
+    """This process's resident set now, MiB (run on a worker by client.run)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def worker_peak_rss_mb() -> float:
+    """This process's peak resident set since it started, MiB (Linux: ru_maxrss in KiB)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def timed(fn, repeats: int) -> list[float]:
     out = []
     for _ in range(repeats):
@@ -97,6 +113,7 @@ def run_case(name, g, cams, masks, repeats: int) -> dict:
         with dask.config.set(spawn_env), distributed.LocalCluster(
             n_workers=n_workers, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40,
         ) as cluster, distributed.Client(cluster) as client:  # fmt: skip
+            start_rss = list(client.run(worker_rss_mb).values())
             groups = group_objects_dask(client, g, cams, masks)  # the workers' first call: not timed
             result[f"identical_{n_workers}"] = identical(groups, reference)
             plain, on_dask = [], []
@@ -110,6 +127,15 @@ def run_case(name, g, cams, masks, repeats: int) -> dict:
             print(
                 f"{name}: {n_workers} worker(s): plain {min(plain):.3f} s, dask {min(on_dask):.3f} s, "
                 f"overhead {best:.2f}x (median side by side {side:.2f}x), identical {result[f'identical_{n_workers}']}"
+            )
+            peaks = list(client.run(worker_peak_rss_mb).values())
+            result[f"worker_mb_{n_workers}"] = dict(start=start_rss, peak=peaks)
+            print(
+                f"{name}: {n_workers} worker(s): worker RSS at start "
+                + ", ".join(f"{m:.0f}" for m in start_rss)
+                + " MiB, peak "
+                + ", ".join(f"{m:.0f}" for m in peaks)
+                + " MiB"
             )
     return result
 

@@ -3,9 +3,11 @@
 From one box in one training photo (never a held-out one), `select_by_prompt` selects the doll,
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
-the paper's rule and for the visibility vote, on the "tune" and "holdout" splits separately.
+the paper's rule and for the "clean" rule (masks.prompted.RULES), on the "tune" and "holdout" splits
+separately, with the wall time of each selection.
 
-    python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,visibility] [--json out.json]
+    python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
+                                        [--propagate-every 7] [--json out.json]
 """
 
 from __future__ import annotations
@@ -29,13 +31,15 @@ PROMPTS = [
     ("door", "20240212_003937", (160, 0, 248, 186)),
     ("bed", "20240212_003920", (0, 112, 218, 186)),
 ]
-RULES = {"paper": {}, "visibility": {"visibility_tol": 0.1}}
+RULES = {"paper": {"rule": "paper"}, "visibility": {"visibility_tol": 0.1}, "clean": {"rule": "clean"}}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
-    p.add_argument("--rules", default="paper,visibility")
+    p.add_argument("--rules", default="paper,clean", help="comma-separated: paper, visibility, clean")
+    p.add_argument("--propagate-every", type=int, default=7,
+                   help="propagate into every n-th training photo from the fourth (default 7: 12 photos)")  # fmt: skip
     p.add_argument("--objects", default="doll,door,bed")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
@@ -47,7 +51,8 @@ def main(argv=None) -> int:
     cams = xs.scale_cameras(cams, SIZE)
     names = [c.name for c in cams]
     heldout = set(range(0, len(cams), HOLDOUT_EVERY))
-    propagate = [v for v in range(4, len(cams), 8) if v not in heldout]
+    # every n-th of the training photos (held-out ones never enter); n = 7 gives photos 4, 12, ..., 92
+    propagate = [v for v in range(len(cams)) if v not in heldout][3 :: args.propagate_every]
     report = {}
     for obj, view, box in PROMPTS:
         if obj not in args.objects.split(","):

@@ -37,13 +37,18 @@ WIDTH = 96
 # and classes they define whose names do not start with "_".
 MODULES = (
     "extrinsplat",
+    "extrinsplat.io",
     "extrinsplat.masks",
+    "extrinsplat.grouping",
     "extrinsplat.semantics",
+    "extrinsplat.index",
     "extrinsplat.evaluation",
     "extrinsplat.evaluation.lerf",
     "extrinsplat.evaluation.scannet",
     "extrinsplat.edit",
     "extrinsplat.build.pipeline",
+    "extrinsplat.viewer",
+    "extrinsplat.hub",
 )
 
 MARKER = re.compile(r"^<!-- api: (?P<names>[\w., ]+?) -->[ \t]*\n(?:```python\n.*?\n```\n)?", re.M | re.S)

@@ -1,9 +1,13 @@
-"""Tests of group_objects_dask: the same groups as group_objects bit for bit, on a LocalCluster
-of two worker processes, whatever the chunks and shards; label folders read by the workers; a
-worker killed mid-run loses nothing. The cluster tests skip without dask[distributed]."""
+"""Tests of the build on Dask: group_objects_dask gives the groups of group_objects bit for bit,
+on one LocalCluster of two worker processes for the whole module, whatever the chunks and
+shards; label folders read by the workers; the build's per-view stages on the cluster (SAM
+masks, grouping, key views) write the files of the plain build, byte for byte, and so does the
+batch form over two scene folders; a worker killed mid-run loses nothing. The cluster tests
+skip without dask[distributed]."""
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -14,6 +18,8 @@ from extrinsplat import group_objects
 from extrinsplat.grouping.distributed import gaussian_ranges, group_objects_dask, view_chunks
 from extrinsplat.io.labels import load_label_folders, save_label_images
 from extrinsplat.testing.synthetic import Degradations, make_scene, render_all_label_images
+
+BUILD_FOLDERS = ("masks_sam", "masks", "keyviews")  # compared file by file, byte for byte
 
 
 @pytest.fixture(scope="module")
@@ -81,7 +87,9 @@ def test_gaussian_ranges():
     np.testing.assert_array_equal(gaussian_ranges(0, 4), [0, 0])
 
 
-@pytest.mark.parametrize("chunks, shards", [(None, None), (3, 5), (8, 1), (2, 3)])
+# the defaults (one shard per worker), and more shards than workers with uneven chunks; one view
+# per chunk is the killed-worker test's
+@pytest.mark.parametrize("chunks, shards", [(None, None), (3, 5)])
 def test_same_bits_as_group_objects(client, scene, masks, reference, chunks, shards):
     seen = []
     timings = {}
@@ -124,18 +132,120 @@ def test_errors_are_those_of_group_objects(client, scene, masks):
         group_objects_dask(client, g, cams, uneven, chunks=1)
 
 
-def test_build_cli_on_a_dask_scheduler(client, tmp_path):
-    """`extrinsplat build --dask ADDRESS` writes the groups of the plain build, bit for bit."""
+@pytest.fixture(scope="module")
+def scenes(tmp_path_factory):
+    """Two tiny INRIA scene folders a and b (1,125 Gaussians, 6 views at 64x48, label folders,
+    a's nouns.json) and the ONNX files of a tiny SAM model."""
     pytest.importorskip("onnxruntime")
-    from extrinsplat.grouping import load_groups
-    from helpers import run_cli, write_inria_scene
+    from helpers import SAM_DECODER, make_sam_decoder, make_sam_encoder, write_inria_scene
 
-    write_inria_scene(tmp_path)
-    common = ["--masks", tmp_path / "source" / "object_mask", "--hypotheses", tmp_path / "nouns.json", "--quiet"]
-    assert run_cli("build", tmp_path / "output", "--out", tmp_path / "plain", *common) == 0
+    root = tmp_path_factory.mktemp("scenes")
+    write_inria_scene(root, source="src_a", output="a", seed=0)
+    write_inria_scene(root, source="src_b", output="b", seed=1, nouns=False)
+    sam = (make_sam_encoder(root / "enc.onnx"), make_sam_decoder(root / "dec.onnx", **SAM_DECODER))
+    return root, sam
+
+
+def sam_options(root: Path, sam) -> list:
+    files = ["--sam-encoder", sam[0], "--sam-decoder", sam[1], "--points-per-side", 4]
+    return [*files, "--hypotheses", root / "nouns.json", "--allow-missing", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def plain_builds(scenes):
+    """The plain (no cluster) SAM builds of a and b: {name: folder}."""
+    from helpers import run_cli
+
+    root, sam = scenes
+    out = {name: root / "plain" / name for name in ("a", "b")}
+    for name, folder in out.items():
+        assert run_cli("build", root / name, "--out", folder, *sam_options(root, sam)) == 0
+    return out
+
+
+def assert_same_build(got: Path, expected: Path, folders=BUILD_FOLDERS):
+    """The two build folders hold the same label images, groups, key views and index."""
+    from extrinsplat.grouping import load_groups
+
+    for name in folders:
+        files = sorted(p.relative_to(expected) for p in (expected / name).rglob("*") if p.is_file())
+        assert files == sorted(p.relative_to(got) for p in (got / name).rglob("*") if p.is_file()), name
+        assert files, name
+        for f in files:
+            assert (got / f).read_bytes() == (expected / f).read_bytes(), f
+    assert_identical(load_groups(got / "groups.npz"), load_groups(expected / "groups.npz"))
+    with np.load(got / "index.npz") as a, np.load(expected / "index.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in b.files:
+            assert a[key].tobytes() == b[key].tobytes(), key
+
+
+def test_build_cli_on_a_dask_scheduler(client, scenes, tmp_path):
+    """`extrinsplat build --dask ADDRESS` with a label folder: the groups and key views of the
+    plain build, bit for bit (the workers read the label PNGs and the photos)."""
+    from helpers import run_cli
+
+    root, _ = scenes
+    common = ["--masks", root / "src_a" / "object_mask", "--hypotheses", root / "nouns.json", "--quiet"]
+    assert run_cli("build", root / "a", "--out", tmp_path / "plain", *common) == 0
     address = client.scheduler.address
-    assert run_cli("build", tmp_path / "output", "--out", tmp_path / "dask", "--dask", address, *common) == 0
-    assert_identical(load_groups(tmp_path / "dask" / "groups.npz"), load_groups(tmp_path / "plain" / "groups.npz"))
+    assert run_cli("build", root / "a", "--out", tmp_path / "dask", "--dask", address, *common) == 0
+    assert_same_build(tmp_path / "dask", tmp_path / "plain", folders=("keyviews",))
+
+
+def test_batch_build_over_one_cluster(client, scenes, plain_builds, tmp_path):
+    """`extrinsplat build a b --out OUT --dask ADDRESS` with SAM masks: OUT/a and OUT/b are the
+    plain builds of a and b (SAM label images, associated masks, groups, key views, index)."""
+    from helpers import run_cli
+
+    root, sam = scenes
+    out = tmp_path / "batch"
+    args = ["build", root / "a", root / "b", "--out", out, "--dask", client.scheduler.address, *sam_options(root, sam)]
+    assert run_cli(*args) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["a", "b"]
+    for name, plain in plain_builds.items():
+        assert_same_build(out / name, plain)
+    manifest = json.loads((out / "a" / "manifest.json").read_text())
+    assert set(manifest["stages"]) >= {"sam", "association", "groups", "keyviews", "index"}
+    from extrinsplat.build.mask_stages import worker_sam
+
+    loads = client.run(lambda: worker_sam.cache_info()._asdict())  # the workers made the SAM masks
+    assert sum(c["hits"] + c["misses"] for c in loads.values()) == 12  # 6 views of each scene
+    assert all(c["misses"] <= 1 for c in loads.values())  # the model loaded once per worker
+
+
+def test_sam_models_load_once_per_process(scenes):
+    """sam_spec names a model by its files and options; worker_sam loads each once, with the
+    labels of the model it names."""
+    import cv2
+
+    from extrinsplat.build.mask_stages import sam_spec, worker_sam
+    from extrinsplat.masks.auto import AutoMaskSettings, generate_label_images
+    from extrinsplat.masks.sam import load_sam
+
+    root, sam = scenes
+    model = load_sam(*sam, threads=1)
+    spec = sam_spec(model)
+    assert spec[:2] == sam_spec(sam)[:2] == tuple(str(p) for p in sam)
+    assert spec[3] == ("CPUExecutionProvider",) and spec[4] == 1 and sam_spec(sam)[3:] == (None, None)
+    assert worker_sam(*spec) is worker_sam(*spec) is not model
+    image = np.ascontiguousarray(cv2.imread(str(sorted((root / "src_a" / "images").iterdir())[0]))[..., ::-1])
+    settings = AutoMaskSettings(points_per_side=4)
+    np.testing.assert_array_equal(
+        generate_label_images(worker_sam(*spec), image, settings), generate_label_images(model, image, settings)
+    )
+
+
+def test_map_unordered(client):
+    """Every item's result, in any order, the shared arguments sent once; a task's error raised."""
+    import operator
+
+    from extrinsplat.build.cluster import map_unordered
+
+    assert sorted(map_unordered(client, operator.add, [1, 2, 3], shared=(10,))) == [11, 12, 13]
+    assert list(map_unordered(client, operator.add, [], shared=(10,))) == []
+    with pytest.raises(ZeroDivisionError):
+        list(map_unordered(client, operator.truediv, [1, 0], shared=(1,)))
 
 
 class DiesOnce:

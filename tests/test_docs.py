@@ -231,9 +231,14 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
     # What the page says the commands print and write.
     assert "1,125 Gaussians, SH degree 0" in out
     # the printed example of step 4 (scores may differ in the last digit between machines)
-    assert re.search(r"'coffee cup': 1 object, (\d+) Gaussians\n  L0_1 +0\.8\d\d  coffee mug ", out)
     assert re.search(
-        r"'mug handle': 2 objects, (\d+) Gaussians\n  L1_2 +1\.000  mug handle .*\n  L0_1 +0\.8\d\d  mug ", out
+        r"'coffee cup': 1 object, (\d+) Gaussians \(rule relative\)\n  L0_1 +0\.8\d\d  margin \+0\.\d+  coffee mug ",
+        out,
+    )
+    assert re.search(
+        r"'mug handle': 2 objects, (\d+) Gaussians \(rule relative\)\n  L1_2 +1\.000  margin \+0\.\d+  mug handle .*\n"
+        r"  L0_1 +0\.8\d\d  margin \+0\.\d+  mug ",
+        out,
     )
     assert "'mug handle': 1 object" in out  # --top-k 1
     query_dir = tmp_path / "kitchen_idx" / "queries"

@@ -303,3 +303,28 @@ def test_selection_cleanup_grow_shrink_outliers_components_crop():
         edit.crop_box(g, core, (1, 1, 1), (0, 0, 0))
     with pytest.raises(ValueError, match="radius"):
         edit.grow(g, core, -1)
+
+
+def test_before_after_render_shows_where_the_edit_is(scene):
+    g, cam = scene.gaussians, scene.cameras[0]
+    ids = scene.members(0, 1)
+    ba = edit.before_after_render(g, edit.remove(g, ids), cam)
+    np.testing.assert_array_equal(ba.before, xs.render(g, cam).rgb)
+    np.testing.assert_array_equal(ba.after, xs.render(edit.remove(g, ids), cam).rgb)
+    alone = xs.render(edit.keep(g, ids), cam).alpha
+    assert ba.change.shape == alone.shape and ba.change.dtype == np.float32
+    assert ba.change[alone < 1e-4].max() < 1e-4  # nothing changes where the object never reaches
+    assert ba.change[alone > 0.9].mean() > 0.01
+
+
+def test_edit_package_keeps_every_name():
+    from extrinsplat.edit import render, selection, transforms
+
+    for name in edit.__all__:
+        assert getattr(edit, name) is getattr(selection, name, None) or getattr(edit, name) is getattr(
+            transforms, name, None
+        ) or getattr(edit, name) is getattr(render, name, None)
+    for old in ("selection_ids", "grow", "shrink", "drop_outliers", "largest_component", "crop_box", "remove",
+                "keep", "translate", "rotate", "scale", "recolor", "tint", "highlight_render", "HighlightRender",
+                "rotation_matrix", "sh_basis", "sh_rotation_matrix", "rotate_sh", "selection_center"):  # fmt: skip
+        assert old in edit.__all__ and callable(getattr(edit, old))

@@ -67,3 +67,33 @@ def test_the_snowmiku_masks_are_there():
     assert len(doll) == 13 and {s for _, s in doll.values()} == {"tune", "holdout"}
     assert all(m.shape == (186, 248) and m.any() for m, _ in doll.values())
     assert len(load_view_masks(MASKS, "door")) >= 4 and len(load_view_masks(MASKS, "bed")) >= 4
+
+
+def test_cli_eval_views_scores_an_ids_file(tmp_path, capsys):
+    from extrinsplat.build.pipeline import load_scene
+    from helpers import run_cli, write_inria_scene
+
+    write_inria_scene(tmp_path, n_objects=2, per_object=200, n_views=3)
+    scene = load_scene(tmp_path / "output")
+    g, cams = scene.gaussians, scene.cameras
+    ids = np.arange(len(g) // 2)
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    views = {}
+    for i, cam in enumerate(cams):
+        Image.fromarray((selection_share(g, cam, ids) >= 0.5).astype(np.uint8)).save(masks / f"{cam.name}.png")
+        views[cam.name] = {"objects": ["thing"], "split": "tune" if i else "holdout"}
+    meta = {"size": [cams[0].width, cams[0].height], "labels": {"thing": 1}, "views": views}
+    (masks / "masks.json").write_text(json.dumps(meta))
+    (tmp_path / "ids.txt").write_text(" ".join(map(str, ids)))
+    report = tmp_path / "report.json"
+    argv = ["eval", "views", tmp_path / "output", "--masks", masks, "--object", "thing", "--ids", tmp_path / "ids.txt"]
+    assert run_cli(*argv, "--json", report) == 0
+    out = json.loads(report.read_text())
+    assert out["miou"] == pytest.approx(1.0) and out["n_views"] == 3
+    assert out["tune_miou"] == pytest.approx(1.0) and out["holdout_miou"] == pytest.approx(1.0)
+    assert "mIoU 1.0000" in capsys.readouterr().out
+    assert run_cli(*argv, "--json", report) == 1  # not replaced without --overwrite
+    assert run_cli(*argv, "--split", "holdout") == 0
+    assert "holdout  mIoU" in capsys.readouterr().out
+    assert run_cli(*argv[:-2], "--ids", tmp_path / "none.txt") == 1

@@ -269,3 +269,29 @@ def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
     assert set(ruled.gaussians.tolist()) <= set(paper.gaussians.tolist()) | true
     got = set(ruled.gaussians.tolist())
     assert len(true & got) / len(true | got) > 0.85
+    clean = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2, rule="clean")
+    got = set(clean.gaussians.tolist())
+    assert len(true & got) / len(true | got) > 0.85
+    with pytest.raises(ValueError, match="rule must be one of"):
+        select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rule="best")
+
+
+def test_fill_small_holes_and_depth_clip():
+    from extrinsplat.masks.prompted import depth_clip, fill_small_holes
+
+    ring = np.zeros((40, 40), bool)
+    ring[5:35, 5:35] = True
+    ring[10:12, 10:12] = False  # an eye: 4 px
+    ring[15:30, 15:30] = False  # a large hole: 225 px
+    filled = fill_small_holes(ring, 0.05)
+    assert filled[10:12, 10:12].all() and not filled[15:30, 15:30].any()
+    assert (filled & ~ring).sum() == 4
+    assert fill_small_holes(ring, 1.0)[15:30, 15:30].all()
+    assert np.array_equal(fill_small_holes(ring, 0.0), ring)
+    depth = np.full((40, 40), 2.0, np.float32)
+    depth[:, 30:] = 5.0  # a wall behind
+    depth[:, :3] = 0.0  # nothing drawn: kept
+    m = np.ones((40, 40), bool)
+    clipped = depth_clip(m, depth, 1.8, 2.2, 0.1)
+    assert clipped[:, :30].all() and not clipped[:, 30:].any()
+    assert not depth_clip(m, depth, 3.0, 6.0, 0.1)[:, 3:30].any()

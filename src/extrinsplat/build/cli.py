@@ -253,10 +253,15 @@ def build_parser() -> argparse.ArgumentParser:
     build.add_argument("--quiet", action="store_true", help="no progress bars and no report")
     cluster = build.add_mutually_exclusive_group()
     cluster.add_argument(
-        "--dask", metavar="ADDRESS", help="group on this Dask scheduler, e.g. tcp://host:8786 (the dask extra)"
+        "--dask",
+        metavar="ADDRESS",
+        help="run SAM masks, grouping and key views on this Dask scheduler, e.g. tcp://host:8786 (the dask extra)",
     )
     cluster.add_argument(
-        "--workers", type=_positive_int, metavar="N", help="group on a local Dask cluster of N worker processes"
+        "--workers",
+        type=_positive_int,
+        metavar="N",
+        help="run SAM masks, grouping and key views on a local Dask cluster of N worker processes",
     )
     build.set_defaults(func=cmd_build)
 

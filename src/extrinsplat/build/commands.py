@@ -281,7 +281,7 @@ def _build_one(args, scene_dir: str, out: str, vlm, client) -> None:
     settings = AutoMaskSettings(points_per_side=args.points_per_side) if sam else None
     result = build_scene_index(
         scene,
-        args.out,
+        out,
         masks=masks,
         sam=sam,
         sam_settings=settings,

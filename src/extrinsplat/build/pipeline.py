@@ -155,9 +155,12 @@ def build_scene_index(
     log : callable, optional
         ``log(str)`` receives the report lines (default: print them unless `quiet`).
     client : distributed.Client, optional
-        Group the objects on this Dask cluster (grouping.group_objects_dask; the workers read
-        the label folders themselves). The groups are the same bit for bit, so a build made
-        with or without it resumes with the other.
+        Run the per-view stages on this Dask cluster (see docs/distributed.md): the SAM masks
+        (one task per view, the model loaded once per worker), the grouping
+        (grouping.group_objects_dask) and the key views (one task per run of views); the
+        workers read the photos, label folders and model files from their paths. The files are
+        the same bit for bit, so a build made with or without it resumes with the other. The
+        association of SAM masks, the VLM, the encoder and the contact sheet run here.
 
     Returns
     -------
@@ -236,13 +239,15 @@ def _build(
     t_start = time.perf_counter()
     scene, scene_key = _open_scene(run, scene, overwrite)
 
-    labels, masks_key = masks_stage(run, scene, scene_key, masks, sam, sam_settings, views, allow_missing)
+    labels, masks_key = masks_stage(run, scene, scene_key, masks, sam, sam_settings, views, allow_missing, client)
     settings = GroupSettings(views=views, tau_h=tau_h, tau_alpha=tau_alpha, neutral=neutral, client=client)
     groups, groups_key = groups_stage(run, scene, scene_key, labels, masks_key, settings)
     objects = [oid for oid, n in zip(groups.object_ids, groups.sizes()) if n > 0]
     if not objects:
         raise PipelineError("no object has any Gaussian: check that the masks belong to these cameras")
-    view_files, keyviews_key = keyviews_stage(run, scene, groups, groups_key, labels, objects, n_key_views, max_side)
+    view_files, keyviews_key = keyviews_stage(
+        run, scene, groups, groups_key, labels, objects, n_key_views, max_side, client
+    )
     inputs = HypothesesInputs(
         groups=groups,
         objects=objects,

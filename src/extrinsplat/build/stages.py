@@ -7,6 +7,7 @@ extrinsplat.build.manifest); it is skipped when its key and files are there:
     masks          label images (in extrinsplat.build.mask_stages)
     groups         group_objects -> groups.npz
     key views      the largest-mask views with the green outline -> keyviews/<object>_<k>.jpg
+                   (on a Dask client: one task per run of views, the workers reading the photos)
     hypotheses     a VLM (answers cached in vlm_cache/) or a hypotheses file -> hypotheses.json
     index          the text encoder and build_index -> index.npz, encoder.json
     contact sheet  contact_sheet/<object>.png and index.html
@@ -17,6 +18,8 @@ changed input reruns a stage and the ones after it.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import os
 import shutil
 import time
@@ -27,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from extrinsplat.build.cluster import map_unordered
 from extrinsplat.build.contact_sheet import SheetObject, write_contact_sheet
 from extrinsplat.build.encoders import encoder_files
 from extrinsplat.build.errors import PipelineError
@@ -34,6 +38,7 @@ from extrinsplat.build.manifest import _Run, read_json_object, write_json
 from extrinsplat.build.progress import announce_compilation, plural
 from extrinsplat.build.scene import IN_FOLDER_SCENE, Scene, save_scene_files
 from extrinsplat.grouping import ObjectGroups, group_objects, group_objects_dask, load_groups
+from extrinsplat.grouping.distributed import view_chunks
 from extrinsplat.index import ExtrinsicIndex, build_index, load_index
 from extrinsplat.io.files import write_atomically
 from extrinsplat.io.views import resolve_views
@@ -240,6 +245,7 @@ def keyviews_stage(
     objects: list[str],
     n: int,
     max_side: int,
+    client: Any = None,
 ) -> tuple[dict[str, list[str]], str]:
     """The key views of the objects, outlined in green (OUT/keyviews/<object>_<k>.jpg).
 
@@ -261,6 +267,9 @@ def keyviews_stage(
         Key views per object.
     max_side : int
         Longest side of a key view image, pixels.
+    client : distributed.Client, optional
+        Draw the images on this Dask cluster, one task per run of the views needed; the workers
+        read the photos and label images from their paths. The same bytes as without it.
 
     Returns
     -------
@@ -280,7 +289,7 @@ def keyviews_stage(
         run.status["key views"] = "skipped (done)"
         return view_files, key
     run.forget("keyviews")
-    _write_key_views(run, scene, groups, labels, objects, n, max_side)
+    _write_key_views(run, scene, groups, labels, objects, n, max_side, client)
     run.finish("keyviews", key, ["keyviews/keyviews.json"], objects=len(objects))
     view_files = key_view_files(run)
     if view_files is None:
@@ -289,7 +298,14 @@ def keyviews_stage(
 
 
 def _write_key_views(
-    run: _Run, scene: Scene, groups: ObjectGroups, labels: Any, objects: list[str], n: int, max_side: int
+    run: _Run,
+    scene: Scene,
+    groups: ObjectGroups,
+    labels: Any,
+    objects: list[str],
+    n: int,
+    max_side: int,
+    client: Any = None,
 ) -> None:
     """OUT/keyviews/<object>_<k>.jpg and their listing keyviews.json; each photo is read once."""
     t0 = time.perf_counter()
@@ -297,13 +313,18 @@ def _write_key_views(
     rows = [groups.index_of(o) for o in objects]
     needed = sorted({int(v) for o in rows for v in groups.key_views(o, n)})
     with run.progress("key views", len(needed)) as bar:
+        if client is not None:
+            made = _key_views_on_cluster(client, scene, groups, labels, objects, n, max_side, needed, bar)
+        else:
 
-        def image(v: int) -> np.ndarray:
-            out = scene.image(v)
-            bar.update()
-            return out
+            def image(v: int) -> np.ndarray:
+                out = scene.image(v)
+                bar.update()
+                return out
 
-        made = key_view_images(groups, image, labels.__getitem__, n, objects=objects, max_side=max_side, encode="jpeg")
+            made = key_view_images(
+                groups, image, labels.__getitem__, n, objects=objects, max_side=max_side, encode="jpeg"
+            )
     files = {}
     for oid, images in made.items():
         names = []
@@ -315,6 +336,62 @@ def _write_key_views(
     write_json(folder / "keyviews.json", files)
     run.add("key views", time.perf_counter() - t0)
     run.status["key views"] = f"{len(needed)} views read, {sum(map(len, files.values()))} images"
+
+
+@dataclass(frozen=True)
+class _KeyViewTable:
+    """What key_view_images reads of the groups, with each object's key views cut to a run of views.
+
+    object_ids, levels, labels, view_names as ObjectGroups has them; views[o] the key views of
+    object o (largest mask first) among the views in `keep` (all of them when None).
+    """
+
+    object_ids: tuple
+    levels: np.ndarray
+    labels: np.ndarray
+    view_names: tuple
+    views: dict
+    keep: frozenset | None = None
+
+    def key_views(self, o: int, n: int) -> list[int]:
+        return [v for v in self.views[o][:n] if self.keep is None or v in self.keep]
+
+
+def _key_view_task(photos: Scene, table: _KeyViewTable, labels: Any, n: int, max_side: int, run_views) -> dict:
+    """On a worker: {(object id, view): JPEG bytes} of the key views among `run_views`."""
+    part = dataclasses.replace(table, keep=frozenset(int(v) for v in run_views))
+    objects = [table.object_ids[o] for o in table.views if part.key_views(o, n)]
+    made = key_view_images(part, photos.image, labels.__getitem__, n, objects=objects, max_side=max_side, encode="jpeg")
+    rows = {oid: o for o, oid in enumerate(table.object_ids)}
+    return {(oid, v): data for oid, images in made.items() for v, data in zip(part.key_views(rows[oid], n), images)}
+
+
+def _key_views_on_cluster(
+    client, scene: Scene, groups: ObjectGroups, labels: Any, objects: list[str], n: int, max_side: int, needed, bar
+) -> dict[str, list[bytes]]:
+    """key_view_images' result, drawn on the cluster: one task per run of views, photos read there.
+
+    Each task outlines the objects of its views with key_view_images itself (the same code,
+    so the same bytes); an object whose key views fall in several runs gets its images from
+    each, put back in its key views' order.
+    """
+    rows = [groups.index_of(o) for o in objects]
+    views = {o: [int(v) for v in groups.key_views(o, n)] for o in rows}
+    table = _KeyViewTable(
+        tuple(groups.object_ids), np.asarray(groups.levels), np.asarray(groups.labels), tuple(groups.view_names), views
+    )
+    per_view = np.bincount([v for o in rows for v in views[o]], minlength=max(needed, default=0) + 1)[needed]
+    threads = max(1, sum(client.nthreads().values()))
+    runs = [[needed[i] for i in run] for run in view_chunks(per_view + 1.0, 4 * threads)]  # + 1: the photo read
+    photos = dataclasses.replace(scene, gaussians=None)  # the workers need the photos only
+    images: dict = {}
+    with contextlib.closing(
+        map_unordered(client, _key_view_task, runs, shared=(photos, table, labels, n, max_side), name="key-views")
+    ) as done:
+        for part in done:
+            images.update(part)
+            bar.update(len({v for _, v in part}))
+    return {groups.object_ids[o]: [images[groups.object_ids[o], v] for v in views[o]] for o in rows}
 
 
 def key_view_files(run: _Run) -> dict[str, list[str]] | None:

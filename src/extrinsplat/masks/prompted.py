@@ -49,6 +49,7 @@ from extrinsplat.io.views import resolve_views
 from extrinsplat.raster import INRIA, RasterSettings, render
 
 __all__ = [
+    "RULES",
     "PromptRound",
     "PromptedSelection",
     "grabcut_segment",
@@ -61,6 +62,13 @@ __all__ = [
 ]
 
 SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
+
+# Named option sets of `select_by_prompt` (its ``rule``): the paper's rule alone, and the cleanup
+# measured best on a real scene (benchmarks/bench_prompted.py, docs/snowmiku_doll.md).
+RULES = {
+    "paper": {},
+    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1},
+}
 
 
 # -- GrabCut ------------------------------------------------------------------------------
@@ -549,6 +557,7 @@ def select_by_prompt(
     rounds: int = 3,
     views=None,
     min_jaccard: float = 0.98,
+    rule: str = "paper",
     tau_h: float = 0.9,
     tau_alpha: float = 0.1,
     neutral: str = "both",
@@ -587,6 +596,11 @@ def select_by_prompt(
         always used.
     min_jaccard : float, optional
         Stop early once a round changes the selection less than this (Jaccard index).
+    rule : {"paper", "clean"}, optional
+        Defaults of the four options below: "paper" (default) lifts every mask by the paper's
+        rule alone (all None); "clean" is the set measured best on the real Snow Miku scene
+        (``RULES["clean"]``: visibility_tol 0.1, fill_holes 0.05, depth_tol 0.1; see
+        docs/snowmiku_doll.md). An option given explicitly overrides its preset.
     tau_h, tau_alpha : float, optional
         Entropy and opacity thresholds of neutral points, as in ``group_objects``.
     neutral : str, optional
@@ -621,6 +635,13 @@ def select_by_prompt(
         For an unknown view, no or invalid prompt, negative rounds, images that do not match the
         cameras, or a prompt whose mask is empty or holds no Gaussian.
     """
+    if rule not in RULES:
+        raise ValueError(f"rule must be one of {', '.join(RULES)}, got {rule!r}")
+    preset = RULES[rule]
+    margin = preset.get("margin") if margin is None else margin
+    visibility_tol = preset.get("visibility_tol") if visibility_tol is None else visibility_tol
+    fill_holes = preset.get("fill_holes") if fill_holes is None else fill_holes
+    depth_tol = preset.get("depth_tol") if depth_tol is None else depth_tol
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
