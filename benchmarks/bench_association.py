@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
-from extrinsplat.testing import synthetic as sy
 from extrinsplat.masks.association import Associator, adjusted_rand_index, proximity_order
+from extrinsplat.testing import synthetic as sy
 from machine import machine_line, peak_rss_mb
 
 
@@ -70,10 +70,16 @@ def run(name: str, scene) -> dict:
         ari.append(adjusted_rand_index(t[t > 0], p[t > 0]))
     contrib_ms, assoc_ms = 1e3 * np.median(t_contrib), 1e3 * np.median(t_assoc)
     return dict(
-        name=name, contrib_ms=contrib_ms, assoc_ms=assoc_ms, ratio=assoc_ms / contrib_ms, final_ms=1e3 * t_final,
-        ari=ari, objects=result.n_objects.tolist(), true=[len(np.unique(x[x > 0])) for x in scene.labels],
+        name=name,
+        contrib_ms=contrib_ms,
+        assoc_ms=assoc_ms,
+        ratio=assoc_ms / contrib_ms,
+        final_ms=1e3 * t_final,
+        ari=ari,
+        objects=result.n_objects.tolist(),
+        true=[len(np.unique(x[x > 0])) for x in scene.labels],
         peak_mb=peak_rss_mb(),
-    )  # fmt: skip
+    )
 
 
 def main(argv=None) -> int:
@@ -82,14 +88,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     print(machine_line())
     print(f"baseline peak memory after imports: {peak_rss_mb():.0f} MB")
-    head = f"{'workload':<44} {'contrib':>8} {'assoc':>7} {'a/c':>5} {'final':>7} {'ARI per level':>22} {'objects/true':>18} {'peak MB':>8}"
+    head = (
+        f"{'workload':<44} {'contrib':>8} {'assoc':>7} {'a/c':>5} {'final':>7} "
+        f"{'ARI per level':>22} {'objects/true':>18} {'peak MB':>8}"
+    )
     print(head)
     for name, scene in workloads(args.quick):
         r = run(name, scene)
         ari = " ".join(f"{a:.4f}" for a in r["ari"])
         objs = " ".join(f"{o}/{t}" for o, t in zip(r["objects"], r["true"]))
-        print(f"{r['name']:<44} {r['contrib_ms']:>6.1f}ms {r['assoc_ms']:>5.1f}ms {r['ratio']:>5.2f} "
-              f"{r['final_ms']:>5.0f}ms {ari:>22} {objs:>18} {r['peak_mb']:>8.0f}")  # fmt: skip
+        print(
+            f"{r['name']:<44} {r['contrib_ms']:>6.1f}ms {r['assoc_ms']:>5.1f}ms {r['ratio']:>5.2f} "
+            f"{r['final_ms']:>5.0f}ms {ari:>22} {objs:>18} {r['peak_mb']:>8.0f}"
+        )
     return 0
 
 

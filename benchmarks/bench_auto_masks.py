@@ -63,7 +63,11 @@ def postprocess(model, emb, decoded, settings, reference: bool):
     per_level = [[] for _ in range(auto.N_LEVELS)]
     for low, iou in decoded:
         tiles = None if reference else auto._tiles_for(model, emb, low.shape[-2:])
-        found = auto._filtered(model, emb, low, iou, settings) if reference else auto._filtered_fast(model, emb, low, iou, settings, tiles)
+        found = (
+            auto._filtered(model, emb, low, iou, settings)
+            if reference
+            else auto._filtered_fast(model, emb, low, iou, settings, tiles)
+        )
         for level, candidate in found:
             per_level[level].append(candidate)
     times["filter"] = time.process_time() - t
@@ -102,14 +106,24 @@ def run(name: str, side: int, repeat: int, folder: Path) -> dict:
     fast_labels, fast, fast_mb = measure(model, emb, decoded, settings, False, repeat)
     if not np.array_equal(ref_labels, fast_labels):
         raise AssertionError(f"{name}: the fast path's label images differ from the reference's")
-    return {"name": name, "decode": t_decode, "ref": ref, "fast": fast, "ref_mb": ref_mb, "fast_mb": fast_mb,
-            "masks": n_masks, "labels": [int(m.max()) for m in fast_labels]}  # fmt: skip
+    return {
+        "name": name,
+        "decode": t_decode,
+        "ref": ref,
+        "fast": fast,
+        "ref_mb": ref_mb,
+        "fast_mb": fast_mb,
+        "masks": n_masks,
+        "labels": [int(m.max()) for m in fast_labels],
+    }
 
 
 def report(r: dict, side: int) -> None:
     ref_total, fast_total = sum(r["ref"].values()), sum(r["fast"].values())
-    print(f"\n{r['name']} decoder, {HEIGHT}x{WIDTH}, {side}x{side} grid: {r['masks']} masks pass the IoU filter, "
-          f"labels per level {r['labels']} (identical on both paths)")  # fmt: skip
+    print(
+        f"\n{r['name']} decoder, {HEIGHT}x{WIDTH}, {side}x{side} grid: {r['masks']} masks pass the IoU filter, "
+        f"labels per level {r['labels']} (identical on both paths)"
+    )
     print(f"  {'stage':<8} {'reference s':>12} {'fast s':>9} {'ratio':>7}")
     for stage in ("filter", "clean", "labels"):
         a, b = r["ref"][stage], r["fast"][stage]
@@ -117,9 +131,14 @@ def report(r: dict, side: int) -> None:
     print(f"  {'post':<8} {ref_total:12.3f} {fast_total:9.3f} {ref_total / fast_total:6.1f}x")
     print(f"  decode   {r['decode']:12.3f} (shared)")
     view_ref, view_fast = r["decode"] + ref_total, r["decode"] + fast_total
-    print(f"  per view {view_ref:12.3f} {view_fast:9.3f} {view_ref / view_fast:6.1f}x   "
-          f"post-processing {ref_total / view_ref:.0%} -> {fast_total / view_fast:.0%} of the view")  # fmt: skip
-    print(f"  peak MB  {r['ref_mb']:12.1f} {r['fast_mb']:9.1f} {r['ref_mb'] / r['fast_mb']:6.1f}x (tracemalloc, post-processing)")
+    print(
+        f"  per view {view_ref:12.3f} {view_fast:9.3f} {view_ref / view_fast:6.1f}x   "
+        f"post-processing {ref_total / view_ref:.0%} -> {fast_total / view_fast:.0%} of the view"
+    )
+    print(
+        f"  peak MB  {r['ref_mb']:12.1f} {r['fast_mb']:9.1f} {r['ref_mb'] / r['fast_mb']:6.1f}x "
+        "(tracemalloc, post-processing)"
+    )
 
 
 def main() -> None:

@@ -56,9 +56,11 @@ def build_workload(n_gaussians: int, n_views: int):
     masks = [synthetic.render_label_images(scene, cam).astype(np.uint16) for cam in scene.cameras]
     t2 = time.perf_counter()
     n_objects = int(scene.labels[0].max())
-    print(f"scene: {len(scene.gaussians):,} Gaussians, {n_objects} objects x {scene.labels.shape[0]} levels, "
-          f"{len(scene.cameras)} views at {scene.cameras[0].width}x{scene.cameras[0].height}; "
-          f"built in {t1 - t0:.1f} s, label images in {t2 - t1:.1f} s (CPU, not timed below)")  # fmt: skip
+    print(
+        f"scene: {len(scene.gaussians):,} Gaussians, {n_objects} objects x {scene.labels.shape[0]} levels, "
+        f"{len(scene.cameras)} views at {scene.cameras[0].width}x{scene.cameras[0].height}; "
+        f"built in {t1 - t0:.1f} s, label images in {t2 - t1:.1f} s (CPU, not timed below)"
+    )
     return scene, masks
 
 
@@ -134,7 +136,10 @@ def print_table(n_views: int, cpu: dict, n_cpu: int, gpu: dict | None) -> list[d
     """One row per stage: per-view medians, totals over n_views, CPU / CUDA."""
     rows = []
     scale = n_views / n_cpu
-    head = f"{'stage':<14} {'CUDA ms/view':>12} {'CUDA total s':>12} {'CPU ms/view':>12} {'CPU total s':>14} {'CPU/CUDA':>9}"
+    head = (
+        f"{'stage':<14} {'CUDA ms/view':>12} {'CUDA total s':>12} {'CPU ms/view':>12} "
+        f"{'CPU total s':>14} {'CPU/CUDA':>9}"
+    )
     print(head)
     print("-" * len(head))
     for stage in ("setup", "render", "contributions", "matching"):
@@ -154,10 +159,20 @@ def print_table(n_views: int, cpu: dict, n_cpu: int, gpu: dict | None) -> list[d
             return f"{v * scale_by:{width}.{prec}f}" if v is not None else f"{'-':>{width}}"
 
         extrap = "*" if c_total is not None and n_cpu < n_views else " "
-        print(f"{stage:<14} {f(g_view, 1e3, 12, 1)} {f(g_total, 1, 12, 2)} {f(c_view, 1e3, 12, 1)} "
-              f"{f(c_total, 1, 13, 1)}{extrap} {f(ratio, 1, 9, 1)}")  # fmt: skip
-        rows.append(dict(stage=stage, cuda_ms_per_view=g_view and 1e3 * g_view, cuda_total_s=g_total,
-                         cpu_ms_per_view=c_view and 1e3 * c_view, cpu_total_s=c_total, cpu_over_cuda=ratio))  # fmt: skip
+        print(
+            f"{stage:<14} {f(g_view, 1e3, 12, 1)} {f(g_total, 1, 12, 2)} {f(c_view, 1e3, 12, 1)} "
+            f"{f(c_total, 1, 13, 1)}{extrap} {f(ratio, 1, 9, 1)}"
+        )
+        rows.append(
+            dict(
+                stage=stage,
+                cuda_ms_per_view=g_view and 1e3 * g_view,
+                cuda_total_s=g_total,
+                cpu_ms_per_view=c_view and 1e3 * c_view,
+                cpu_total_s=c_total,
+                cpu_over_cuda=ratio,
+            )
+        )
     if n_cpu < n_views:
         print(f"* CPU totals extrapolated from {n_cpu} of the {n_views} views (x {scale:.1f})")
     print("setup = CUDA projection + depth sort + binning alone (part of render and contributions)")
@@ -207,15 +222,24 @@ def main(argv=None) -> int:
     print()
     rows = print_table(n_views, cpu, n_cpu, gpu)
     if gpu is not None:
-        print(f"peak device memory in use: {memory.peak / 2**20:.0f} MiB (context); rasterizer buffers + "
-              f"scene: {gpu['buffers_bytes'] / 2**20:.0f} MiB")  # fmt: skip
+        print(
+            f"peak device memory in use: {memory.peak / 2**20:.0f} MiB (context); rasterizer buffers + "
+            f"scene: {gpu['buffers_bytes'] / 2**20:.0f} MiB"
+        )
         if gpu["matching_s"] is not None:
             verdict = "met" if gpu["matching_s"] <= 5.0 else "not met"
             print(f"target: whole matching <= 5 s on one GPU: {gpu['matching_s']:.2f} s ({verdict})")
     print(f"peak host memory {peak_rss_mb():.0f} MB; whole run {time.perf_counter() - t_start:.0f} s")
     if args.json:
-        info = dict(machine=machine, views=n_views, gaussians=n_gaussians, cpu_views=n_cpu, rows=rows,
-                    first_view_s=gpu and gpu["first_view_s"], device_peak_bytes=memory.peak or None)  # fmt: skip
+        info = dict(
+            machine=machine,
+            views=n_views,
+            gaussians=n_gaussians,
+            cpu_views=n_cpu,
+            rows=rows,
+            first_view_s=gpu and gpu["first_view_s"],
+            device_peak_bytes=memory.peak or None,
+        )
         Path(args.json).write_text(json.dumps(info, indent=2))
     return 0
 

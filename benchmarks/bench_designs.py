@@ -339,8 +339,9 @@ def merge_split(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n
     counts = np.empty((n_chunks, m_ranks), np.int32)
     R._records_by_rank(rec_start, rec_count, rec_rank, rec_col, rec_weight, counts, row_start, cols, weights)
     rank_length, rank_total = np.empty(m_ranks, np.int64), np.empty(m_ranks, np.float64)
-    R._sum_duplicates(row_start, cols, weights, level0_end, n_cols, max(1, min(m_ranks, 8 * n_chunks)), True,
-                      rank_length, rank_total)  # fmt: skip
+    R._sum_duplicates(
+        row_start, cols, weights, level0_end, n_cols, max(1, min(m_ranks, 8 * n_chunks)), True, rank_length, rank_total
+    )
     t1 = time.perf_counter()
     visible_ranks = np.flatnonzero(rank_total > 0)
     total, indptr = np.empty(n, np.float64), np.empty(n + 1, np.int32)

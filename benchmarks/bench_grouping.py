@@ -79,8 +79,11 @@ def interleaved_times(fns: dict, repeats: int) -> dict:
 def paired_ratio(times: dict, top: str, bottom: str) -> dict:
     """min / min over the repeats, and the median of the per-repeat ratios (side by side runs)."""
     per_repeat = np.asarray(times[top]) / np.asarray(times[bottom])
-    return dict(ratio=min(times[top]) / min(times[bottom]), ratio_median_paired=float(np.median(per_repeat)),
-                ratios_paired=[round(float(r), 3) for r in per_repeat])  # fmt: skip
+    return dict(
+        ratio=min(times[top]) / min(times[bottom]),
+        ratio_median_paired=float(np.median(per_repeat)),
+        ratios_paired=[round(float(r), 3) for r in per_repeat],
+    )
 
 
 def case_scaling(scene, cams, repeats: int) -> dict:
@@ -89,7 +92,9 @@ def case_scaling(scene, cams, repeats: int) -> dict:
     ids = {5: present[4], 100: present[min(99, present.size - 1)]}
     masks = {k: keep_objects(level0, int(top))[:, None] for k, top in ids.items()}
     objects = {k: len(xs.group_objects(scene.gaussians, cams, m)) for k, m in masks.items()}  # also the warm-up
-    times = interleaved_times({k: (lambda m=m: xs.group_objects(scene.gaussians, cams, m)) for k, m in masks.items()}, repeats)
+    times = interleaved_times(
+        {k: (lambda m=m: xs.group_objects(scene.gaussians, cams, m)) for k, m in masks.items()}, repeats
+    )
     out = {k: dict(objects=objects[k], seconds=min(times[k])) for k in masks}
     return dict(objects_5=out[5], objects_100=out[100], **paired_ratio(times, 100, 5))
 
@@ -100,6 +105,7 @@ def case_ratio(scene, cams, repeats: int) -> dict:
     xs.render(g, cams[0])
     xs.group_objects(g, cams[:1], masks[:1])  # warm-up
     timings: dict = {}
+
     def render_all():  # each image dropped at once: keeping 12 would time fresh memory too
         for cam in cams:
             xs.render(g, cam)
@@ -108,9 +114,14 @@ def case_ratio(scene, cams, repeats: int) -> dict:
         {"render": render_all, "matching": lambda: xs.group_objects(g, cams, masks, timings=timings)}, repeats
     )
     grp = xs.group_objects(g, cams, masks)
-    return dict(views=len(cams), objects=len(grp), render_s=min(times["render"]), matching_s=min(times["matching"]),
-                **paired_ratio(times, "matching", "render"),
-                contributions_share=timings["contributions"] / (timings["contributions"] + timings["grouping"]))  # fmt: skip
+    return dict(
+        views=len(cams),
+        objects=len(grp),
+        render_s=min(times["render"]),
+        matching_s=min(times["matching"]),
+        **paired_ratio(times, "matching", "render"),
+        contributions_share=timings["contributions"] / (timings["contributions"] + timings["grouping"]),
+    )
 
 
 def case_teatime(scene, cams) -> dict:
@@ -131,16 +142,29 @@ def case_teatime(scene, cams) -> dict:
     grp = xs.group_objects(g, cams, masks, timings=timings)
     wall = time.perf_counter() - t0 - mask_seconds[0]
     per_level = {int(lv): int((grp.levels == lv).sum()) for lv in np.unique(grp.levels)}
-    return dict(gaussians=len(g), views=len(cams), objects_per_level=per_level, matching_s=wall,
-                contributions_s=timings["contributions"], grouping_s=timings["grouping"],
-                mask_rendering_s_excluded=mask_seconds[0], view_totals_mb=grp.diagnostics["view_totals_bytes"] / 2**20,
-                members=int(grp.members.nnz), peak_rss_mb=peak_rss_mb(), rss_before_matching_mb=before_mb)  # fmt: skip
+    return dict(
+        gaussians=len(g),
+        views=len(cams),
+        objects_per_level=per_level,
+        matching_s=wall,
+        contributions_s=timings["contributions"],
+        grouping_s=timings["grouping"],
+        mask_rendering_s_excluded=mask_seconds[0],
+        view_totals_mb=grp.diagnostics["view_totals_bytes"] / 2**20,
+        members=int(grp.members.nnz),
+        peak_rss_mb=peak_rss_mb(),
+        rss_before_matching_mb=before_mb,
+    )
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--case", choices=["scaling", "ratio", "teatime", "all"], default="all",
-                    help="all = scaling and ratio (teatime runs only when asked)")  # fmt: skip
+    ap.add_argument(
+        "--case",
+        choices=["scaling", "ratio", "teatime", "all"],
+        default="all",
+        help="all = scaling and ratio (teatime runs only when asked)",
+    )
     ap.add_argument("--views", type=int, default=None, help="views (default 12, teatime 180)")
     ap.add_argument("--gaussians", type=int, default=1_000_000)
     ap.add_argument("--threads", type=int, default=numba.config.NUMBA_NUM_THREADS)
@@ -150,26 +174,36 @@ def main(argv=None) -> dict:
     numba.set_num_threads(args.threads)
     n_views = args.views or (180 if args.case == "teatime" else 12)
     scene, cams = room(args.gaussians, n_views)
-    print(f"room: {len(scene.gaussians):,} Gaussians, {len(cams)} views at {cams[0].width}x{cams[0].height}, {args.threads} threads")
+    print(
+        f"room: {len(scene.gaussians):,} Gaussians, {len(cams)} views at {cams[0].width}x{cams[0].height}, "
+        f"{args.threads} threads"
+    )
     machine = describe_machine()
     print(machine_line(machine))
     results: dict = dict(machine=machine, threads=args.threads)
     if args.case in ("scaling", "all"):
         r = results["scaling"] = case_scaling(scene, cams, args.repeats)
-        print(f"scaling: 5 objects {r['objects_5']['seconds']:.3f} s, 100 objects {r['objects_100']['seconds']:.3f} s,"
-              f" ratio {r['ratio']:.3f} (target <= 1.2); side by side {r['ratios_paired']}")  # fmt: skip
+        print(
+            f"scaling: 5 objects {r['objects_5']['seconds']:.3f} s, 100 objects {r['objects_100']['seconds']:.3f} s,"
+            f" ratio {r['ratio']:.3f} (target <= 1.2); side by side {r['ratios_paired']}"
+        )
     if args.case in ("ratio", "all"):
         r = results["ratio"] = case_ratio(scene, cams, args.repeats)
-        print(f"ratio: {r['views']} views, {r['objects']} objects: renders {r['render_s']:.3f} s, whole matching"
-              f" {r['matching_s']:.3f} s, ratio {r['ratio']:.3f} (target <= 1.5); side by side {r['ratios_paired']},"
-              f" median {r['ratio_median_paired']:.3f}; contributions are {100 * r['contributions_share']:.0f} % of the matching")  # fmt: skip
+        print(
+            f"ratio: {r['views']} views, {r['objects']} objects: renders {r['render_s']:.3f} s, whole matching"
+            f" {r['matching_s']:.3f} s, ratio {r['ratio']:.3f} (target <= 1.5); side by side {r['ratios_paired']},"
+            f" median {r['ratio_median_paired']:.3f}; contributions are {100 * r['contributions_share']:.0f} %"
+            " of the matching"
+        )
     if args.case == "teatime":
         r = results["teatime"] = case_teatime(scene, cams)
-        print(f"teatime: {r['gaussians']:,} Gaussians, {r['views']} views, objects per level {r['objects_per_level']}:"
-              f" matching {r['matching_s']:.1f} s (contributions {r['contributions_s']:.1f} s, grouping"
-              f" {r['grouping_s']:.1f} s; mask rendering {r['mask_rendering_s_excluded']:.1f} s excluded),"
-              f" per-view totals kept {r['view_totals_mb']:.0f} MB, peak RSS {r['peak_rss_mb']:.0f} MB"
-              f" ({r['rss_before_matching_mb']:.0f} MB before the matching)")  # fmt: skip
+        print(
+            f"teatime: {r['gaussians']:,} Gaussians, {r['views']} views, objects per level {r['objects_per_level']}:"
+            f" matching {r['matching_s']:.1f} s (contributions {r['contributions_s']:.1f} s, grouping"
+            f" {r['grouping_s']:.1f} s; mask rendering {r['mask_rendering_s_excluded']:.1f} s excluded),"
+            f" per-view totals kept {r['view_totals_mb']:.0f} MB, peak RSS {r['peak_rss_mb']:.0f} MB"
+            f" ({r['rss_before_matching_mb']:.0f} MB before the matching)"
+        )
     results["peak_rss_mb"] = peak_rss_mb()
     if args.json:
         with open(args.json, "w") as f:

@@ -121,7 +121,9 @@ def hypotheses(groups: ObjectGroups) -> dict[str, list[str]]:
 def stored_bytes(path: Path, prefix: str) -> int:
     """Bytes in the file (zip entries with their headers) of the arrays named prefix*."""
     with zipfile.ZipFile(path) as z:
-        return sum(i.compress_size + 30 + len(i.filename) + len(i.extra) for i in z.infolist() if i.filename.startswith(prefix))
+        return sum(
+            i.compress_size + 30 + len(i.filename) + len(i.extra) for i in z.infolist() if i.filename.startswith(prefix)
+        )
 
 
 def measure(order: str, points: np.ndarray, rows: list[np.ndarray], levels: list[int], dim: int, tmp: Path) -> dict:
@@ -188,22 +190,30 @@ def main(argv=None) -> int:
     points, rows, levels = scene_groups(args.gaussians)
     results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for order, permutation in (("coherent", morton_order(points)), ("random", np.random.default_rng(2).permutation(len(points)))):
+        for order, permutation in (
+            ("coherent", morton_order(points)),
+            ("random", np.random.default_rng(2).permutation(len(points))),
+        ):
             renumbered = reorder(rows, permutation)
             for dim in args.dims:
                 results.append(measure(order, points[permutation], renumbered, levels, dim, Path(tmp)))
     for r in results:
         print(
-            f"\n{r['order']} order, dim {r['dim']}: {r['objects']} objects, {r['members']:,} members of {r['n_gaussians']:,} Gaussians"
-            f"\n  information bound       {r['bound_bytes']:>12,.0f} B  ({r['bound_bits_per_member']:.2f} bits/member)"
+            f"\n{r['order']} order, dim {r['dim']}: {r['objects']} objects, {r['members']:,} members of "
+            f"{r['n_gaussians']:,} Gaussians"
+            f"\n  information bound       {r['bound_bytes']:>12,.0f} B  "
+            f"({r['bound_bits_per_member']:.2f} bits/member)"
             f"\n  groups payload          {r['payload_bytes']:>12,} B  {r['payload_over_bound']:.3f} x bound"
-            f"  (without part-in-whole {r['no_part_in_whole_payload_over_bound']:.3f} x; int32 lists {r['int32_lists_over_bound']:.2f} x)"
-            f"\n  groups as stored        {r['groups_stored_bytes']:>12,} B  {r['groups_stored_over_bound']:.3f} x bound,"
+            f"  (without part-in-whole {r['no_part_in_whole_payload_over_bound']:.3f} x; "
+            f"int32 lists {r['int32_lists_over_bound']:.2f} x)"
+            f"\n  groups as stored        {r['groups_stored_bytes']:>12,} B  "
+            f"{r['groups_stored_over_bound']:.3f} x bound,"
             f" {r['bits_per_member']:.2f} bits = {r['bits_per_member'] / 8:.3f} bytes per member"
-            f"\n  coded inside a larger group {r['parts_coded_inside_wholes']} (41 parts by construction, and small wholes"
-            f" that lie inside large ones); codecs {r['codecs']}"
+            f"\n  coded inside a larger group {r['parts_coded_inside_wholes']} (41 parts by construction,"
+            f" and small wholes that lie inside large ones); codecs {r['codecs']}"
             f"\n  embeddings (float16)    {r['embeddings_stored_bytes']:>12,} B"
-            f"\n  whole file              {r['file_bytes']:>12,} B  {r['file_over_paper_clip_features']:.3f} x the paper's 3 MB of CLIP features"
+            f"\n  whole file              {r['file_bytes']:>12,} B  "
+            f"{r['file_over_paper_clip_features']:.3f} x the paper's 3 MB of CLIP features"
             f"\n  build {r['build_s']:.2f} s, save {r['save_s']:.3f} s, load+check {r['load_s']:.3f} s,"
             f" top-10 query {r['query_top10_s'] * 1e3:.1f} ms ({r['query_union']:,} Gaussians)"
         )

@@ -30,9 +30,9 @@ import numba
 import numpy as np
 
 import extrinsplat as xs
-from extrinsplat.testing import synthetic
 from extrinsplat.raster.binning import bin_tiles, depth_order
 from extrinsplat.raster.workspace import scratch
+from extrinsplat.testing import synthetic
 from machine import describe_machine, machine_line, peak_rss_mb
 
 REPO = Path(__file__).resolve().parents[1]
@@ -45,7 +45,9 @@ def orbit(center, radius, n, width, height, fov_x_deg=50.0, up=(0.0, -1.0, 0.0),
     for k in range(n):
         a = 2 * np.pi * k / n
         eye = np.asarray(center) + radius * np.array([np.cos(a), -elevation, np.sin(a)])
-        cams.append(xs.Camera.look_at(eye, center, up=up, width=width, height=height, fov_x_deg=fov_x_deg, name=f"orbit{k:02d}"))
+        cams.append(
+            xs.Camera.look_at(eye, center, up=up, width=width, height=height, fov_x_deg=fov_x_deg, name=f"orbit{k:02d}")
+        )
     return cams
 
 
@@ -123,9 +125,13 @@ def run(name, g, cams, labels, threads: int) -> dict:
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     compositing = med["render"] - med["project"] - med["binning"]
     return dict(
-        workload=name, threads=threads, views=len(cams),
-        project_ms=1e3 * med["project"], binning_ms=1e3 * med["binning"],
-        compositing_ms=1e3 * compositing, render_ms=1e3 * med["render"],
+        workload=name,
+        threads=threads,
+        views=len(cams),
+        project_ms=1e3 * med["project"],
+        binning_ms=1e3 * med["binning"],
+        compositing_ms=1e3 * compositing,
+        render_ms=1e3 * med["render"],
         contributions_ms=1e3 * med["contributions"],
         contributions_over_render=med["contributions"] / med["render"],
         # each view's contributions over its own render, timed one right after the other: steadier
@@ -133,21 +139,28 @@ def run(name, g, cams, labels, threads: int) -> dict:
         paired_ratio=float(np.median([r["contributions"] / r["render"] for r in rows])),
         evaluations_per_s=med["evaluated"] / max(compositing, 1e-9),
         peak_rss_mb=peak_rss_mb(),
-    )  # fmt: skip
+    )
 
 
 def print_table(results: list[dict]) -> None:
-    head = f"{'workload':<40} {'thr':>3} {'proj':>6} {'bin':>6} {'comp':>6} {'render':>7} {'contrib':>8} {'c/r':>5} {'paired':>6} {'Geval/s':>8} {'peak MB':>8}"
+    head = (
+        f"{'workload':<40} {'thr':>3} {'proj':>6} {'bin':>6} {'comp':>6} {'render':>7} {'contrib':>8} "
+        f"{'c/r':>5} {'paired':>6} {'Geval/s':>8} {'peak MB':>8}"
+    )
     print(head)
     print("-" * len(head))
     for r in results:
-        print(f"{r['workload'][:40]:<40} {r['threads']:>3} {r['project_ms']:>6.1f} {r['binning_ms']:>6.1f} "
-              f"{r['compositing_ms']:>6.1f} {r['render_ms']:>7.1f} {r['contributions_ms']:>8.1f} "
-              f"{r['contributions_over_render']:>5.2f} {r['paired_ratio']:>6.2f} {r['evaluations_per_s'] / 1e9:>8.2f} "
-              f"{r['peak_rss_mb']:>8.0f}")  # fmt: skip
-    print("times: median ms per view; proj + bin + comp = render (comp = render - proj - bin); "
-          "c/r = contributions / render of the same views; paired = median over the views of each view's "
-          "contributions / its render, timed one after the other")  # fmt: skip
+        print(
+            f"{r['workload'][:40]:<40} {r['threads']:>3} {r['project_ms']:>6.1f} {r['binning_ms']:>6.1f} "
+            f"{r['compositing_ms']:>6.1f} {r['render_ms']:>7.1f} {r['contributions_ms']:>8.1f} "
+            f"{r['contributions_over_render']:>5.2f} {r['paired_ratio']:>6.2f} {r['evaluations_per_s'] / 1e9:>8.2f} "
+            f"{r['peak_rss_mb']:>8.0f}"
+        )
+    print(
+        "times: median ms per view; proj + bin + comp = render (comp = render - proj - bin); "
+        "c/r = contributions / render of the same views; paired = median over the views of each view's "
+        "contributions / its render, timed one after the other"
+    )
 
 
 def main(argv=None) -> int:

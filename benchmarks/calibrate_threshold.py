@@ -181,8 +181,18 @@ def curve(scores: np.ndarray, labels: np.ndarray, thresholds: np.ndarray) -> lis
         recall = tp / (tp + fn)
         f1 = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
         answered = (scores > eta).any(axis=1)
-        rows.append(dict(eta=float(eta), tp=tp, fp=fp, fn=fn, precision=precision, recall=recall, f1=f1,
-                         queries_with_no_match=int((~answered).sum())))  # fmt: skip
+        rows.append(
+            dict(
+                eta=float(eta),
+                tp=tp,
+                fp=fp,
+                fn=fn,
+                precision=precision,
+                recall=recall,
+                f1=f1,
+                queries_with_no_match=int((~answered).sum()),
+            )
+        )
     return rows
 
 

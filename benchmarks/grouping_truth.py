@@ -101,9 +101,14 @@ def table(title: str, rows: dict[str, dict], note: str = "") -> str:
 
 def grid_table(values: dict[tuple, dict]) -> str:
     """Mean IoU over the three levels for each (tau_h, tau_alpha)."""
-    lines = ["### Neutral-point thresholds (both tests), all degradations", "",
-             "Mean over the three levels of the mean object IoU; rows tau_h, columns tau_alpha.", "",
-             "| tau_h \\ tau_alpha | " + " | ".join(str(a) for a in TAU_ALPHA) + " |", "|---" * (len(TAU_ALPHA) + 1) + "|"]  # fmt: skip
+    lines = [
+        "### Neutral-point thresholds (both tests), all degradations",
+        "",
+        "Mean over the three levels of the mean object IoU; rows tau_h, columns tau_alpha.",
+        "",
+        "| tau_h \\ tau_alpha | " + " | ".join(str(a) for a in TAU_ALPHA) + " |",
+        "|---" * (len(TAU_ALPHA) + 1) + "|",
+    ]
     for h in TAU_H:
         cells = [f"{np.mean([values[(h, a)][lv]['iou'] for lv in values[(h, a)]]):.4f}" for a in TAU_ALPHA]
         lines.append(f"| {h} | " + " | ".join(cells) + " |")
@@ -114,7 +119,9 @@ def run(seed: int = 0) -> str:
     t_start = time.perf_counter()
     scene = scene_for_benchmark(seed)
     g, cams = scene.gaussians, scene.cameras
-    masks = {name: np.stack(list(render_all_label_images(scene, degrade=d, seed=seed))) for name, d in DEGRADATIONS.items()}
+    masks = {
+        name: np.stack(list(render_all_label_images(scene, degrade=d, seed=seed))) for name, d in DEGRADATIONS.items()
+    }
     quality = {name: scores(scene, group_objects(g, cams, m)) for name, m in masks.items()}
     print(table("Mask quality", quality))
     worst = masks["all of the above"]
@@ -123,9 +130,16 @@ def run(seed: int = 0) -> str:
         for name in ("clean", "all of the above"):
             ablation[f"{mode}, {name}"] = scores(scene, group_objects(g, cams, masks[name], neutral=mode))
     print(table("Neutral-point ablation", ablation))
-    grid = {(h, a): scores(scene, group_objects(g, cams, worst, tau_h=h, tau_alpha=a)) for h in TAU_H for a in TAU_ALPHA}
+    grid = {
+        (h, a): scores(scene, group_objects(g, cams, worst, tau_h=h, tau_alpha=a)) for h in TAU_H for a in TAU_ALPHA
+    }
     print(grid_table(grid))
-    sparse = {f"1/{s} of the views ({len(range(0, len(cams), s))})": scores(scene, group_objects(g, cams, masks["clean"], views=s)) for s in STRIDES}
+    sparse = {
+        f"1/{s} of the views ({len(range(0, len(cams), s))})": scores(
+            scene, group_objects(g, cams, masks["clean"], views=s)
+        )
+        for s in STRIDES
+    }
     print(table("Sparse masks (clean)", sparse))
     seconds = time.perf_counter() - t_start
     n_boundary = int(scene.boundary.sum())
@@ -135,7 +149,7 @@ Regenerate with `python benchmarks/grouping_truth.py --write docs/grouping_truth
 {seconds / 60:.0f} minutes on a 2-core machine). Scene: `make_scene(n_objects=8,
 gaussians_per_object=2500, n_views=64, width=192, height=144, seed={seed}, levels=3)`:
 {len(g):,} Gaussians ({n_boundary:,} faint boundary ones), {scene.n_levels} levels with
-{', '.join(f'{len(scene.names[lv])} {LEVEL_NAMES[lv]}' for lv in range(scene.n_levels))}, 64 views.
+{", ".join(f"{len(scene.names[lv])} {LEVEL_NAMES[lv]}" for lv in range(scene.n_levels))}, 64 views.
 Masks are the true labels rendered into each view (a pixel takes the label with the largest
 T*alpha when that weight is at least 0.5), then degraded as named (`extrinsplat.testing.synthetic.Degradations`,
 seeded). Each cell is IoU / visible IoU / boundary IoU, each a mean over the objects of that
@@ -150,10 +164,14 @@ truth counts them as members: removing them as neutral points costs boundary IoU
 construction, and the ablation shows by how much, against what it gains elsewhere.
 
 """
-    return header + "\n".join([
-        table("Mask quality", quality), table("Neutral-point ablation", ablation), grid_table(grid),
-        table("Sparse masks (clean)", sparse),
-    ])  # fmt: skip
+    return header + "\n".join(
+        [
+            table("Mask quality", quality),
+            table("Neutral-point ablation", ablation),
+            grid_table(grid),
+            table("Sparse masks (clean)", sparse),
+        ]
+    )
 
 
 def main(argv=None):

@@ -62,4 +62,6 @@ def describe_machine() -> dict:
 def machine_line(machine: dict | None = None) -> str:
     """One line for the start of a benchmark's output."""
     m = machine or describe_machine()
-    return f"{m['cpu']}, {m['vectors']}, {m['cpus']} CPUs; numba {m['numba']}, a pool of {m['numba_pool_threads']} threads"
+    return (
+        f"{m['cpu']}, {m['vectors']}, {m['cpus']} CPUs; numba {m['numba']}, a pool of {m['numba_pool_threads']} threads"
+    )

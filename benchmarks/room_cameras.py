@@ -24,7 +24,9 @@ from machine import machine_line
 def circle_cameras(scene: synthetic.SyntheticScene, n: int) -> list:
     """The room's cameras before round 10: a circle inside the walls, at 1.4, 1.8 and 2.2 m."""
     hi = scene.gaussians.means.max(axis=0)  # the walls: the room is [-hx, hx] x [-hy, hy]
-    return synthetic.orbit_cameras(scene.center, min(hi[0], hi[1]) - 0.4, [1.4, 1.8, 2.2], n, width=986, height=728, fov_x_deg=70.0)
+    return synthetic.orbit_cameras(
+        scene.center, min(hi[0], hi[1]) - 0.4, [1.4, 1.8, 2.2], n, width=986, height=728, fov_x_deg=70.0
+    )
 
 
 def compare(scene: synthetic.SyntheticScene, passes: int = 3) -> dict:
@@ -61,17 +63,22 @@ def main(argv=None) -> None:
     scene = synthetic.make_room(n_gaussians=1_000_000, n_views=args.views, seed=0)
     n = len(scene.gaussians)
     for k, m in compare(scene).items():
-        print(f"{k:7s} render {1e3 * m['render']:6.1f} ms  contributions {1e3 * m['contributions']:6.1f} ms  "
-              f"c/r {m['contributions'] / m['render']:.2f}  visible {m['visible']:,.0f} ({100 * m['visible'] / n:.0f} %)  "
-              f"evaluations {m['evaluated'] / 1e6:.1f} M")  # fmt: skip
+        print(
+            f"{k:7s} render {1e3 * m['render']:6.1f} ms  contributions {1e3 * m['contributions']:6.1f} ms  "
+            f"c/r {m['contributions'] / m['render']:.2f}  "
+            f"visible {m['visible']:,.0f} ({100 * m['visible'] / n:.0f} %)  "
+            f"evaluations {m['evaluated'] / 1e6:.1f} M"
+        )
     if args.teatime:
         import bench_grouping
 
         room, _ = bench_grouping.room(n, 180)
         r = bench_grouping.case_teatime(room, circle_cameras(room, 180))
-        print(f"teatime on the circle: objects per level {r['objects_per_level']}: matching {r['matching_s']:.1f} s "
-              f"(contributions {r['contributions_s']:.1f} s, grouping {r['grouping_s']:.1f} s; masks "
-              f"{r['mask_rendering_s_excluded']:.1f} s excluded), peak RSS {r['peak_rss_mb']:.0f} MB")  # fmt: skip
+        print(
+            f"teatime on the circle: objects per level {r['objects_per_level']}: matching {r['matching_s']:.1f} s "
+            f"(contributions {r['contributions_s']:.1f} s, grouping {r['grouping_s']:.1f} s; masks "
+            f"{r['mask_rendering_s_excluded']:.1f} s excluded), peak RSS {r['peak_rss_mb']:.0f} MB"
+        )
 
 
 if __name__ == "__main__":

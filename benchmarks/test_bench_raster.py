@@ -11,9 +11,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import extrinsplat as xs
-
 import bench_raster
+import extrinsplat as xs
 
 
 @pytest.fixture(scope="module")

@@ -61,9 +61,13 @@ def public_names(module: types.ModuleType) -> list[str]:
     """The names a module exports (its __all__, else what it defines without a leading _)."""
     if hasattr(module, "__all__"):
         return list(module.__all__)
-    return [n for n, v in vars(module).items()
-            if not n.startswith("_") and (inspect.isfunction(v) or inspect.isclass(v))
-            and getattr(v, "__module__", None) == module.__name__]  # fmt: skip
+    return [
+        n
+        for n, v in vars(module).items()
+        if not n.startswith("_")
+        and (inspect.isfunction(v) or inspect.isclass(v))
+        and getattr(v, "__module__", None) == module.__name__
+    ]
 
 
 def exported_names() -> list[str]:
@@ -126,7 +130,9 @@ def _params(fn, owner=None) -> tuple[list[str], str]:
     sig = inspect.signature(fn)
     factories = {}
     if owner is not None and dataclasses.is_dataclass(owner):
-        factories = {f.name: f.default_factory for f in dataclasses.fields(owner) if f.default_factory is not dataclasses.MISSING}
+        factories = {
+            f.name: f.default_factory for f in dataclasses.fields(owner) if f.default_factory is not dataclasses.MISSING
+        }
     out, star_done = [], False
     for p in sig.parameters.values():
         if p.name in ("self", "cls") or p.name.startswith("_"):
@@ -169,7 +175,9 @@ def _members(cls) -> list[tuple[str, object]]:
         for name, value in vars(klass).items():
             if name.startswith("_") or name in seen:
                 continue
-            if isinstance(value, (property, functools.cached_property, classmethod, staticmethod)) or inspect.isfunction(value):
+            if isinstance(
+                value, (property, functools.cached_property, classmethod, staticmethod)
+            ) or inspect.isfunction(value):
                 seen.add(name)
                 out.append((name, value))
     return out
@@ -191,11 +199,19 @@ def _class_block(cls) -> list[str]:
     for name, value in _members(cls):
         if isinstance(value, (property, functools.cached_property)):
             ret = inspect.signature(value.fget if isinstance(value, property) else value.func).return_annotation
-            lines.append(f"    .{name}" + ("" if ret is inspect.Signature.empty else f": {_annotation(ret)}") + "  # property")
+            lines.append(
+                f"    .{name}" + ("" if ret is inspect.Signature.empty else f": {_annotation(ret)}") + "  # property"
+            )
             continue
         fn = value.__func__ if isinstance(value, (classmethod, staticmethod)) else value
         params, ret = _params(fn)
-        kind = "classmethod " if isinstance(value, classmethod) else "staticmethod " if isinstance(value, staticmethod) else ""
+        kind = (
+            "classmethod "
+            if isinstance(value, classmethod)
+            else "staticmethod "
+            if isinstance(value, staticmethod)
+            else ""
+        )
         lines += _call(f"{kind}.{name}", params, ret, indent="    ")
     return lines
 

@@ -74,8 +74,12 @@ def box(d, x0, y0, x1, y1, kind, title, lines=(), status=None) -> tuple[int, int
     """A rounded box with a bold title, body lines and an optional status line at the bottom."""
     d.rounded_rectangle([x0, y0, x1, y1], radius=12, fill=FILL[kind])
     if kind == "planned":
-        for p, q in [((x0 + 12, y0), (x1 - 12, y0)), ((x0 + 12, y1), (x1 - 12, y1)),
-                     ((x0, y0 + 12), (x0, y1 - 12)), ((x1, y0 + 12), (x1, y1 - 12))]:  # fmt: skip
+        for p, q in [
+            ((x0 + 12, y0), (x1 - 12, y0)),
+            ((x0 + 12, y1), (x1 - 12, y1)),
+            ((x0, y0 + 12), (x0, y1 - 12)),
+            ((x1, y0 + 12), (x1, y1 - 12)),
+        ]:
             _dashed_line(d, p, q, EDGE[kind], width=3)
     else:
         d.rounded_rectangle([x0, y0, x1, y1], radius=12, outline=EDGE[kind], width=3)
@@ -112,14 +116,32 @@ def dataflow(path: Path) -> None:
     height = 1700  # cropped to the drawing at the end
     im = Image.new("RGB", (WIDTH, height), "white")
     d = ImageDraw.Draw(im)
-    d.text((WIDTH // 2, 28), "extrinsplat: from a trained 3DGS scene to a text-searchable index",
-           font=HEAD, fill=INK, anchor="mt")  # fmt: skip
+    d.text(
+        (WIDTH // 2, 28),
+        "extrinsplat: from a trained 3DGS scene to a text-searchable index",
+        font=HEAD,
+        fill=INK,
+        anchor="mt",
+    )
 
     # Inputs.
     top, bottom = 80, 190
-    ply = box(d, 60, top, 470, bottom, "input", "trained scene (PLY)", ["Gaussians: means, quats, scales,", "opacities, SH (degree 0-3)"])
-    cams = box(d, 545, top, 955, bottom, "input", "cameras", ["COLMAP, 3DGS cameras.json or", "nerfstudio transforms.json"])
-    imgs = box(d, 1030, top, 1440, bottom, "input", "images", ["the photos the scene was", "trained from (one per camera)"])
+    ply = box(
+        d,
+        60,
+        top,
+        470,
+        bottom,
+        "input",
+        "trained scene (PLY)",
+        ["Gaussians: means, quats, scales,", "opacities, SH (degree 0-3)"],
+    )
+    cams = box(
+        d, 545, top, 955, bottom, "input", "cameras", ["COLMAP, 3DGS cameras.json or", "nerfstudio transforms.json"]
+    )
+    imgs = box(
+        d, 1030, top, 1440, bottom, "input", "images", ["the photos the scene was", "trained from (one per camera)"]
+    )
 
     # Main column.
     x0, x1 = 250, 1250
@@ -163,9 +185,39 @@ def dataflow(path: Path) -> None:
     out_top = y
     out_bottom = out_top + 105
     outs = [
-        box(d, 60, out_top, 470, out_bottom, "output", "selection", ["Gaussian ids: a union of groups"], "Selection.gaussians"),
-        box(d, 545, out_top, 955, out_bottom, "output", "renders", ["highlighted, alone, its α mask"], "edit.highlight_render"),
-        box(d, 1030, out_top, 1440, out_bottom, "output", "edits", ["removed / moved / recoloured PLY"], "edit.remove, ... save_ply"),
+        box(
+            d,
+            60,
+            out_top,
+            470,
+            out_bottom,
+            "output",
+            "selection",
+            ["Gaussian ids: a union of groups"],
+            "Selection.gaussians",
+        ),
+        box(
+            d,
+            545,
+            out_top,
+            955,
+            out_bottom,
+            "output",
+            "renders",
+            ["highlighted, alone, its α mask"],
+            "edit.highlight_render",
+        ),
+        box(
+            d,
+            1030,
+            out_top,
+            1440,
+            out_bottom,
+            "output",
+            "edits",
+            ["removed / moved / recoloured PLY"],
+            "edit.remove, ... save_ply",
+        ),
     ]
 
     # Inputs -> masks.
@@ -193,7 +245,11 @@ def dataflow(path: Path) -> None:
     ly_mid = (ply[3] + (contrib[1] + contrib[3]) // 2) // 2
     d.multiline_text((lx - 10, ly_mid), "Gaussians\n+ cameras", font=SMALL, fill=MUTED, anchor="rm", align="right")
     rx = 1350
-    arrow(d, [(rx, imgs[3]), (rx, (semantics[1] + semantics[3]) // 2), (x1, (semantics[1] + semantics[3]) // 2)], dashed=True)
+    arrow(
+        d,
+        [(rx, imgs[3]), (rx, (semantics[1] + semantics[3]) // 2), (x1, (semantics[1] + semantics[3]) // 2)],
+        dashed=True,
+    )
     ry_mid = (imgs[3] + (semantics[1] + semantics[3]) // 2) // 2
     d.multiline_text((rx + 10, ry_mid), "original\nimages", font=SMALL, fill=MUTED, anchor="lm")
 
@@ -203,19 +259,28 @@ def dataflow(path: Path) -> None:
     for b in outs:
         bx = (b[0] + b[2]) // 2
         arrow(d, [(cx, q[3]), (cx, mid), (bx, mid), (bx, out_top)] if bx != cx else [(cx, q[3]), (cx, out_top)])
-    d.text((cx + 14, q[3] + 14), "text query, e.g. \"bear nose\"", font=SMALL, fill=MUTED, anchor="lt")
+    d.text((cx + 14, q[3] + 14), 'text query, e.g. "bear nose"', font=SMALL, fill=MUTED, anchor="lt")
 
     # Legend.
     ly = out_bottom + 30
     lxs = 60
     used = {"input", "output"} | {kind for kind, *_ in specs}
-    legend = [("input", "input"), ("done", "a stage of the method (with its functions)"), ("partial", "partly implemented"),
-              ("planned", "planned"), ("output", "output")]  # fmt: skip
+    legend = [
+        ("input", "input"),
+        ("done", "a stage of the method (with its functions)"),
+        ("partial", "partly implemented"),
+        ("planned", "planned"),
+        ("output", "output"),
+    ]
     for kind, text in [(k, t) for k, t in legend if k in used]:
         if kind == "planned":
             d.rectangle([lxs, ly, lxs + 34, ly + 22], fill=FILL[kind])
-            for p, qq in [((lxs, ly), (lxs + 34, ly)), ((lxs, ly + 22), (lxs + 34, ly + 22)),
-                          ((lxs, ly), (lxs, ly + 22)), ((lxs + 34, ly), (lxs + 34, ly + 22))]:  # fmt: skip
+            for p, qq in [
+                ((lxs, ly), (lxs + 34, ly)),
+                ((lxs, ly + 22), (lxs + 34, ly + 22)),
+                ((lxs, ly), (lxs, ly + 22)),
+                ((lxs + 34, ly), (lxs + 34, ly + 22)),
+            ]:
                 _dashed_line(d, p, qq, EDGE[kind], width=2, dash=6, gap=4)
         else:
             d.rectangle([lxs, ly, lxs + 34, ly + 22], fill=FILL[kind], outline=EDGE[kind], width=2)

@@ -33,8 +33,8 @@ import numpy as np
 
 import extrinsplat as xs
 from extrinsplat import edit
-from extrinsplat.io.files import save_png, write_atomically
 from extrinsplat.build import PipelineError
+from extrinsplat.io.files import save_png, write_atomically
 from extrinsplat.viz import side_by_side
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -82,21 +82,38 @@ def change_check(before: np.ndarray, after: np.ndarray, where: np.ndarray) -> tu
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--index", type=Path, help="output folder of `extrinsplat build` (default: build a synthetic one)")
     p.add_argument("--out", type=Path, default=Path("out/edit_scene"), help="output folder (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     p.add_argument("--remove", metavar="TEXT", help="remove what this query selects")
     p.add_argument("--recolor", metavar="TEXT", help="recolour what this query selects to --color")
     p.add_argument("--translate", metavar="TEXT", help="move what this query selects by --offset")
-    p.add_argument("--color", type=float, nargs=3, default=(0.9, 0.1, 0.1), metavar=("R", "G", "B"),
-                   help="colour of --recolor in [0, 1] (default: red)")
-    p.add_argument("--keep-view-dependent", action="store_true", help="--recolor keeps the highlights (SH degrees >= 1)")
-    p.add_argument("--offset", type=float, nargs=3, metavar=("X", "Y", "Z"),
-                   help="world offset of --translate (default: the selection's width along x)")
+    p.add_argument(
+        "--color",
+        type=float,
+        nargs=3,
+        default=(0.9, 0.1, 0.1),
+        metavar=("R", "G", "B"),
+        help="colour of --recolor in [0, 1] (default: red)",
+    )
+    p.add_argument(
+        "--keep-view-dependent", action="store_true", help="--recolor keeps the highlights (SH degrees >= 1)"
+    )
+    p.add_argument(
+        "--offset",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "Z"),
+        help="world offset of --translate (default: the selection's width along x)",
+    )
     p.add_argument("--threshold", type=float, help="cosine threshold of the queries (default: the encoder's)")
     p.add_argument("--top-k", type=int, help="keep the k best objects of each query")
-    p.add_argument("--view", help="camera (index or name) for the before/after renders (default: the object's key view)")
+    p.add_argument(
+        "--view", help="camera (index or name) for the before/after renders (default: the object's key view)"
+    )
     add_synthetic_options(p)
     args = p.parse_args(argv)
     if args.index is not None and not (args.remove or args.recolor or args.translate):
@@ -148,11 +165,23 @@ def main(argv=None) -> int:
                 where |= xs.render(edit.keep(edited, ids), cam).alpha >= 0.1
             n_changed, share = change_check(before, after, where)
             save_png(out / f"{op}.png", side_by_side([before, after]), overwrite=True)
-            print(f"{op} {texts[op]!r}: {', '.join(sel.object_ids)} ({len(ids):,} of {len(g):,} Gaussians) {what} -> {ply}")
-            print(f"  {cam.name}: {n_changed:,} pixels changed, {share:.1%} of them where the selection is; "
-                  f"before | after in {out / f'{op}.png'}")  # fmt: skip
-            report[op] = {"text": texts[op], "objects": list(sel.object_ids), "n_gaussians": len(ids), "view": cam.name,
-                              "ply": str(ply), "changed_pixels": n_changed, "changed_share_on_selection": round(share, 4)}  # fmt: skip
+            print(
+                f"{op} {texts[op]!r}: {', '.join(sel.object_ids)} ({len(ids):,} of {len(g):,} Gaussians) "
+                f"{what} -> {ply}"
+            )
+            print(
+                f"  {cam.name}: {n_changed:,} pixels changed, {share:.1%} of them where the selection is; "
+                f"before | after in {out / f'{op}.png'}"
+            )
+            report[op] = {
+                "text": texts[op],
+                "objects": list(sel.object_ids),
+                "n_gaussians": len(ids),
+                "view": cam.name,
+                "ply": str(ply),
+                "changed_pixels": n_changed,
+                "changed_share_on_selection": round(share, 4),
+            }
         xs.save_ply(out / "edited.ply", combined, overwrite=True)
         print(f"all edits together: {out / 'edited.ply'} ({len(combined):,} Gaussians)")
     except (PipelineError, ValueError, FileNotFoundError) as e:

@@ -44,9 +44,19 @@ import numpy as np
 from PIL import Image
 
 import extrinsplat as xs
-from extrinsplat.io.files import write_atomically
 from extrinsplat.build import PipelineError, open_built
-from extrinsplat.semantics import DEFAULT_PROMPT, GeminiVLM, OllamaVLM, OpenAICompatibleVLM, VLMCache, VLMError, ask_hypotheses, parse_nouns, vlm_from_env
+from extrinsplat.io.files import write_atomically
+from extrinsplat.semantics import (
+    DEFAULT_PROMPT,
+    GeminiVLM,
+    OllamaVLM,
+    OpenAICompatibleVLM,
+    VLMCache,
+    VLMError,
+    ask_hypotheses,
+    parse_nouns,
+    vlm_from_env,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from query_scene import add_synthetic_options, build_synthetic_index, prepare_out
@@ -155,14 +165,22 @@ def make_vlm(args):
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--out", type=Path, default=Path("out/own_vlm"), help="output folder (default: %(default)s)")
-    p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out (a finished build there is reused)")
+    p.add_argument(
+        "--overwrite", action="store_true", help="write into a non-empty --out (a finished build there is reused)"
+    )
     p.add_argument("--vlm-url", help="base URL of the server (default for --vlm-api openai: https://api.openai.com/v1)")
     p.add_argument("--vlm-model", help="model name the server knows; without it the stand-in answers")
     p.add_argument("--vlm-api", choices=sorted(CLIENTS), help="which API the server speaks (default: openai)")
-    p.add_argument("--from-env", action="store_true", help="the VLM that EXTRINSPLAT_VLM_* in the environment describes")
-    p.add_argument("--queries", help="comma-separated query texts (default: the first noun of the largest object, and 'giraffe')")
+    p.add_argument(
+        "--from-env", action="store_true", help="the VLM that EXTRINSPLAT_VLM_* in the environment describes"
+    )
+    p.add_argument(
+        "--queries", help="comma-separated query texts (default: the first noun of the largest object, and 'giraffe')"
+    )
     add_synthetic_options(p)
     args = p.parse_args(argv)
     if (args.vlm_url or args.vlm_api) and not args.vlm_model:
@@ -184,12 +202,21 @@ def main(argv=None) -> int:
         counted = Counting(vlm)
         print(f"VLM: {what}")
         folder = out / "index"
-        build_synthetic_index(folder, n_objects=args.objects, gaussians_per_object=args.gaussians_per_object,
-                              n_views=args.synthetic_views, size=args.size, seed=args.seed, vlm=counted)  # fmt: skip
+        build_synthetic_index(
+            folder,
+            n_objects=args.objects,
+            gaussians_per_object=args.gaussians_per_object,
+            n_views=args.synthetic_views,
+            size=args.size,
+            seed=args.seed,
+            vlm=counted,
+        )
         hypotheses = json.loads((folder / "hypotheses.json").read_text())
         cache = VLMCache(folder / "vlm_cache")
-        print(f"build: {len(hypotheses)} objects described, {counted.calls} requests to the VLM, "
-              f"{len(cache)} answers cached in {cache.directory}")  # fmt: skip
+        print(
+            f"build: {len(hypotheses)} objects described, {counted.calls} requests to the VLM, "
+            f"{len(cache)} answers cached in {cache.directory}"
+        )
         for oid, nouns in hypotheses.items():
             print(f"  {oid:<7} {' / '.join(nouns)}")
 
@@ -202,13 +229,18 @@ def main(argv=None) -> int:
         before = counted.calls
         again = ask_hypotheses(list(hypotheses), counted, key_views, 5, cache=cache)
         same = sum(again.hypotheses.get(o) == n for o, n in hypotheses.items())
-        print(f"asked again with the cache: {counted.calls - before} requests, {same} of {len(hypotheses)} answers identical")
+        print(
+            f"asked again with the cache: {counted.calls - before} requests, "
+            f"{same} of {len(hypotheses)} answers identical"
+        )
 
         # One raw answer, and what parse_nouns makes of it.
         first = next(iter(hypotheses))
         raw = counted.describe(key_views(first), DEFAULT_PROMPT)
         print(f"prompt: {DEFAULT_PROMPT}")
-        print(f"raw answer for {first} ({len(key_views(first))} key views): {raw!r} -> parse_nouns: {parse_nouns(raw, 5)}")
+        print(
+            f"raw answer for {first} ({len(key_views(first))} key views): {raw!r} -> parse_nouns: {parse_nouns(raw, 5)}"
+        )
 
         built = open_built(folder)
         sizes = dict(zip(built.index.object_ids, built.index.sizes()))
@@ -216,7 +248,10 @@ def main(argv=None) -> int:
         largest = max(wholes, key=lambda o: sizes[o])
         texts = [t.strip() for t in args.queries.split(",")] if args.queries else [hypotheses[largest][0], "giraffe"]
         for sel in xs.query(built.index, texts, built.encoder):
-            found = ", ".join(f"{o} {s:.3f} ({n!r})" for o, s, n in zip(sel.object_ids, sel.scores, sel.nouns)) or "no object"
+            found = (
+                ", ".join(f"{o} {s:.3f} ({n!r})" for o, s, n in zip(sel.object_ids, sel.scores, sel.nouns))
+                or "no object"
+            )
             print(f"query {sel.text!r}: {found}; {len(sel.gaussians):,} Gaussians")
     except VLMError as e:
         print(f"error: the VLM failed: {e}", file=sys.stderr)
@@ -227,7 +262,9 @@ def main(argv=None) -> int:
     summary = {"vlm": what, "requests": counted.calls, "cached": len(cache), "hypotheses": hypotheses, "queries": texts}
     data = json.dumps(summary, indent=1).encode()
     write_atomically(out / "own_vlm.json", lambda f: f.write(data), overwrite=True)
-    print(f"index, key views, answers and contact sheet in {folder} (open index.html); summary in {out / 'own_vlm.json'}")
+    print(
+        f"index, key views, answers and contact sheet in {folder} (open index.html); summary in {out / 'own_vlm.json'}"
+    )
     return 0
 
 

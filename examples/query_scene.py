@@ -35,9 +35,9 @@ import numpy as np
 
 import extrinsplat as xs
 from extrinsplat import edit
-from extrinsplat.testing import synthetic
-from extrinsplat.io.files import save_png, to_uint8, write_atomically
 from extrinsplat.build import PipelineError, Scene, build_scene_index, open_built
+from extrinsplat.io.files import save_png, to_uint8, write_atomically
+from extrinsplat.testing import synthetic
 
 SYNTHETIC_QUERIES = ("mug", "chair leg", "coffee cup", "giraffe")  # a whole, a part, a synonym, nothing
 # Nouns a VLM would plausibly give for the synthetic objects (parts get their own name).
@@ -54,22 +54,33 @@ KIND_NOUNS = {
 # -- a small synthetic scene, built like any other (also used by edit_scene.py and own_vlm.py)
 
 
-def synthetic_scene(n_objects: int = 4, gaussians_per_object: int = 800, n_views: int = 12, size=(128, 96), seed: int = 0):
+def synthetic_scene(
+    n_objects: int = 4, gaussians_per_object: int = 800, n_views: int = 12, size=(128, 96), seed: int = 0
+):
     """(Scene with its photos, label images per view (2, H, W), {object id: nouns}) of a
     procedural scene: masks and nouns come from the scene's known labels and names."""
-    s = synthetic.make_scene(n_objects=n_objects, gaussians_per_object=gaussians_per_object, n_views=n_views,
-                             width=size[0], height=size[1], seed=seed)  # fmt: skip
+    s = synthetic.make_scene(
+        n_objects=n_objects,
+        gaussians_per_object=gaussians_per_object,
+        n_views=n_views,
+        width=size[0],
+        height=size[1],
+        seed=seed,
+    )
     photos = [to_uint8(xs.render(s.gaussians, cam, background=(1.0, 1.0, 1.0)).rgb) for cam in s.cameras]
     masks = [synthetic.render_label_images(s, cam) for cam in s.cameras]
-    scene = Scene(s.gaussians, list(s.cameras), images=lambda v: photos[v], image_fingerprint=f"synthetic {seed} {n_objects}")
+    scene = Scene(
+        s.gaussians, list(s.cameras), images=lambda v: photos[v], image_fingerprint=f"synthetic {seed} {n_objects}"
+    )
     seen = [set(np.unique(np.stack([m[level] for m in masks])).tolist()) - {0} for level in range(2)]
     nouns = {f"L0_{k}": KIND_NOUNS.get(name, [name]) for k, name in s.names[0].items() if k in seen[0]}
     nouns.update({f"L1_{k}": [name] for k, name in s.names[1].items() if k in seen[1]})
     return scene, masks, nouns
 
 
-def build_synthetic_index(out_dir: Path, *, n_objects=4, gaussians_per_object=800, n_views=12, size=(128, 96), seed=0,
-                          vlm=None, quiet=True) -> Path:  # fmt: skip
+def build_synthetic_index(
+    out_dir: Path, *, n_objects=4, gaussians_per_object=800, n_views=12, size=(128, 96), seed=0, vlm=None, quiet=True
+) -> Path:
     """Build the index of a synthetic scene into out_dir (resumes an earlier build there); the
     nouns are the known names, or asked of `vlm` when one is given. Returns out_dir."""
     scene, masks, nouns = synthetic_scene(n_objects, gaussians_per_object, n_views, size, seed)
@@ -112,8 +123,14 @@ def open_index(args, out: Path):
         return open_built(args.index)
     folder = out / "index"
     print(f"no --index: building a synthetic scene's index into {folder} (masks and nouns from its known labels)")
-    build_synthetic_index(folder, n_objects=args.objects, gaussians_per_object=args.gaussians_per_object,
-                          n_views=args.synthetic_views, size=args.size, seed=args.seed)  # fmt: skip
+    build_synthetic_index(
+        folder,
+        n_objects=args.objects,
+        gaussians_per_object=args.gaussians_per_object,
+        n_views=args.synthetic_views,
+        size=args.size,
+        seed=args.seed,
+    )
     return open_built(folder)
 
 
@@ -128,7 +145,9 @@ def view_indices(spec: str | None, scene, index, sel) -> list[int]:
             elif item.isdigit() and int(item) < len(names):
                 out.append(int(item))
             else:
-                raise ValueError(f"--views: no camera named or numbered {item!r} ({len(names)} cameras, e.g. {names[0]!r})")
+                raise ValueError(
+                    f"--views: no camera named or numbered {item!r} ({len(names)} cameras, e.g. {names[0]!r})"
+                )
         return out
     best = index.key_views[int(sel.objects[0])]
     return [names.index(best[0])] if best and best[0] in names else [0]
@@ -160,14 +179,21 @@ def save_ids(path: Path, ids: np.ndarray) -> None:
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("texts", nargs="*", help=f"query texts (default on the synthetic scene: {', '.join(SYNTHETIC_QUERIES)})")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "texts", nargs="*", help=f"query texts (default on the synthetic scene: {', '.join(SYNTHETIC_QUERIES)})"
+    )
     p.add_argument("--index", type=Path, help="output folder of `extrinsplat build` (default: build a synthetic one)")
     p.add_argument("--out", type=Path, default=Path("out/query_scene"), help="output folder (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out")
     p.add_argument("--threshold", type=float, help="cosine threshold (default: the encoder's, 0.8 for MiniLM)")
     p.add_argument("--top-k", type=int, help="keep the k best objects (alone: the k best whatever the threshold)")
-    p.add_argument("--views", help="views to render, camera indices or names, comma-separated (default: the best object's key view)")
+    p.add_argument(
+        "--views",
+        help="views to render, camera indices or names, comma-separated (default: the best object's key view)",
+    )
     p.add_argument("--no-render", action="store_true", help="print and save ids only")
     add_synthetic_options(p)
     args = p.parse_args(argv)
@@ -205,8 +231,16 @@ def main(argv=None) -> int:
                     written.append(save_png(folder / f"{cam.name}_highlight.png", pics.highlight, overwrite=True))
                     written.append(save_png(folder / f"{cam.name}_alone.png", pics.alone, overwrite=True))
             print(f"  wrote {', '.join(str(p) for p in written)}")
-            report.append({"text": sel.text, "objects": list(sel.object_ids), "scores": [round(float(s), 4) for s in sel.scores],
-                               "nouns": list(sel.nouns), "n_gaussians": len(sel.gaussians), "folder": str(folder)})  # fmt: skip
+            report.append(
+                {
+                    "text": sel.text,
+                    "objects": list(sel.object_ids),
+                    "scores": [round(float(s), 4) for s in sel.scores],
+                    "nouns": list(sel.nouns),
+                    "n_gaussians": len(sel.gaussians),
+                    "folder": str(folder),
+                }
+            )
     except (PipelineError, ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

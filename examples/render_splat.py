@@ -119,15 +119,22 @@ def orbit(
         eye = centre + distance * direction  # -sin(el): above the centre, since y points down
         cams.append(
             xs.Camera.look_at(
-                eye, centre, up=(0.0, -1.0, 0.0), width=width, height=height, fov_x_deg=fov_x_deg,
+                eye,
+                centre,
+                up=(0.0, -1.0, 0.0),
+                width=width,
+                height=height,
+                fov_x_deg=fov_x_deg,
                 name=f"view_{i:02d}",
-            )  # fmt: skip
+            )
         )
     return cams
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--ply", type=Path, default=DEFAULT_PLY, help="INRIA 3DGS PLY file (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("out/render_splat"), help="output folder (default: %(default)s)")
     p.add_argument("--overwrite", action="store_true", help="write into --out even if it is not empty")
@@ -136,10 +143,24 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--height", type=int, default=640, help="image height in pixels (default: %(default)s)")
     p.add_argument("--fov", type=float, default=40.0, help="horizontal field of view, degrees (default: %(default)s)")
     p.add_argument("--elevation", type=float, default=10.0, help="camera elevation, degrees (default: %(default)s)")
-    p.add_argument("--azimuth", type=float, default=270.0, help="azimuth of the first view, degrees (default: %(default)s)")
+    p.add_argument(
+        "--azimuth", type=float, default=270.0, help="azimuth of the first view, degrees (default: %(default)s)"
+    )
     p.add_argument("--margin", type=float, default=1.05, help="framing margin, 1 = tight (default: %(default)s)")
-    p.add_argument("--percentile", type=float, default=1.0, help="robust box: from this percentile to 100 minus it (default: %(default)s)")
-    p.add_argument("--background", type=float, nargs=3, default=(1.0, 1.0, 1.0), metavar=("R", "G", "B"), help="background colour in [0, 1] (default: white)")
+    p.add_argument(
+        "--percentile",
+        type=float,
+        default=1.0,
+        help="robust box: from this percentile to 100 minus it (default: %(default)s)",
+    )
+    p.add_argument(
+        "--background",
+        type=float,
+        nargs=3,
+        default=(1.0, 1.0, 1.0),
+        metavar=("R", "G", "B"),
+        help="background colour in [0, 1] (default: white)",
+    )
     p.add_argument("--gsplat", action="store_true", help="use the GSPLAT raster preset instead of INRIA")
     args = p.parse_args(argv)
     if args.views < 1 or args.width < 1 or args.height < 1:
@@ -169,13 +190,22 @@ def main(argv=None) -> int:
 
     centre, half = robust_frame(g.means, args.percentile)
     cams = orbit(
-        centre, half, args.views, width=args.width, height=args.height, fov_x_deg=args.fov,
-        elevation_deg=args.elevation, margin=args.margin, azimuth0_deg=args.azimuth,
-    )  # fmt: skip
+        centre,
+        half,
+        args.views,
+        width=args.width,
+        height=args.height,
+        fov_x_deg=args.fov,
+        elevation_deg=args.elevation,
+        margin=args.margin,
+        azimuth0_deg=args.azimuth,
+    )
     settings = xs.GSPLAT if args.gsplat else xs.INRIA
     print(f"{args.ply.name}: {len(g):,} Gaussians, SH degree {g.sh_degree}")
-    print(f"centre {np.round(centre, 3).tolist()}, half-size {np.round(half, 3).tolist()}, "
-          f"camera distance {np.linalg.norm(cams[0].center - centre):.3f}")  # fmt: skip
+    print(
+        f"centre {np.round(centre, 3).tolist()}, half-size {np.round(half, 3).tolist()}, "
+        f"camera distance {np.linalg.norm(cams[0].center - centre):.3f}"
+    )
     background = np.asarray(args.background, dtype=np.float32)
     times = []
     for cam in cams:

@@ -42,13 +42,22 @@ from PIL import Image, ImageDraw
 
 import extrinsplat as xs
 from extrinsplat import edit
+from extrinsplat.evaluation.views import load_view_masks, score_views
 from extrinsplat.io.files import save_png, to_uint8, write_atomically
-from extrinsplat.masks.prompted import load_view_image, select_by_prompt, selection_alpha
-from extrinsplat.semantics import MiniLMEncoder, VLMError, ask_hypotheses, key_view_images, save_hypotheses, vlm_from_env
+from extrinsplat.masks.prompted import RULES, load_view_image, select_by_prompt, selection_alpha
+from extrinsplat.semantics import (
+    MiniLMEncoder,
+    VLMError,
+    ask_hypotheses,
+    key_view_images,
+    save_hypotheses,
+    vlm_from_env,
+)
 from extrinsplat.viz import side_by_side, stack_rows
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "snowmiku"
+MASKS = REPO / "benchmarks" / "data" / "snowmiku_masks"
 
 SIZE = (248, 186)  # the training resolution (1/4 of the 990x742 photos)
 HOLDOUT_EVERY = 8  # INRIA --eval, llffhold = 8: indices 0, 8, ..., 96 are held out
@@ -70,20 +79,42 @@ YELLOW, RED = (255, 230, 0), np.array([1.0, 0.0, 0.3])
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     p.add_argument("--data", type=Path, default=DEFAULT_DATA, help="the snowmiku folder (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("out/snowmiku_doll"), help="output folder (default: %(default)s)")
-    p.add_argument("--figures", type=Path, help="also write the snowmiku_doll_*.png pictures into this folder (e.g. docs/images)")
-    p.add_argument("--overwrite", action="store_true", help="write into a non-empty --out, replace pictures in --figures")
-    p.add_argument("--nouns", help=f"comma-separated nouns for the doll (default, when no VLM is configured: {DEFAULT_NOUNS!r})")
+    p.add_argument(
+        "--figures", type=Path, help="also write the snowmiku_doll_*.png pictures into this folder (e.g. docs/images)"
+    )
+    p.add_argument(
+        "--overwrite", action="store_true", help="write into a non-empty --out, replace pictures in --figures"
+    )
+    p.add_argument(
+        "--nouns", help=f"comma-separated nouns for the doll (default, when no VLM is configured: {DEFAULT_NOUNS!r})"
+    )
     p.add_argument("--vlm-url", help="base URL of an OpenAI-compatible server (Ollama: http://localhost:11434/v1)")
     p.add_argument("--vlm-model", help="model name the server knows (asks the VLM instead of --nouns)")
     p.add_argument("--vlm-api", choices=("openai", "gemini", "ollama"), help="API of --vlm-url (default: openai)")
     p.add_argument("--queries", default="doll,door", help="comma-separated query texts (default: %(default)s)")
-    p.add_argument("--rounds", type=int, default=3, help="propagation rounds of the prompted selection (default: %(default)s)")
-    p.add_argument("--propagate-every", type=int, default=8,
-                   help="propagate into every n-th training photo from the fifth (default: %(default)s: 12 photos)")
-    p.add_argument("--heldout", type=int, default=13, help="how many held-out views to render (default: all %(default)s)")
+    p.add_argument(
+        "--rounds", type=int, default=3, help="propagation rounds of the prompted selection (default: %(default)s)"
+    )
+    p.add_argument(
+        "--propagate-every",
+        type=int,
+        default=7,
+        help="propagate into every n-th training photo from the fourth (default: %(default)s: 12 photos)",
+    )
+    p.add_argument(
+        "--rule",
+        choices=tuple(RULES),
+        default="clean",
+        help="the prompted selection's rule (masks.prompted.RULES; default: %(default)s, paper: the paper's alone)",
+    )
+    p.add_argument(
+        "--heldout", type=int, default=13, help="how many held-out views to render (default: all %(default)s)"
+    )
     args = p.parse_args(argv)
     if args.rounds < 0 or args.propagate_every < 1 or args.heldout < 0:
         p.error("--rounds and --heldout must be >= 0, --propagate-every >= 1")
@@ -102,7 +133,11 @@ def check_output(args) -> str | None:
     if out.is_dir() and any(out.iterdir()) and not args.overwrite:
         return f"{out} is not empty; pass --overwrite or choose another --out"
     if args.figures is not None and not args.overwrite:
-        there = [str(args.figures / f"snowmiku_doll_{n}.png") for n in FIGURES if (args.figures / f"snowmiku_doll_{n}.png").exists()]
+        there = [
+            str(args.figures / f"snowmiku_doll_{n}.png")
+            for n in FIGURES
+            if (args.figures / f"snowmiku_doll_{n}.png").exists()
+        ]
         if there:
             return f"{', '.join(there)} exist; pass --overwrite to replace them"
     return None
@@ -111,7 +146,9 @@ def check_output(args) -> str | None:
 def load_scene(data: Path) -> tuple[xs.Gaussians, list[xs.Camera]]:
     """The trained Gaussians and the 97 cameras, sorted by file name, scaled to SIZE."""
     g = xs.load_ply(data / "trained" / "point_cloud.ply")
-    cams = xs.scale_cameras(sorted(xs.load_cameras(data / "sparse" / "0", images_dir=data / "images"), key=lambda c: c.name), SIZE)
+    cams = xs.scale_cameras(
+        sorted(xs.load_cameras(data / "sparse" / "0", images_dir=data / "images"), key=lambda c: c.name), SIZE
+    )
     return g, cams
 
 
@@ -165,8 +202,11 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     ply = args.data / "trained" / "point_cloud.ply"
     if not ply.is_file() or not (args.data / "sparse" / "0").is_dir():
-        print(f"skipped: the Snow Miku scene is not in {args.data} (need trained/point_cloud.ply and sparse/0; pass --data)",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"skipped: the Snow Miku scene is not in {args.data} "
+            "(need trained/point_cloud.ply and sparse/0; pass --data)",
+            file=sys.stderr,
+        )
         return 2
     problem = check_output(args)
     if problem:
@@ -186,18 +226,24 @@ def main(argv=None) -> int:
     g, cams = load_scene(args.data)
     names = [c.name for c in cams]
     heldout = list(range(0, len(cams), HOLDOUT_EVERY))
-    print(f"scene: {len(g):,} Gaussians, {len(cams)} photos at {SIZE[0]}x{SIZE[1]}, {len(heldout)} held out (every {HOLDOUT_EVERY}th)")
+    print(
+        f"scene: {len(g):,} Gaussians, {len(cams)} photos at {SIZE[0]}x{SIZE[1]}, "
+        f"{len(heldout)} held out (every {HOLDOUT_EVERY}th)"
+    )
 
     # 1. a box in one photo -> the doll's Gaussians
     t0 = time.perf_counter()
-    propagate = [v for v in range(4, len(cams), args.propagate_every) if v not in heldout]
+    training = [v for v in range(len(cams)) if v not in heldout]
+    propagate = training[3 :: args.propagate_every]  # 7: photos 4, 12, ..., 92
     prompt = names.index(PROMPT_VIEW)
-    sel = select_by_prompt(g, cams, None, prompt, box=PROMPT_BOX, views=propagate, rounds=args.rounds)
+    sel = select_by_prompt(g, cams, None, prompt, box=PROMPT_BOX, views=propagate, rounds=args.rounds, rule=args.rule)
     seconds_select = time.perf_counter() - t0
     rounds = [(r.round, r.n_gaussians, None if np.isnan(r.jaccard) else round(r.jaccard, 4)) for r in sel.history]
-    print(f"prompted selection: box {PROMPT_BOX} in {PROMPT_VIEW}, propagated into {len(propagate)} training photos: "
-          f"{len(sel.gaussians):,} Gaussians after {len(sel.history) - 1} rounds "
-          f"(Jaccard {', '.join(f'{j:.3f}' for _, _, j in rounds if j is not None) or '-'}), {seconds_select:.1f} s")  # fmt: skip
+    print(
+        f"prompted selection: box {PROMPT_BOX} in {PROMPT_VIEW}, propagated into {len(propagate)} training photos: "
+        f"{len(sel.gaussians):,} Gaussians after {len(sel.history) - 1} rounds "
+        f"(Jaccard {', '.join(f'{j:.3f}' for _, _, j in rounds if j is not None) or '-'}), {seconds_select:.1f} s"
+    )
     assert not set(sel.views.tolist()) & set(heldout)  # the held-out photos stay unseen
 
     # 2. its group: the masks lifted as any label images are (one object, level 0, label 1)
@@ -205,13 +251,24 @@ def main(argv=None) -> int:
     ids = groups.gaussians(0)
     key_views = [names[v] for v in groups.key_views(0, 3)]
     same = np.array_equal(ids, sel.gaussians)
-    print(f"group {groups.object_ids[0]}: {len(ids):,} Gaussians ({len(ids) / len(g):.1%} of the scene), "
-          f"{len(groups.views(0)[0])} views with a mask, key views {', '.join(key_views)}"
-          f"{'' if same else ' (differs from the selection!)'}")  # fmt: skip
+    print(
+        f"group {groups.object_ids[0]}: {len(ids):,} Gaussians ({len(ids) / len(g):.1%} of the scene), "
+        f"{len(groups.views(0)[0])} views with a mask, key views {', '.join(key_views)}"
+        f"{'' if same else ' (differs from the selection!)'}"
+    )
     groups.save(out / "groups.npz", overwrite=True)
-    summary.update(prompt_view=PROMPT_VIEW, prompt_box=list(PROMPT_BOX), propagated_into=[names[v] for v in propagate],
-                   rounds=rounds, selection_seconds=round(seconds_select, 1), group_size=len(ids),
-                   group_share=round(len(ids) / len(g), 4), key_views=key_views, group_equals_selection=bool(same))  # fmt: skip
+    summary.update(
+        rule=args.rule,
+        prompt_view=PROMPT_VIEW,
+        prompt_box=list(PROMPT_BOX),
+        propagated_into=[names[v] for v in propagate],
+        rounds=rounds,
+        selection_seconds=round(seconds_select, 1),
+        group_size=len(ids),
+        group_share=round(len(ids) / len(g), 4),
+        key_views=key_views,
+        group_equals_selection=bool(same),
+    )
 
     def image(v: int) -> np.ndarray:
         return load_view_image(cams[v])
@@ -245,11 +302,20 @@ def main(argv=None) -> int:
         sel_q = xs.query(index, text, encoder)
         best = xs.query(index, text, encoder, top_k=1)  # the score even when below the threshold
         matched = bool(len(sel_q))
-        queries.append({"text": text, "matched": matched, "score": round(float(best.scores[0]), 4), "noun": best.nouns[0],
-                            "gaussians": len(sel_q.gaussians)})  # fmt: skip
+        queries.append(
+            {
+                "text": text,
+                "matched": matched,
+                "score": round(float(best.scores[0]), 4),
+                "noun": best.nouns[0],
+                "gaussians": len(sel_q.gaussians),
+            }
+        )
         verdict = f"matches {sel_q.object_ids[0]}, {len(sel_q.gaussians):,} Gaussians" if matched else "no match"
-        print(f"query {text!r}: best noun {best.nouns[0]!r} cosine {best.scores[0]:.3f} "
-              f"(threshold {encoder.default_threshold}): {verdict}")  # fmt: skip
+        print(
+            f"query {text!r}: best noun {best.nouns[0]!r} cosine {best.scores[0]:.3f} "
+            f"(threshold {encoder.default_threshold}): {verdict}"
+        )
     summary.update(nouns=nouns, nouns_from=source, threshold=encoder.default_threshold, queries=queries)
 
     # 5. the selection in the held-out views, and the share inside the boxes drawn by eye
@@ -269,23 +335,51 @@ def main(argv=None) -> int:
         share = selection_alpha(g, cam, ids)
         inside, cover = box_scores(share, box)
         checks[cam.name] = {"box": list(box), "weight_inside": round(inside, 4), "box_covered": round(cover, 4)}
-        print(f"held-out {cam.name}: {inside:.3f} of the selection's rendered weight inside the box, "
-              f"{cover:.3f} of the box covered")  # fmt: skip
+        print(
+            f"held-out {cam.name}: {inside:.3f} of the selection's rendered weight inside the box, "
+            f"{cover:.3f} of the box covered"
+        )
         photo = image(v).astype(np.float32) / 255
-        rows.append(side_by_side([with_box(photo, box, cam.name), with_box(tinted(photo, share), box),
-                                  np.clip(pics.highlight, 0, 1), np.clip(pics.alone, 0, 1)]))  # fmt: skip
+        rows.append(
+            side_by_side(
+                [
+                    with_box(photo, box, cam.name),
+                    with_box(tinted(photo, share), box),
+                    np.clip(pics.highlight, 0, 1),
+                    np.clip(pics.alone, 0, 1),
+                ]
+            )
+        )
     pictures["heldout"] = stack_rows(rows)
     weights = [c["weight_inside"] for c in checks.values()]
-    print(f"held-out renders: {len(rendered)} views in {folder}; weight inside the boxes: mean {np.mean(weights):.3f}, "
-          f"min {np.min(weights):.3f}")  # fmt: skip
-    summary.update(heldout_rendered=[names[v] for v in rendered], box_checks=checks,
-                   weight_inside_mean=round(float(np.mean(weights)), 4))  # fmt: skip
+    print(
+        f"held-out renders: {len(rendered)} views in {folder}; weight inside the boxes: mean {np.mean(weights):.3f}, "
+        f"min {np.min(weights):.3f}"
+    )
+    summary.update(
+        heldout_rendered=[names[v] for v in rendered],
+        box_checks=checks,
+        weight_inside_mean=round(float(np.mean(weights)), 4),
+    )
+    if MASKS.is_dir():  # the hand-checked masks of the 13 held-out photos (NVOS protocol)
+        scores = score_views(g, cams, ids, load_view_masks(MASKS, "doll"))
+        tune, hold = scores.subset("tune").miou, scores.subset("holdout").miou
+        worst = min(scores.per_view, key=lambda k: scores.per_view[k].iou)
+        print(
+            f"held-out masks: mIoU {scores.miou:.3f} (tune {tune:.3f}, holdout {hold:.3f}), worst {worst} "
+            f"{scores.per_view[worst].iou:.3f}"
+        )
+        summary.update(masks=scores.summary(), masks_tune_miou=round(tune, 4), masks_holdout_miou=round(hold, 4))
 
     photo = image(prompt).astype(np.float32) / 255
     mask = sel.masks[prompt].astype(np.float32)
-    pictures["prompt"] = side_by_side([with_box(photo, PROMPT_BOX, f"{PROMPT_VIEW} (prompt)"),
-                                       with_box(tinted(photo, 0.8 * mask), PROMPT_BOX, "GrabCut mask"),
-                                       with_box(tinted(photo, selection_alpha(g, cams[prompt], ids)), None, "selection")])  # fmt: skip
+    pictures["prompt"] = side_by_side(
+        [
+            with_box(photo, PROMPT_BOX, f"{PROMPT_VIEW} (prompt)"),
+            with_box(tinted(photo, 0.8 * mask), PROMPT_BOX, "GrabCut mask"),
+            with_box(tinted(photo, selection_alpha(g, cams[prompt], ids)), None, "selection"),
+        ]
+    )
 
     # 6. the doll removed, and the doll alone
     no_doll = edit.remove(g, ids)
@@ -299,8 +393,10 @@ def main(argv=None) -> int:
         after = np.clip(xs.render(again, cam).rgb, 0, 1)
         rows.append(side_by_side([with_box(before, None, f"{name} before"), with_box(after, None, "doll removed")]))
     pictures["removed"] = stack_rows(rows)
-    print(f"{out / 'snowmiku_no_doll.ply'}: {len(again):,} Gaussians ({len(g) - len(again):,} removed); "
-          f"the doll alone in {out / 'snowmiku_doll.ply'}")  # fmt: skip
+    print(
+        f"{out / 'snowmiku_no_doll.ply'}: {len(again):,} Gaussians ({len(g) - len(again):,} removed); "
+        f"the doll alone in {out / 'snowmiku_doll.ply'}"
+    )
     summary.update(no_doll_gaussians=len(again))
 
     for name, picture in pictures.items():
@@ -312,7 +408,10 @@ def main(argv=None) -> int:
     data = json.dumps(summary, indent=1).encode()
     write_atomically(out / "summary.json", lambda f: f.write(data), overwrite=True)
     where = f" and {args.figures}" if args.figures is not None else ""
-    print(f"pictures snowmiku_doll_{{{','.join(pictures)}}}.png in {out}{where}; summary.json; {summary['seconds']:.0f} s in all")
+    print(
+        f"pictures snowmiku_doll_{{{','.join(pictures)}}}.png in {out}{where}; summary.json; "
+        f"{summary['seconds']:.0f} s in all"
+    )
     return 0
 
 

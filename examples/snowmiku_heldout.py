@@ -69,21 +69,27 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", type=Path, default=DEFAULT_DATA,
-                    help=f"the snowmiku folder (default: {DEFAULT_DATA})")
-    ap.add_argument("--out", type=Path, default=Path("out/snowmiku_heldout"),
-                    help="output folder for the render | photo PNGs (default: out/snowmiku_heldout)")
-    ap.add_argument("--scale", type=int, choices=sorted(SIZES), default=1,
-                    help="1: 248x186 (training size), 2: 495x371")
-    ap.add_argument("--exact-exp", action="store_true",
-                    help="libm exp in compositing instead of the fast polynomial")
+    ap.add_argument("--data", type=Path, default=DEFAULT_DATA, help=f"the snowmiku folder (default: {DEFAULT_DATA})")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/snowmiku_heldout"),
+        help="output folder for the render | photo PNGs (default: out/snowmiku_heldout)",
+    )
+    ap.add_argument(
+        "--scale", type=int, choices=sorted(SIZES), default=1, help="1: 248x186 (training size), 2: 495x371"
+    )
+    ap.add_argument("--exact-exp", action="store_true", help="libm exp in compositing instead of the fast polynomial")
     ap.add_argument("--overwrite", action="store_true", help="allow writing into a non-empty output folder")
-    args = ap.parse_args(argv)  # fmt: skip
+    args = ap.parse_args(argv)
 
     ply = args.data / "trained" / "point_cloud.ply"
     if not ply.is_file() or not (args.data / "sparse" / "0").is_dir():
-        print(f"error: {args.data} does not look like the snowmiku folder (need trained/point_cloud.ply "
-              "and sparse/0); pass --data", file=sys.stderr)  # fmt: skip
+        print(
+            f"error: {args.data} does not look like the snowmiku folder (need trained/point_cloud.ply "
+            "and sparse/0); pass --data",
+            file=sys.stderr,
+        )
         return 2
     if args.out.exists() and not args.out.is_dir():
         print(f"error: {args.out} exists and is not a folder", file=sys.stderr)
@@ -98,9 +104,11 @@ def main(argv: list[str] | None = None) -> int:
     g = xs.load_ply(ply)
     views = heldout_cameras(args.data, size)
     cam0 = views[0][1]
-    print(f"{len(g):,} Gaussians (SH degree {g.sh_degree}), {len(views)} held-out views at {size[0]}x{size[1]}, "
-          f"fx={cam0.fx:.2f} fy={cam0.fy:.2f} cx={cam0.cx:.2f} cy={cam0.cy:.2f}, "
-          f"{'exact' if args.exact_exp else 'fast'} exp")  # fmt: skip
+    print(
+        f"{len(g):,} Gaussians (SH degree {g.sh_degree}), {len(views)} held-out views at {size[0]}x{size[1]}, "
+        f"fx={cam0.fx:.2f} fy={cam0.fy:.2f} cx={cam0.cx:.2f} cy={cam0.cy:.2f}, "
+        f"{'exact' if args.exact_exp else 'fast'} exp"
+    )
 
     show_readme = args.scale == 1
     header = f"{'idx':>3}  {'view':<16} {'PSNR dB':>8}" + (f" {'trainer':>8} {'diff':>6}" if show_readme else "")

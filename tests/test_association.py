@@ -17,8 +17,14 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
+from extrinsplat.masks.association import (
+    AssociatedMasks,
+    Associator,
+    adjusted_rand_index,
+    associate_masks,
+    proximity_order,
+)
 from extrinsplat.testing import synthetic as sy
-from extrinsplat.masks.association import AssociatedMasks, Associator, adjusted_rand_index, associate_masks, proximity_order
 
 
 @functools.lru_cache(maxsize=1)
@@ -114,7 +120,12 @@ def _best_group_iou(scene, groups):
     out = []
     for k in range(1, 7):
         true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
-        out.append(max(len(true & set(groups.gaussians(o))) / len(true | set(groups.gaussians(o))) for o in groups.objects_at(0)))
+        out.append(
+            max(
+                len(true & set(groups.gaussians(o))) / len(true | set(groups.gaussians(o)))
+                for o in groups.objects_at(0)
+            )
+        )
     return np.array(out)
 
 
@@ -146,7 +157,7 @@ def test_result_is_a_relabelling_of_the_input():
         for level in range(2):
             mapping = result.local_to_global(v, level)
             local = inputs[v][level]
-            expect = np.vectorize(lambda k: mapping.get(int(k), 0))(local)
+            expect = np.vectorize(lambda k, mapping=mapping: mapping.get(int(k), 0))(local)
             assert np.array_equal(arr[v][level], expect)
     assert sorted(result.order.tolist()) == list(range(0, 20, 2))
     for level in range(2):

@@ -264,9 +264,16 @@ def fake_projection(depths, visible):
     radii[np.asarray(visible, bool)] = 1
     z = np.zeros((n, 3), np.float32)
     return Projection(
-        np.ascontiguousarray(depths, np.float32), z[:, :2].copy(), z.copy(), z.copy(), radii,
-        np.zeros((n, 4), np.int32), np.zeros((n, 4), np.float32), z.copy(), np.zeros(n, np.float32),
-    )  # fmt: skip
+        np.ascontiguousarray(depths, np.float32),
+        z[:, :2].copy(),
+        z.copy(),
+        z.copy(),
+        radii,
+        np.zeros((n, 4), np.int32),
+        np.zeros((n, 4), np.float32),
+        z.copy(),
+        np.zeros(n, np.float32),
+    )
 
 
 def expected_order(depths, visible):

@@ -16,7 +16,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from extrinsplat.io.cameras import COLMAP_MODELS, Camera, CameraFormatError, load_cameras, read_colmap_model, scale_cameras
+from extrinsplat.io.cameras import (
+    COLMAP_MODELS,
+    Camera,
+    CameraFormatError,
+    load_cameras,
+    read_colmap_model,
+    scale_cameras,
+)
 
 N_VIEWS = 97
 GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -233,8 +240,12 @@ def test_binary_model_reads_like_the_text_model(snowmiku, tmp_path):
 
 
 def _tiny_binary_model(folder: Path, model: str = "PINHOLE", params=(100.0, 100.0, 32.0, 24.0)) -> Path:
-    _write_text_model(folder, f"1 {model} 64 48 {' '.join(map(str, params))}\n", "1 1 0 0 0 0 0 2 1 a.jpg\n1.5 2.5 -1 3 4 7\n",
-                      "7 0 0 2 10 20 30 0.5 1 1\n")
+    _write_text_model(
+        folder,
+        f"1 {model} 64 48 {' '.join(map(str, params))}\n",
+        "1 1 0 0 0 0 0 2 1 a.jpg\n1.5 2.5 -1 3 4 7\n",
+        "7 0 0 2 10 20 30 0.5 1 1\n",
+    )
     write_binary_model(read_colmap_model(folder), folder / "bin")
     return folder / "bin"
 
@@ -262,8 +273,9 @@ def test_binary_distorted_model_is_refused(tmp_path):
 
 def test_binary_huge_count_is_truncation_not_memory_error(tmp_path):
     (tmp_path / "cameras.bin").write_bytes(struct.pack("<Q", 1) + struct.pack("<iiQQ", 1, 1, 64, 48) + b"\0" * 32)
-    (tmp_path / "images.bin").write_bytes(struct.pack("<Q", 1) + struct.pack("<i7di", 1, 1, 0, 0, 0, 0, 0, 0, 1)
-                                          + b"a.jpg\0" + struct.pack("<Q", 2**60))
+    (tmp_path / "images.bin").write_bytes(
+        struct.pack("<Q", 1) + struct.pack("<i7di", 1, 1, 0, 0, 0, 0, 0, 0, 1) + b"a.jpg\0" + struct.pack("<Q", 2**60)
+    )
     with _raises("images.bin", "truncated"):
         load_cameras(tmp_path)
 
@@ -278,8 +290,11 @@ def test_opencv_colmap_model_says_undistort(tmp_path):
 
 
 def test_zero_distortion_models_are_pinholes(tmp_path):
-    _write_text_model(tmp_path, "1 OPENCV 64 48 100 101 32 24 0 0 0 0\n2 SIMPLE_PINHOLE 64 48 90 30 20\n",
-                      ONE_IMAGE + "2 1 0 0 0 0 0 2 2 b.png\n\n")
+    _write_text_model(
+        tmp_path,
+        "1 OPENCV 64 48 100 101 32 24 0 0 0 0\n2 SIMPLE_PINHOLE 64 48 90 30 20\n",
+        ONE_IMAGE + "2 1 0 0 0 0 0 2 2 b.png\n\n",
+    )
     a, b = load_cameras(tmp_path)
     np.testing.assert_array_equal(a.K, [[100, 0, 32], [0, 101, 24], [0, 0, 1]])
     np.testing.assert_array_equal(b.K, [[90, 0, 30], [0, 90, 20], [0, 0, 1]])
@@ -327,8 +342,16 @@ def test_bad_number_error_is_chained(tmp_path):
 
 
 def _gs_entry(name="v0", **overrides):
-    entry = dict(id=0, img_name=name, width=64, height=48, position=[1.0, 2.0, 3.0],
-                 rotation=np.eye(3).tolist(), fx=50.0, fy=51.0)
+    entry = dict(
+        id=0,
+        img_name=name,
+        width=64,
+        height=48,
+        position=[1.0, 2.0, 3.0],
+        rotation=np.eye(3).tolist(),
+        fx=50.0,
+        fy=51.0,
+    )
     entry.update(overrides)
     return entry
 
@@ -386,8 +409,20 @@ def _to_transforms(cams, per_frame_every: int = 0) -> dict:
         if per_frame_every and i % per_frame_every == 0:
             frame.update(fl_x=cam.fx * 1.5, fl_y=cam.fy * 1.5, cx=cam.cx + 1, cy=cam.cy - 1)
         frames.append(frame)
-    return {"camera_model": "OPENCV", "fl_x": c0.fx, "fl_y": c0.fy, "cx": c0.cx, "cy": c0.cy,
-            "w": c0.width, "h": c0.height, "k1": 0.0, "k2": 0.0, "p1": 0.0, "p2": 0.0, "frames": frames[::-1]}
+    return {
+        "camera_model": "OPENCV",
+        "fl_x": c0.fx,
+        "fl_y": c0.fy,
+        "cx": c0.cx,
+        "cy": c0.cy,
+        "w": c0.width,
+        "h": c0.height,
+        "k1": 0.0,
+        "k2": 0.0,
+        "p1": 0.0,
+        "p2": 0.0,
+        "frames": frames[::-1],
+    }
 
 
 @pytest.mark.realdata
@@ -412,7 +447,11 @@ def test_transforms_json_opengl_axes(tmp_path):
     c2w = np.eye(4)
     c2w[2, 3] = 4.0
     path = tmp_path / "transforms.json"
-    path.write_text(json.dumps({"fl_x": 10, "w": 20, "h": 10, "frames": [{"file_path": "x.png", "transform_matrix": c2w[:3].tolist()}]}))
+    path.write_text(
+        json.dumps(
+            {"fl_x": 10, "w": 20, "h": 10, "frames": [{"file_path": "x.png", "transform_matrix": c2w[:3].tolist()}]}
+        )
+    )
     (cam,) = load_cameras(path)
     uv, z = cam.project(np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]]))
     np.testing.assert_allclose(z, [4, 4])
@@ -524,7 +563,9 @@ def test_camera_size_must_be_whole_pixels_within_bounds():
 
 def test_transforms_json_without_focal(tmp_path):
     path = tmp_path / "transforms.json"
-    path.write_text(json.dumps({"w": 20, "h": 10, "frames": [{"file_path": "x", "transform_matrix": np.eye(4).tolist()}]}))
+    path.write_text(
+        json.dumps({"w": 20, "h": 10, "frames": [{"file_path": "x", "transform_matrix": np.eye(4).tolist()}]})
+    )
     with _raises("transforms.json", "focal"):
         load_cameras(path)
 
@@ -590,8 +631,11 @@ def test_empty_sources_are_errors(tmp_path):
 
 
 def test_names_with_dots_and_subfolders(tmp_path):
-    _write_text_model(tmp_path / "sparse" / "0", "1 PINHOLE 64 48 100 100 32 24\n",
-                      "1 1 0 0 0 0 0 2 1 left/frame.0001.jpg\n\n2 1 0 0 0 0 0 2 1 b.jpg\n\n")
+    _write_text_model(
+        tmp_path / "sparse" / "0",
+        "1 PINHOLE 64 48 100 100 32 24\n",
+        "1 1 0 0 0 0 0 2 1 left/frame.0001.jpg\n\n2 1 0 0 0 0 0 2 1 b.jpg\n\n",
+    )
     (tmp_path / "images" / "left").mkdir(parents=True)
     Image.new("RGB", (64, 48)).save(tmp_path / "images" / "left" / "frame.0001.jpg")
     Image.new("RGB", (64, 48)).save(tmp_path / "images" / "b.png")  # converted to png: found by stem

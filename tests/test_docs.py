@@ -125,8 +125,11 @@ def test_the_link_check_finds_broken_links_and_ignores_code(tmp_path):
         "[gone](missing.md) [bad anchor](there.md#nowhere) ![img](images/none.png)\n"
         "`W[v](g)` and\n```\n[not a link](nowhere.md)\n```\n"
     )
-    assert broken_links(page) == ["missing.md (no such file)", "there.md#nowhere (no heading #nowhere)",
-                                  "images/none.png (no such file)"]  # fmt: skip
+    assert broken_links(page) == [
+        "missing.md (no such file)",
+        "there.md#nowhere (no heading #nowhere)",
+        "images/none.png (no such file)",
+    ]
 
 
 # ------------------------------------------------------------------------- quickstart
@@ -266,8 +269,19 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
         "kitchen.index.npz",
     ):
         assert (tmp_path / name).is_file(), name
-    for name in ("index.npz", "encoder.json", "index.html", "hypotheses.json", "groups.npz", "keyviews", "vlm_cache",
-                 "timings.json", "manifest.json", "scene.json", "contact_sheet"):  # fmt: skip
+    for name in (
+        "index.npz",
+        "encoder.json",
+        "index.html",
+        "hypotheses.json",
+        "groups.npz",
+        "keyviews",
+        "vlm_cache",
+        "timings.json",
+        "manifest.json",
+        "scene.json",
+        "contact_sheet",
+    ):
         assert (tmp_path / "kitchen_idx" / name).exists(), name  # the table of "Where the outputs are"
     assert json.loads((tmp_path / "kitchen_idx" / "hypotheses.json").read_text())["L1_2"] == ["mug handle", "handle"]
 
@@ -275,9 +289,11 @@ def test_the_quickstart_runs_on_a_synthetic_kitchen(tmp_path, monkeypatch, capsy
 def test_the_contributions_example_of_concepts_prints_what_its_comments_say(capsys):
     """The worked example in concepts.md: every printed value its comments show is printed."""
     text = (DOCS / "concepts.md").read_text(encoding="utf-8")
-    block = next(body for mark, lang, body in
-                 [(m.group("mark"), m.group("lang"), m.group("body")) for m in BLOCK.finditer(text)]
-                 if lang == "python" and "xs.contributions" in body)  # fmt: skip
+    block = next(
+        body
+        for mark, lang, body in [(m.group("mark"), m.group("lang"), m.group("body")) for m in BLOCK.finditer(text)]
+        if lang == "python" and "xs.contributions" in body
+    )
     exec(compile(block, "concepts.md", "exec"), {"__name__": "__concepts__"})
     printed = capsys.readouterr().out
     shown = [

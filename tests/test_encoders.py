@@ -8,7 +8,14 @@ import json
 import numpy as np
 import pytest
 
-from extrinsplat.semantics.encoders import EncoderError, MiniLMEncoder, TextEncoder, minilm_model_path, minilm_vocab_path, wordpiece_tokenizer
+from extrinsplat.semantics.encoders import (
+    EncoderError,
+    MiniLMEncoder,
+    TextEncoder,
+    minilm_model_path,
+    minilm_vocab_path,
+    wordpiece_tokenizer,
+)
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("tokenizers")
@@ -59,7 +66,16 @@ def vocab_lines() -> dict[str, int]:
 def test_expected_ids_are_the_vocab_lines():
     vocab = vocab_lines()
     assert len(vocab) == 30522
-    for token, i in {"[PAD]": 0, "[UNK]": 100, "[CLS]": 101, "[SEP]": 102, "hello": 7592, "cafe": 7668, "##cup": 15569, "3d": 7605}.items():
+    for token, i in {
+        "[PAD]": 0,
+        "[UNK]": 100,
+        "[CLS]": 101,
+        "[SEP]": 102,
+        "hello": 7592,
+        "cafe": 7668,
+        "##cup": 15569,
+        "3d": 7605,
+    }.items():
         assert vocab[token] == i
 
 
@@ -67,12 +83,28 @@ def test_tokenizer_json_gives_the_same_ids(tmp_path):
     """A tokenizer.json holding the same vocabulary and BERT's normaliser gives the same ids."""
     vocab = vocab_lines()
     config = {
-        "version": "1.0", "truncation": None, "padding": None, "added_tokens": [], "decoder": None,
-        "normalizer": {"type": "BertNormalizer", "clean_text": True, "handle_chinese_chars": True, "strip_accents": None, "lowercase": True},
+        "version": "1.0",
+        "truncation": None,
+        "padding": None,
+        "added_tokens": [],
+        "decoder": None,
+        "normalizer": {
+            "type": "BertNormalizer",
+            "clean_text": True,
+            "handle_chinese_chars": True,
+            "strip_accents": None,
+            "lowercase": True,
+        },
         "pre_tokenizer": {"type": "BertPreTokenizer"},
         "post_processor": {"type": "BertProcessing", "sep": ["[SEP]", 102], "cls": ["[CLS]", 101]},
-        "model": {"type": "WordPiece", "unk_token": "[UNK]", "continuing_subword_prefix": "##", "max_input_chars_per_word": 100, "vocab": vocab},
-    }  # fmt: skip
+        "model": {
+            "type": "WordPiece",
+            "unk_token": "[UNK]",
+            "continuing_subword_prefix": "##",
+            "max_input_chars_per_word": 100,
+            "vocab": vocab,
+        },
+    }
     (tmp_path / "tokenizer.json").write_text(json.dumps(config), encoding="utf-8")
     tokenizer = wordpiece_tokenizer(tokenizer_path=tmp_path / "tokenizer.json")
     for text, ids in KNOWN_IDS.items():
@@ -142,7 +174,10 @@ def _mean_model(path, kind, length):
     ]
     inputs = [helper.make_tensor_value_info(n, kind, ["batch", length]) for n in ("input_ids", "attention_mask")]
     outputs = [helper.make_tensor_value_info("last_hidden_state", TensorProto.FLOAT, ["batch", length, 384])]
-    inits = [numpy_helper.from_array(np.array([2], np.int64), "axis"), numpy_helper.from_array(np.ones((1, 1, 384), np.float32), "ones")]
+    inits = [
+        numpy_helper.from_array(np.array([2], np.int64), "axis"),
+        numpy_helper.from_array(np.ones((1, 1, 384), np.float32), "ones"),
+    ]
     graph = helper.make_graph(nodes, "mean", inputs, outputs, initializer=inits)
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8

@@ -137,13 +137,15 @@ def test_labelme_layout_and_union(tmp_path):
 
 def test_labelme_rectangles_and_circles(tmp_path):
     doc = {
-        "imagePath": "frame_00003.jpg", "imageWidth": 16, "imageHeight": 12,
+        "imagePath": "frame_00003.jpg",
+        "imageWidth": 16,
+        "imageHeight": 12,
         "shapes": [
             {"label": "box", "shape_type": "rectangle", "points": [[2, 2], [11, 7]]},
             {"label": "ball", "shape_type": "circle", "points": [[8.4, 9.2], [10.4, 9.2]]},
             {"label": "plate", "shape_type": "polygon", "points": [[0, 0], [1, 0], [1, 1]]},
         ],
-    }  # fmt: skip
+    }
     path = tmp_path / "frame_00003.json"
     path.write_text(json.dumps(doc))
     ann = lerf.load_lerf_annotation(path)
@@ -260,8 +262,15 @@ def test_real_waldo_kitchen_labels(shared_data):
 @pytest.fixture(scope="module")
 def lerf_scene():
     """Three objects, three views; ground truth rendered from the known object labels."""
-    scene = make_scene(n_objects=3, gaussians_per_object=700, n_views=4, width=96, height=72, seed=5,
-                       kinds=["mug", "chair", "teddy bear"])  # fmt: skip
+    scene = make_scene(
+        n_objects=3,
+        gaussians_per_object=700,
+        n_views=4,
+        width=96,
+        height=72,
+        seed=5,
+        kinds=["mug", "chair", "teddy bear"],
+    )
     annotations = []
     for cam in scene.cameras[:3]:
         labels = render_label_images(scene, cam)[0]

@@ -15,7 +15,18 @@ from extrinsplat.testing.synthetic import make_scene
 def test_class_subsets():
     assert {n: len(ids) for n, ids in scannet.SCANNET_CLASSES.items()} == {19: 19, 15: 15, 10: 10}
     assert set(scannet.SCANNET_CLASSES[10]) < set(scannet.SCANNET_CLASSES[15]) < set(scannet.SCANNET_CLASSES[19])
-    assert scannet.class_names(10) == ("wall", "floor", "bed", "chair", "sofa", "table", "door", "window", "bookshelf", "toilet")
+    assert scannet.class_names(10) == (
+        "wall",
+        "floor",
+        "bed",
+        "chair",
+        "sofa",
+        "table",
+        "door",
+        "window",
+        "bookshelf",
+        "toilet",
+    )
     assert "showercurtain" in scannet.class_names(19) and "otherfurniture" not in scannet.class_names(19)
     assert len(scannet.SCANNET_SCENES) == 10
     with pytest.raises(ValueError, match="19, 15 or 10"):
@@ -28,7 +39,9 @@ def test_remap_nyu40():
     np.testing.assert_array_equal(scannet.remap_nyu40([3, 36], 19), [3, 19])
     with pytest.raises(ValueError, match="integer"):
         scannet.remap_nyu40([1.0, 2.0])
-    np.testing.assert_array_equal(scannet.remap_nyu40(np.array([4_000_000_000, 1], np.uint32), 10), [0, 1])  # no table that big
+    np.testing.assert_array_equal(
+        scannet.remap_nyu40(np.array([4_000_000_000, 1], np.uint32), 10), [0, 1]
+    )  # no table that big
 
 
 def test_metrics_by_hand():
@@ -61,7 +74,10 @@ def test_all_ignored_gives_nan():
     r = scannet.evaluate_scannet(np.array([1, 2]), np.array([1, 2]), np.array([0.05, 0.0]))
     assert math.isnan(r.miou) and math.isnan(r.macc) and math.isnan(r.overall_acc)
     assert r.present == () and r.n_ignored == 2
-    assert scannet.mean_over_scenes([r]) == {"mIoU": pytest.approx(math.nan, nan_ok=True), "mAcc": pytest.approx(math.nan, nan_ok=True)}
+    assert scannet.mean_over_scenes([r]) == {
+        "mIoU": pytest.approx(math.nan, nan_ok=True),
+        "mAcc": pytest.approx(math.nan, nan_ok=True),
+    }
     good = scannet.evaluate_scannet(np.array([1, 2]), np.array([1, 2]), np.ones(2))
     assert scannet.mean_over_scenes([r, good]) == {"mIoU": 1.0, "mAcc": 1.0}
 
@@ -126,7 +142,9 @@ def test_synthetic_scene_perfect_and_partial_selections():
 
 
 def test_load_scannet_labels(tmp_path):
-    vertex = np.array([(0.0, 0.0, 0.0, 1), (1.0, 0.0, 0.0, 33)], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("label", "u2")])
+    vertex = np.array(
+        [(0.0, 0.0, 0.0, 1), (1.0, 0.0, 0.0, 33)], dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("label", "u2")]
+    )
     path = tmp_path / "scene_vh_clean_2.labels.ply"
     plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(path))
     np.testing.assert_array_equal(scannet.load_scannet_labels(path), [1, 33])
@@ -139,7 +157,9 @@ def test_load_scannet_labels(tmp_path):
     for bad in (41, 60000):
         vertex["label"][1] = bad
         plyfile.PlyData([plyfile.PlyElement.describe(vertex, "vertex")]).write(str(path))
-        with pytest.raises(scannet.ScanNetFormatError, match=f"labels.ply: 1 labels are not NYU40 ids 0..40 .the first: {bad}"):
+        with pytest.raises(
+            scannet.ScanNetFormatError, match=f"labels.ply: 1 labels are not NYU40 ids 0..40 .the first: {bad}"
+        ):
             scannet.load_scannet_labels(path)
     junk = tmp_path / "junk.ply"
     junk.write_bytes(b"not a ply")

@@ -363,4 +363,6 @@ def test_save_png_refuses_label_images_and_odd_shapes(tmp_path):
     assert not list(tmp_path.iterdir())
     save_png(tmp_path / "mask.png", np.eye(3, dtype=bool))  # masks and RGBA images are images
     save_png(tmp_path / "rgba.png", np.zeros((2, 2, 4), np.uint8))
-    assert Image.open(tmp_path / "mask.png").getpixel((1, 1)) == 255 and Image.open(tmp_path / "rgba.png").mode == "RGBA"
+    assert (
+        Image.open(tmp_path / "mask.png").getpixel((1, 1)) == 255 and Image.open(tmp_path / "rgba.png").mode == "RGBA"
+    )

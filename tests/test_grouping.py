@@ -22,8 +22,9 @@ from extrinsplat.testing.synthetic import Degradations, make_scene, render_all_l
 @pytest.fixture(scope="module")
 def scene():
     """About 1,600 Gaussians, 3 levels, 6 views at 56x42."""
-    return make_scene(n_objects=4, gaussians_per_object=300, n_views=6, width=56, height=42, seed=3,
-                      levels=3, floor_gaussians=400)  # fmt: skip
+    return make_scene(
+        n_objects=4, gaussians_per_object=300, n_views=6, width=56, height=42, seed=3, levels=3, floor_gaussians=400
+    )
 
 
 @pytest.fixture(scope="module")
@@ -68,7 +69,7 @@ def test_diagnostics_match_reference_statistics(scene, degraded_masks, degraded_
     groups = group_objects(g, scene.cameras, degraded_masks, neutral=neutral, tau_h=0.8, tau_alpha=0.15)
     d = groups.diagnostics
     assert len(groups) == len(degraded_statistics)
-    for o, (level, label, w1, w0, h) in enumerate(degraded_statistics):
+    for o, (_level, _label, w1, w0, h) in enumerate(degraded_statistics):
         foreground = w1 > w0
         neutral_points = foreground & neutral_mask(h, g.opacities, 0.8, 0.15, neutral)
         assert d["foreground"][o] == foreground.sum(), groups.object_ids[o]
@@ -139,8 +140,11 @@ def test_moved_blocks_give_the_same_groups(scene, degraded_masks, monkeypatch, r
     grows, beyond = [], []
     original, original_use = accumulate._Accumulator._make_room, accumulate._Accumulator._use
     monkeypatch.setattr(accumulate._Accumulator, "_make_room", lambda self, *a: (grows.append(a), original(self, *a)))
-    monkeypatch.setattr(accumulate._Accumulator, "_use",
-                        lambda self, size: (beyond.append(size > self.reserved[0].size), original_use(self, size)))  # fmt: skip
+    monkeypatch.setattr(
+        accumulate._Accumulator,
+        "_use",
+        lambda self, size: (beyond.append(size > self.reserved[0].size), original_use(self, size)),
+    )
     chained = group_objects(scene.gaussians, scene.cameras, degraded_masks)
     assert len(grows) >= 1
     assert any(beyond) == (reserve == 1)  # the reserved arrays were enlarged only when too short
@@ -188,10 +192,12 @@ def test_views_and_key_views_follow_mask_areas(scene, degraded_masks):
 
 def one_gaussian(opacity=0.9, mean=(0.0, 0.0, 0.0), scale=0.05) -> Gaussians:
     return Gaussians(
-        means=np.array([mean], np.float32), quats=np.array([[1, 0, 0, 0]], np.float32),
-        scales=np.full((1, 3), scale, np.float32), opacities=np.array([opacity], np.float32),
+        means=np.array([mean], np.float32),
+        quats=np.array([[1, 0, 0, 0]], np.float32),
+        scales=np.full((1, 3), scale, np.float32),
+        opacities=np.array([opacity], np.float32),
         sh=np.zeros((1, 1, 3), np.float32),
-    )  # fmt: skip
+    )
 
 
 def two_views(near_distance=1.0, far_distance=3.0):
@@ -227,7 +233,7 @@ def test_neutral_point_is_a_transparent_centre_that_flips():
     Gaussian is dropped, an opaque one kept, and 'off' keeps both."""
     cams = two_views()
     masks = []
-    for cam in cams:  # mask = left half in one view, the half just left of the centre in the other
+    for _cam in cams:  # mask = left half in one view, the half just left of the centre in the other
         m = np.zeros((1, 32, 32), np.int32)
         m[0, :, :16] = 1
         masks.append(m)
@@ -260,7 +266,9 @@ def test_empty_masks_give_no_objects():
 def test_callable_masks_and_progress(scene):
     masks = np.stack(list(render_all_label_images(scene)))
     seen = []
-    a = group_objects(scene.gaussians, scene.cameras, lambda v, cam: masks[v], progress=lambda i, n: seen.append((i, n)))
+    a = group_objects(
+        scene.gaussians, scene.cameras, lambda v, cam: masks[v], progress=lambda i, n: seen.append((i, n))
+    )
     b = group_objects(scene.gaussians, scene.cameras, list(masks))
     assert (a.members != b.members).nnz == 0
     assert seen[-1] == (len(scene.cameras), len(scene.cameras))
@@ -381,15 +389,30 @@ def test_save_and_load_round_trip(scene, degraded_masks, tmp_path):
         "pair_version": ({**good, "version": np.array([1, 2])}, "no version number"),
         "no_labels": ({k: v for k, v in good.items() if k != "labels"}, "no labels"),
         "short_labels": ({**good, "labels": good["labels"][:2]}, "levels,.*labels"),
-        "short_margins": ({**good, "diag_member_margin": good["diag_member_margin"][:3]}, "diagnostic 'member_margin' has shape"),
+        "short_margins": (
+            {**good, "diag_member_margin": good["diag_member_margin"][:3]},
+            "diagnostic 'member_margin' has shape",
+        ),
         "ids_past_n": ({**good, "n_gaussians": np.array(3)}, "damaged groups file"),
         "negative_version": ({**good, "version": np.array(-3)}, "version -3"),
         "wrapping_level": ({**good, "levels": good["levels"].astype(np.int64) + 2**32}, "levels must be 0..255"),
         "label_zero": ({**good, "labels": good["labels"] * 0}, "labels 1..2"),
-        "same_object_twice": ({**good, "labels": np.ones_like(good["labels"]), "levels": np.zeros_like(good["levels"])}, "appears twice"),
-        "nan_area": ({**good, "areas_data": np.where(np.arange(good["areas_data"].size) == 0, np.nan, good["areas_data"])}, "mask areas"),
-        "falling_indptr": ({**good, "members_indptr": good["members_indptr"][::-1].copy()}, "members_indptr does not start at 0"),
-        "unsorted_ids": ({**good, "members_indices": _reverse_rows(good["members_indptr"], good["members_indices"])}, "not sorted and distinct"),
+        "same_object_twice": (
+            {**good, "labels": np.ones_like(good["labels"]), "levels": np.zeros_like(good["levels"])},
+            "appears twice",
+        ),
+        "nan_area": (
+            {**good, "areas_data": np.where(np.arange(good["areas_data"].size) == 0, np.nan, good["areas_data"])},
+            "mask areas",
+        ),
+        "falling_indptr": (
+            {**good, "members_indptr": good["members_indptr"][::-1].copy()},
+            "members_indptr does not start at 0",
+        ),
+        "unsorted_ids": (
+            {**good, "members_indices": _reverse_rows(good["members_indptr"], good["members_indices"])},
+            "not sorted and distinct",
+        ),
     }
     for name, (arrays, message) in damaged.items():
         np.savez(tmp_path / f"{name}.npz", **arrays)
@@ -437,8 +460,14 @@ def test_members_of_any_sparse_layout_are_made_canonical(scene, degraded_masks):
     row0 = m.indices[m.indptr[0] : m.indptr[1]]
     absent = np.setdiff1d(np.arange(m.shape[1]), row0)[0]
     first = np.r_[row0[::-1], row0[:1], [absent]]  # row 0 unsorted, one id twice, a stored False
-    messy = sp.csr_matrix((np.r_[np.ones(first.size - 1, bool), [False], m.data[m.indptr[1] :]],
-                           np.r_[first, m.indices[m.indptr[1] :]], np.r_[0, m.indptr[1:] + 2]), shape=m.shape)  # fmt: skip
+    messy = sp.csr_matrix(
+        (
+            np.r_[np.ones(first.size - 1, bool), [False], m.data[m.indptr[1] :]],
+            np.r_[first, m.indices[m.indptr[1] :]],
+            np.r_[0, m.indptr[1:] + 2],
+        ),
+        shape=m.shape,
+    )
     assert not messy.has_canonical_format
     for given in (m.tocsc(), messy):
         again = dataclasses.replace(groups, members=given)
@@ -448,13 +477,16 @@ def test_members_of_any_sparse_layout_are_made_canonical(scene, degraded_masks):
         dataclasses.replace(groups, levels=groups.levels[:-1])
 
 
-@pytest.mark.parametrize("views, error, message", [
-    (2.0, TypeError, "views must be None, a whole-number stride"),
-    ("2", TypeError, "views must be None"),
-    (True, TypeError, "views must be None"),
-    ([0, 1.7], TypeError, "whole-number view indices"),
-    ([], ValueError, "views is empty"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "views, error, message",
+    [
+        (2.0, TypeError, "views must be None, a whole-number stride"),
+        ("2", TypeError, "views must be None"),
+        (True, TypeError, "views must be None"),
+        ([0, 1.7], TypeError, "whole-number view indices"),
+        ([], ValueError, "views is empty"),
+    ],
+)
 def test_views_must_be_a_stride_or_indices(scene, views, error, message):
     masks = np.zeros((len(scene.cameras), 2, scene.cameras[0].height, scene.cameras[0].width), np.int32)
     with pytest.raises(error, match=message):
@@ -470,7 +502,9 @@ def test_masks_given_as_a_path_or_a_mapping(scene, tmp_path):
         group_objects(scene.gaussians, cams, masks)
 
 
-@pytest.mark.parametrize("n, widest_gap, leading", [(1, 0, 0), (7, 2, 0), (300, 0, 0), (5000, 3, 0), (5000, 3, 40000), (20000, 40, 0)])
+@pytest.mark.parametrize(
+    "n, widest_gap, leading", [(1, 0, 0), (7, 2, 0), (300, 0, 0), (5000, 3, 0), (5000, 3, 40000), (20000, 40, 0)]
+)
 def test_parallel_compaction_matches_the_serial_one(n, widest_gap, leading):
     """The pool's compaction in parallel waves gives the serial compaction's pool, byte for
     byte: no gaps (nothing moves), narrow and wide ones, a wide hole first (every block moves
@@ -495,8 +529,13 @@ def test_parallel_compaction_matches_the_serial_one(n, widest_gap, leading):
 
 
 def _one_gaussian(opacity, scale=0.15):
-    return Gaussians(means=np.zeros((1, 3), np.float32), quats=np.float32([[1, 0, 0, 0]]),
-                     scales=np.full((1, 3), scale, np.float32), opacities=np.float32([opacity]), sh=np.zeros((1, 1, 3), np.float32))  # fmt: skip
+    return Gaussians(
+        means=np.zeros((1, 3), np.float32),
+        quats=np.float32([[1, 0, 0, 0]]),
+        scales=np.full((1, 3), scale, np.float32),
+        opacities=np.float32([opacity]),
+        sh=np.zeros((1, 1, 3), np.float32),
+    )
 
 
 def test_thresholds_equal_to_realised_values_decide_as_the_reference():
@@ -512,7 +551,10 @@ def test_thresholds_equal_to_realised_values_decide_as_the_reference():
     tau_h = float(binary_entropy(np.array([n_inside / n_views]))[0])
     for mode in ("entropy", "both"):
         ref = group_objects_reference(g, cams, masks, tau_h=tau_h, tau_alpha=0.1, neutral=mode)[0][2]
-        assert ref.tolist() == group_objects(g, cams, masks, tau_h=tau_h, tau_alpha=0.1, neutral=mode).gaussians(0).tolist()
+        assert (
+            ref.tolist()
+            == group_objects(g, cams, masks, tau_h=tau_h, tau_alpha=0.1, neutral=mode).gaussians(0).tolist()
+        )
     g = _one_gaussian(0.1, scale=0.05)
     for tau_alpha in (np.linspace(0, 0.2, 3)[1], 0.1, np.float32(0.1)):  # np.float64(0.1), a float, a float32
         ref = group_objects_reference(g, cams[:1], masks[:1], tau_alpha=tau_alpha, neutral="opacity")[0][2]

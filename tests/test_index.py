@@ -13,8 +13,29 @@ import pytest
 import scipy.sparse as sp
 
 from extrinsplat.grouping import ObjectGroups
-from extrinsplat.index import EncoderMismatchError, IndexFileError, SceneMismatchError, build_index, load_index, object_scores, query
-from extrinsplat.index.codec import BITMAP, COMPLEMENT, ELIAS_FANO, EMPTY, RANGE, VARINT, coded_sizes, decode_group, decode_ids, encode_groups, encode_ids, information_bound_bits
+from extrinsplat.index import (
+    EncoderMismatchError,
+    IndexFileError,
+    SceneMismatchError,
+    build_index,
+    load_index,
+    object_scores,
+    query,
+)
+from extrinsplat.index.codec import (
+    BITMAP,
+    COMPLEMENT,
+    ELIAS_FANO,
+    EMPTY,
+    RANGE,
+    VARINT,
+    coded_sizes,
+    decode_group,
+    decode_ids,
+    encode_groups,
+    encode_ids,
+    information_bound_bits,
+)
 
 
 class WordEncoder:
@@ -45,7 +66,9 @@ def make_groups(rows: list[np.ndarray], levels: list[int], n: int = N, n_views: 
     for lv in set(levels):  # labels 1, 2, ... per level
         at = [i for i, x in enumerate(levels) if x == lv]
         labels[at] = np.arange(1, len(at) + 1)
-    return ObjectGroups(members, np.array(levels, np.int32), labels, areas, tuple(f"view{v}" for v in range(n_views)), n)
+    return ObjectGroups(
+        members, np.array(levels, np.int32), labels, areas, tuple(f"view{v}" for v in range(n_views)), n
+    )
 
 
 def scene_groups():
@@ -106,7 +129,13 @@ def test_every_codec_decodes_exactly(name):
         np.testing.assert_array_equal(decode_ids(c, lo, u, len(ids), payload), ids)
     chosen = encode_ids(ids)
     assert len(chosen[3]) == min(sizes.values())
-    assert set(sizes) == ({EMPTY} if name == "empty" else {RANGE} if name in ("single", "full", "run") else {BITMAP, ELIAS_FANO, VARINT, COMPLEMENT})
+    assert set(sizes) == (
+        {EMPTY}
+        if name == "empty"
+        else {RANGE}
+        if name in ("single", "full", "run")
+        else {BITMAP, ELIAS_FANO, VARINT, COMPLEMENT}
+    )
 
 
 def test_codec_cannot_be_forced_where_it_does_not_fit():
@@ -159,8 +188,9 @@ def test_nested_chain_and_equal_groups():
 def test_stored_zeros_and_repeats_are_no_extra_members():
     # row 0 stores an explicit False at 7 and column 4 twice; row 1 is unsorted
     members = sp.csr_matrix(
-        (np.array([True, False, True, True, True, True, True]), np.array([9, 7, 4, 4, 9, 2, 5]), np.array([0, 4, 7])), shape=(2, 12)
-    )  # fmt: skip
+        (np.array([True, False, True, True, True, True, True]), np.array([9, 7, 4, 4, 9, 2, 5]), np.array([0, 4, 7])),
+        shape=(2, 12),
+    )
     before = members.indices.copy()
     table = encode_groups(members)
     assert decode_group(table, 0).tolist() == [4, 9] and decode_group(table, 1).tolist() == [2, 5, 9]
@@ -169,12 +199,18 @@ def test_stored_zeros_and_repeats_are_no_extra_members():
 
 # -------------------------------------------------------------------------------- file
 
+
 def _same(a, b):
     assert a.object_ids == b.object_ids and a.nouns == b.nouns and a.key_views == b.key_views
     np.testing.assert_array_equal(a.levels, b.levels)
     np.testing.assert_array_equal(a.labels, b.labels)
     np.testing.assert_array_equal(a.embeddings, b.embeddings)
-    assert (a.encoder_name, a.dim, a.n_gaussians, a.means_sha256) == (b.encoder_name, b.dim, b.n_gaussians, b.means_sha256)
+    assert (a.encoder_name, a.dim, a.n_gaussians, a.means_sha256) == (
+        b.encoder_name,
+        b.dim,
+        b.n_gaussians,
+        b.means_sha256,
+    )
     for o in range(len(a)):
         np.testing.assert_array_equal(a.gaussians(o), b.gaussians(o))
 
@@ -253,7 +289,10 @@ def test_corrupt_files_refused(tmp_path, index):
         (lambda a: a.pop("embeddings"), "corrupt index file"),
         (lambda a: a.update(group_counts=a["group_counts"] + 1), "ids in a range of"),
         (lambda a: a.update(group_payload=np.zeros_like(a["group_payload"])), "does not decode"),
-        (lambda a: a.update(group_lows=a["group_lows"].astype(np.int64) + 10**6), r"holds (Gaussian ids|positions) \[\d+, \d+\) outside \[0, \d+\)"),
+        (
+            lambda a: a.update(group_lows=a["group_lows"].astype(np.int64) + 10**6),
+            r"holds (Gaussian ids|positions) \[\d+, \d+\) outside \[0, \d+\)",
+        ),
         (lambda a: a.update(group_offsets=a["group_offsets"][:-1]), "offsets do not fit"),
         (lambda a: a.update(embeddings=a["embeddings"][:-1]), "embeddings have shape"),
         (lambda a: a.update(noun_offsets=a["noun_offsets"][::-1].copy()), "nouns offsets"),
@@ -279,11 +318,21 @@ def _set_group(a, o, codec, count, universe, lo=0):
     "change, message",
     [
         # would allocate 8 TB of ids before any check, if decoded first
-        (lambda a: _set_group(a, 5, RANGE, 10**12, 10**12), r"group 5 holds Gaussian ids \[0, 1000000000000\) outside \[0, 5000\)"),
+        (
+            lambda a: _set_group(a, 5, RANGE, 10**12, 10**12),
+            r"group 5 holds Gaussian ids \[0, 1000000000000\) outside \[0, 5000\)",
+        ),
         (lambda a: _set_group(a, 5, COMPLEMENT, 10, 10**12), "outside"),
         (lambda a: _set_group(a, 5, ELIAS_FANO, 0, 5), "declares 0 ids in a range of 5"),
         (lambda a: _set_group(a, 5, COMPLEMENT, 5, 5), "declares 5 ids in a range of 5"),
-        (lambda a: a.update(meta=np.frombuffer(json.dumps({**json.loads(a["meta"].tobytes()), "n_gaussians": 10**12}).encode(), np.uint8)), "n_gaussians"),
+        (
+            lambda a: a.update(
+                meta=np.frombuffer(
+                    json.dumps({**json.loads(a["meta"].tobytes()), "n_gaussians": 10**12}).encode(), np.uint8
+                )
+            ),
+            "n_gaussians",
+        ),
         (lambda a: a.update(meta=np.frombuffer(b"[" * 100000 + b"]" * 100000, np.uint8)), "corrupt index file"),
         (lambda a: a.update(embeddings=np.full_like(a["embeddings"], np.nan)), "NaN"),
         (lambda a: a.update(object_ids=np.array(["L0_1"] * len(a["object_ids"]))), "appears twice"),
@@ -308,11 +357,16 @@ def test_member_declaring_more_than_the_file_holds(tmp_path, index):
             data = src.read(info)
             if info.filename == "group_payload.npy":
                 header = io.BytesIO()
-                np.lib.format.write_array_header_1_0(header, {"descr": "|u1", "fortran_order": False, "shape": (10**12,)})
+                np.lib.format.write_array_header_1_0(
+                    header, {"descr": "|u1", "fortran_order": False, "shape": (10**12,)}
+                )
                 data = header.getvalue() + b"\0" * 16
             dst.writestr(info.filename, data)
     path.write_bytes(buffer.getvalue())
-    with pytest.raises(IndexFileError, match=r"scene.xsi: corrupt index file \(member 'group_payload': declares shape \(1000000000000,\)"):
+    with pytest.raises(
+        IndexFileError,
+        match=r"scene.xsi: corrupt index file \(member 'group_payload': declares shape \(1000000000000,\)",
+    ):
         load_index(path)
 
 
@@ -470,8 +524,8 @@ class _NounsByGreen:
 
 def test_build_index_asks_a_vlm_about_outlined_key_views(tmp_path):
     from extrinsplat import group_objects, render
-    from extrinsplat.testing import synthetic
     from extrinsplat.io.files import to_uint8
+    from extrinsplat.testing import synthetic
 
     s = synthetic.make_scene(n_objects=2, gaussians_per_object=200, n_views=4, width=48, height=36, seed=1)
     photos = [to_uint8(render(s.gaussians, c).rgb) for c in s.cameras]
@@ -488,7 +542,9 @@ def test_build_index_asks_a_vlm_about_outlined_key_views(tmp_path):
     assert again.shown == []
     with pytest.raises(ValueError, match=r"the VLM gave no nouns for 1 of .* allow_missing=True"):
         build_index(groups, _NounsByGreen(fail_on={1}), WordEncoder(), images=photos, masks=masks)
-    partial = build_index(groups, _NounsByGreen(fail_on={1}), WordEncoder(), images=photos, masks=masks, allow_missing=True)
+    partial = build_index(
+        groups, _NounsByGreen(fail_on={1}), WordEncoder(), images=photos, masks=masks, allow_missing=True
+    )
     assert sum(1 for ns in partial.nouns if not ns) == 1
     with pytest.raises(TypeError, match="needs images= and masks="):
         build_index(groups, vlm, WordEncoder())

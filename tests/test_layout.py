@@ -72,8 +72,14 @@ def _edges(module: str) -> set[str]:
 
 
 def test_every_module_is_found():
-    assert {"extrinsplat.io", "extrinsplat.raster", "extrinsplat.grouping", "extrinsplat.index",
-            "extrinsplat.build", "extrinsplat.testing.naive"} <= set(MODULES)  # fmt: skip
+    assert {
+        "extrinsplat.io",
+        "extrinsplat.raster",
+        "extrinsplat.grouping",
+        "extrinsplat.index",
+        "extrinsplat.build",
+        "extrinsplat.testing.naive",
+    } <= set(MODULES)
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))

@@ -11,7 +11,15 @@ import pytest
 from PIL import Image
 
 from extrinsplat.io.cameras import Camera
-from extrinsplat.io.labels import LabelFormatError, LabelSource, load_label_folders, preview_image, read_label_image, save_label_image, save_label_images
+from extrinsplat.io.labels import (
+    LabelFormatError,
+    LabelSource,
+    load_label_folders,
+    preview_image,
+    read_label_image,
+    save_label_image,
+    save_label_images,
+)
 
 
 def cams(names, w=12, h=8):
@@ -192,8 +200,14 @@ def test_save_checks_shapes(tmp_path):
         save_label_images(tmp_path, [np.zeros((1, 5, 5), np.int32)], cams(["v0"]))
 
 
-@pytest.mark.parametrize("labels, problem", [(np.full((2, 2), 2**40), "does not fit in int32"), (np.full((2, 2), 3.7), "integer array"),
-                                             (np.full((2, 2), -1), ">= 0")])  # fmt: skip
+@pytest.mark.parametrize(
+    "labels, problem",
+    [
+        (np.full((2, 2), 2**40), "does not fit in int32"),
+        (np.full((2, 2), 3.7), "integer array"),
+        (np.full((2, 2), -1), ">= 0"),
+    ],
+)
 def test_npy_ids_are_checked_like_png_ones(tmp_path, labels, problem):
     with pytest.raises(LabelFormatError, match=problem):
         save_label_image(tmp_path / "x.npy", labels)
@@ -222,7 +236,9 @@ def test_lossy_file_named_png_is_refused(tmp_path):
 def test_single_level_npy_among_multi_level_ones(tmp_path):
     np.save(tmp_path / "a.npy", np.stack([ids(1), ids(2)]))
     np.save(tmp_path / "b.npy", ids(3))
-    with pytest.raises(LabelFormatError, match=r"b.npy: shape \(8, 12\), but other .npy files of the folder hold \(L, H, W\)"):
+    with pytest.raises(
+        LabelFormatError, match=r"b.npy: shape \(8, 12\), but other .npy files of the folder hold \(L, H, W\)"
+    ):
         load_label_folders(tmp_path, cams(["a", "b"]))
 
 

@@ -295,7 +295,9 @@ def test_culling_mask(case):
     # a radius exactly on a ceil boundary may round either way, and cull at the image edge
     cov = ref["cov2d"]
     ambiguous = _ceil_ambiguous(3.33 * np.sqrt(np.maximum(cov[:, [0, 2]], 0))).any(1)
-    assert not (diff & ~ambiguous).any(), f"culling differs from gsplat for Gaussians {np.flatnonzero(diff & ~ambiguous)[:10]}"
+    assert not (diff & ~ambiguous).any(), (
+        f"culling differs from gsplat for Gaussians {np.flatnonzero(diff & ~ambiguous)[:10]}"
+    )
 
 
 def _alpha_support_tiles(proj_means2d, conics, opacities, W, H):

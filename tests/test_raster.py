@@ -273,10 +273,19 @@ def test_arguments_are_checked_with_clear_errors():
 
 @pytest.mark.parametrize(
     "changes",
-    [dict(alpha_min=np.nan), dict(alpha_max=0.0), dict(alpha_min=0.995), dict(alpha_min=0.0, exact_exp=True),
-     dict(t_min=2.0), dict(t_min=np.nan), dict(eps2d=-1.0), dict(extent_sigma=0.0), dict(exact_exp="no"),
-     dict(t_stop_inclusive="no")],
-)  # fmt: skip
+    [
+        dict(alpha_min=np.nan),
+        dict(alpha_max=0.0),
+        dict(alpha_min=0.995),
+        dict(alpha_min=0.0, exact_exp=True),
+        dict(t_min=2.0),
+        dict(t_min=np.nan),
+        dict(eps2d=-1.0),
+        dict(extent_sigma=0.0),
+        dict(exact_exp="no"),
+        dict(t_stop_inclusive="no"),
+    ],
+)
 def test_settings_are_checked(changes):
     with pytest.raises(ValueError):
         raster.INRIA.with_(**changes)

@@ -46,7 +46,7 @@ def _scene(root: str):
     return g, {c.name: c for c in held}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _photo(path: str) -> np.ndarray:
     with Image.open(path) as im:
         return np.asarray(im.convert("RGB").resize(SIZE, Image.LANCZOS), np.float32) / 255.0

@@ -8,7 +8,16 @@ from scipy.ndimage import binary_dilation
 from scipy.spatial import cKDTree
 
 from extrinsplat.raster import render_labels
-from extrinsplat.testing.synthetic import KINDS, Degradations, degrade_label_images, make_room, make_scene, orbit_cameras, render_all_label_images, render_label_images
+from extrinsplat.testing.synthetic import (
+    KINDS,
+    Degradations,
+    degrade_label_images,
+    make_room,
+    make_scene,
+    orbit_cameras,
+    render_all_label_images,
+    render_label_images,
+)
 
 
 @pytest.fixture(scope="module")
@@ -317,8 +326,6 @@ def test_dropped_views():
         assert np.array_equal(out, img) or not out.any()
     only_first = degrade_label_images(img, Degradations(drop_view_prob=1.0, levels=(0,)), MAX_IDS, 0)
     assert not only_first[0].any() and np.array_equal(only_first[1], img[1])
-
-
 
 
 def blocks() -> np.ndarray:

@@ -25,7 +25,6 @@ from extrinsplat.io.cameras import Camera, CameraFormatError, load_cameras, scal
 from extrinsplat.io.gaussians import Gaussians
 from extrinsplat.io.ply import PlyFormatError, load_ply, save_ply
 from extrinsplat.masks.prompted import select_by_prompt
-from extrinsplat.viewer import view
 from extrinsplat.raster import (
     GSPLAT,
     INRIA,
@@ -38,6 +37,7 @@ from extrinsplat.raster import (
     render,
     render_labels,
 )
+from extrinsplat.viewer import view
 
 __version__ = "0.1.0"
 

@@ -118,8 +118,15 @@ BED = {
     "20240212_004107": dict(box=(0, 110, 225, 186), bg=[]),
     "20240212_004121": dict(box=(0, 40, 215, 186), bg=[]),
 }
-TUNE = {"20240212_003919", "20240212_003936", "20240212_003956", "20240212_004014", "20240212_004037",
-        "20240212_004107", "20240212_004138"}  # fmt: skip
+TUNE = {
+    "20240212_003919",
+    "20240212_003936",
+    "20240212_003956",
+    "20240212_004014",
+    "20240212_004037",
+    "20240212_004107",
+    "20240212_004138",
+}
 
 
 def _strokes(mask: np.ndarray, strokes, value: int) -> None:
@@ -191,8 +198,10 @@ def main(argv=None) -> int:
         photo = np.asarray(full.resize((SIZE[0] * S, SIZE[1] * S), Image.LANCZOS))
         lab = labels_of(photo, name)
         Image.fromarray(lab).save(args.out / f"{name}.png", optimize=True)
-        index[name] = {"objects": [o for o, k in LABELS.items() if (lab == k).any()],
-                       "split": "tune" if name in TUNE else "holdout"}  # fmt: skip
+        index[name] = {
+            "objects": [o for o, k in LABELS.items() if (lab == k).any()],
+            "split": "tune" if name in TUNE else "holdout",
+        }
         if args.sheet is not None:
             small = np.asarray(full.resize(SIZE, Image.LANCZOS)).copy()
             big = cv2.resize(small, (SIZE[0] * 3, SIZE[1] * 3), interpolation=cv2.INTER_NEAREST)

@@ -565,6 +565,7 @@ def select_by_prompt(
     visibility_tol: float | None = None,
     fill_holes: float | None = None,
     depth_tol: float | None = None,
+    band: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -621,6 +622,13 @@ def select_by_prompt(
         Beyond the paper: in the propagated views, drop the mask's pixels whose rendered scene
         depth is outside the depth range of the selection's visible centres there, widened by
         this fraction (`depth_clip`). None: no clipping.
+    band : float, optional
+        With the default segmenter (GrabCut), beyond the paper's route: in the propagated views,
+        the object may grow past the rendered silhouette's bounding box, within a band of this
+        fraction of the square root of the silhouette's area (probable background): how far a
+        round may grow it. None (default): GrabCut keeps to the silhouette's box, band 0.2.
+        Objects larger than the prompt view shows of them (a bed, a door) need a band and more
+        rounds (0.5 and 8 on the Snow Miku bed: docs/snowmiku_doll.md).
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -646,6 +654,8 @@ def select_by_prompt(
     view = _view_index(cams, view)
     if rounds < 0:
         raise ValueError(f"rounds must be >= 0, got {rounds}")
+    if band is not None and not band > 0:
+        raise ValueError(f"band must be > 0, got {band}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -689,9 +699,13 @@ def select_by_prompt(
             if not (alpha >= 0.5).any():
                 continue  # the object is not visible in this view
             pbox, ppts, plabs = _prompt_from_alpha(alpha)
-            if segmenter is grabcut_segment:  # its colour models decide; no sure pixels
-                ppts = plabs = None
-            mask = _segment(segmenter, image(v), box=pbox, points=ppts, labels=plabs, init_mask=alpha)
+            if segmenter is grabcut_segment and band is not None:  # free to grow past the box
+                width = max(2, int(round(band * np.sqrt((alpha >= 0.5).sum()))))
+                mask = grabcut_segment(image(v), init_mask=alpha, band_px=width)
+            else:
+                if segmenter is grabcut_segment:  # its colour models decide; no sure pixels
+                    ppts = plabs = None
+                mask = _segment(segmenter, image(v), box=pbox, points=ppts, labels=plabs, init_mask=alpha)
             if fill_holes is not None:
                 mask = fill_small_holes(mask, fill_holes)
             if depth_tol is not None and mask.any():

@@ -388,7 +388,7 @@ def contributions_prepared(
     records = _tile_records(bins, cam, labels, level_offsets, zero_from, settings)
     weights, total, visible_ranks = merge_records(
         *records, bins.order, len(g), int(level_offsets[-1]), int(level_offsets[1]), sort_columns
-    )  # fmt: skip
+    )
     visible = total > 0
     centres = centre_labels(bins, labels, visible_ranks, len(g))
     return Contributions(weights, level_offsets, total, visible, centres, cam.name)

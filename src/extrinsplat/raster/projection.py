@@ -346,8 +346,10 @@ def _same_view(a: np.ndarray, b: np.ndarray) -> bool:
     """A and b are the same view of the same memory."""
     return (
         a.__array_interface__["data"][0] == b.__array_interface__["data"][0]
-        and a.shape == b.shape and a.strides == b.strides and a.dtype == b.dtype
-    )  # fmt: skip
+        and a.shape == b.shape
+        and a.strides == b.strides
+        and a.dtype == b.dtype
+    )
 
 
 def check_inputs(g: Gaussians, cam: Camera, settings: RasterSettings) -> None:
@@ -408,9 +410,13 @@ def project(
     means2d, conics, alpha_ellipse = views["means2d"], views["conics"], views["alpha_ellipse"]
     colors, tile_rects = views["colors"], views["tile_rects"]
     consts = (
-        float(settings.near), float(settings.far), float(settings.eps2d),
-        float(settings.extent_sigma), float(settings.eig_floor), float(settings.alpha_min),
-    )  # fmt: skip
+        float(settings.near),
+        float(settings.far),
+        float(settings.eps2d),
+        float(settings.extent_sigma),
+        float(settings.eig_floor),
+        float(settings.alpha_min),
+    )
     intr = (cam.fx, cam.fy, cam.cx, cam.cy)
     _project_kernel(
         g.means, g.quats, g.scales, g.opacities, g.sh, g.sh_degree if colours else -1, cam.viewmat, cam.center, intr,

@@ -44,7 +44,10 @@ def sh_colors(g: Gaussians, campos: np.ndarray) -> np.ndarray:
         basis += [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
     if g.sh_degree > 1:
         xx, yy, zz = x * x, y * y, z * z
-        basis += [SH_C2[0] * x * y, SH_C2[1] * y * z, SH_C2[2] * (2 * zz - xx - yy), SH_C2[3] * x * z, SH_C2[4] * (xx - yy)]
+        basis += [
+            SH_C2[0] * x * y, SH_C2[1] * y * z, SH_C2[2] * (2 * zz - xx - yy),
+            SH_C2[3] * x * z, SH_C2[4] * (xx - yy),
+        ]  # fmt: skip
     if g.sh_degree > 2:
         basis += [
             SH_C3[0] * y * (3 * xx - yy), SH_C3[1] * x * y * z, SH_C3[2] * y * (4 * zz - xx - yy),
@@ -86,10 +89,15 @@ def project_reference(g: Gaussians, cam: Camera, settings: RasterSettings = INRI
             rect[ok, 2 * axis + 1] = np.clip(hi[ok], 0, grid)
     ok &= (rect[:, 1] > rect[:, 0]) & (rect[:, 3] > rect[:, 2])
     return dict(
-        depths=z, means2d=np.stack([u, v], 1), cov2d=np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], 1),
-        conics=conic, radii=np.where(ok, radius, 0).astype(np.int64), tile_rects=rect, visible=ok,
+        depths=z,
+        means2d=np.stack([u, v], 1),
+        cov2d=np.stack([cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]], 1),
+        conics=conic,
+        radii=np.where(ok, radius, 0).astype(np.int64),
+        tile_rects=rect,
+        visible=ok,
         colors=sh_colors(g, cam.center),
-    )  # fmt: skip
+    )
 
 
 def forward_weights(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA):
@@ -97,7 +105,8 @@ def forward_weights(g: Gaussians, cam: Camera, settings: RasterSettings = INRIA)
 
     Returns (entries, T): entries is a list, front to back, of (gaussian index, pixel slice,
     weight T * alpha on that slice); T (H, W) is the final transmittance. Each Gaussian updates
-    every pixel of its tiles; arithmetic in float32 like the kernels."""
+    every pixel of its tiles; arithmetic in float32 like the kernels.
+    """
     pr = project_reference(g, cam, settings)
     h, w = cam.height, cam.width
     T = np.ones((h, w), np.float32)
@@ -175,11 +184,12 @@ def render_labels_reference(g: Gaussians, cam: Camera, gaussian_labels: np.ndarr
 # reused for every object; nothing else is shared.) Slow: for tests on small scenes only.
 #
 
+
 def _view_pass(g, cam, settings):
     """(entries, centre pixel (N, 2) int or -1, visible (N,)) of one view by the reference loop."""
     entries, _ = forward_weights(g, cam, settings)
     total = np.zeros(len(g))
-    for i, sl, weight in entries:
+    for i, _sl, weight in entries:
         total[i] += weight.sum(dtype=np.float64)
     xy = np.floor(project_reference(g, cam, settings)["means2d"].astype(np.float32)).astype(np.int64)
     inside = (xy[:, 0] >= 0) & (xy[:, 0] < cam.width) & (xy[:, 1] >= 0) & (xy[:, 1] < cam.height)
@@ -193,7 +203,9 @@ def object_statistics_reference(g, cams, masks, views=None, settings=INRIA):
     used = resolve_views(views, len(cams))
     labels = {int(v): view_labels(get_masks, int(v), cams[v], None) for v in used}
     passes = {v: _view_pass(g, cams[v], settings) for v in labels}
-    objects = sorted({(lv, int(k)) for lab in labels.values() for lv in range(lab.shape[0]) for k in np.unique(lab[lv]) if k > 0})
+    objects = sorted(
+        {(lv, int(k)) for lab in labels.values() for lv in range(lab.shape[0]) for k in np.unique(lab[lv]) if k > 0}
+    )
     out = []
     for level, label in objects:
         w1, w0 = np.zeros(len(g)), np.zeros(len(g))
