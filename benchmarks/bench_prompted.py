@@ -38,9 +38,16 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
     p.add_argument("--rules", default="paper,clean", help="comma-separated: paper, visibility, clean")
-    p.add_argument("--propagate-every", type=int, default=7,
-                   help="propagate into every n-th training photo from the fourth (default 7: 12 photos)")  # fmt: skip
+    p.add_argument(
+        "--propagate-every",
+        type=int,
+        default=7,
+        help="propagate into every n-th training photo from the fourth (default 7: 12 photos)",
+    )
     p.add_argument("--objects", default="doll,door,bed")
+    p.add_argument("--rounds", type=int, default=3, help="propagation rounds (default 3)")
+    p.add_argument("--band", type=float, help="GrabCut's growth band past the silhouette's box (select_by_prompt)")
+    p.add_argument("--min-jaccard", type=float, default=0.98, help="stop once a round changes less (default 0.98)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     if not (args.data / "trained" / "point_cloud.ply").is_file():
@@ -61,15 +68,29 @@ def main(argv=None) -> int:
         masks = load_view_masks(MASKS, obj)
         for rule in args.rules.split(","):
             t0 = time.perf_counter()
-            sel = select_by_prompt(g, cams, None, view, box=box, views=propagate, rounds=3, **RULES[rule])
+            sel = select_by_prompt(
+                g,
+                cams,
+                None,
+                view,
+                box=box,
+                views=propagate,
+                rounds=args.rounds,
+                band=args.band,
+                min_jaccard=args.min_jaccard,
+                **RULES[rule],
+            )
             seconds = time.perf_counter() - t0
             s = score_views(g, cams, sel.gaussians, masks)
             row = {"seconds": round(seconds, 1), "gaussians": len(sel.gaussians), **s.summary()}
             row.update(tune_miou=round(s.subset("tune").miou, 4), holdout_miou=round(s.subset("holdout").miou, 4))
             report[f"{obj}/{rule}"] = row
-            print(f"{obj:5s} {rule:10s} mIoU {row['miou']:.3f} (tune {row['tune_miou']:.3f}, holdout "
-                  f"{row['holdout_miou']:.3f}) min {row['min_iou']:.3f} mAcc {row['macc']:.3f} "
-                  f"{row['gaussians']:,} Gaussians {seconds:.0f} s", flush=True)  # fmt: skip
+            print(
+                f"{obj:5s} {rule:10s} mIoU {row['miou']:.3f} (tune {row['tune_miou']:.3f}, holdout "
+                f"{row['holdout_miou']:.3f}) min {row['min_iou']:.3f} mAcc {row['macc']:.3f} "
+                f"{row['gaussians']:,} Gaussians {seconds:.0f} s",
+                flush=True,
+            )
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n")
     return 0

@@ -38,11 +38,13 @@ import time
 from pathlib import Path
 
 import numpy as np
+import scipy.sparse as sp
 from PIL import Image, ImageDraw
 
 import extrinsplat as xs
 from extrinsplat import edit
 from extrinsplat.evaluation.views import load_view_masks, score_views
+from extrinsplat.grouping import ObjectGroups
 from extrinsplat.io.files import save_png, to_uint8, write_atomically
 from extrinsplat.masks.prompted import RULES, load_view_image, select_by_prompt, selection_alpha
 from extrinsplat.semantics import (
@@ -248,6 +250,12 @@ def main(argv=None) -> int:
 
     # 2. its group: the masks lifted as any label images are (one object, level 0, label 1)
     groups = xs.group_objects(g, cams, sel.label_images, views=sel.views)
+    paper_size = len(groups.gaussians(0))
+    if args.rule != "paper":  # the object keeps the selection's cleanup (the paper's W1 > W0 alone would not)
+        one = sp.csr_matrix(
+            (np.ones(len(sel.gaussians), bool), (np.zeros(len(sel.gaussians), int), sel.gaussians)), shape=(1, len(g))
+        )
+        groups = ObjectGroups(one, groups.levels, groups.labels, groups.view_areas, groups.view_names, len(g))
     ids = groups.gaussians(0)
     key_views = [names[v] for v in groups.key_views(0, 3)]
     same = np.array_equal(ids, sel.gaussians)
@@ -268,6 +276,7 @@ def main(argv=None) -> int:
         group_share=round(len(ids) / len(g), 4),
         key_views=key_views,
         group_equals_selection=bool(same),
+        paper_group_size=paper_size,
     )
 
     def image(v: int) -> np.ndarray:

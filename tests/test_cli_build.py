@@ -233,7 +233,7 @@ def test_eval_scannet(built, capsys, tmp_path):
 
 
 def test_report_json_is_strict(tmp_path):
-    from extrinsplat.build.commands import _json_ready
+    from extrinsplat.cli.eval_commands import _json_ready
 
     report = {"mIoU": float("nan"), "per": [np.float32("nan"), 1.5], "n": 3, "inner": {"x": float("inf")}}
     plain = json.loads(json.dumps(report, default=float))
@@ -365,7 +365,7 @@ def test_selection_labels_take_the_best_scoring_object(monkeypatch):
     from types import SimpleNamespace
 
     import extrinsplat.index as index_module
-    from extrinsplat.build.commands import selection_labels
+    from extrinsplat.cli.eval_commands import selection_labels
 
     rng = np.random.default_rng(0)
     members = [np.sort(rng.choice(50, size=k, replace=False)) for k in (10, 20, 5, 30)]

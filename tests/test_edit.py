@@ -55,8 +55,14 @@ def test_selection_ids_accepts_indices_and_masks(scene):
 
 @pytest.mark.parametrize(
     "bad, message",
-    [([-1], "must be in"), ([10**9], "must be in"), ([0.5], "integers"), (np.zeros(3, bool), "mask must have shape"),
-     (np.zeros((1, 2), int), "1-D array"), (np.zeros((0, 2), int), "1-D array")],
+    [
+        ([-1], "must be in"),
+        ([10**9], "must be in"),
+        ([0.5], "integers"),
+        (np.zeros(3, bool), "mask must have shape"),
+        (np.zeros((1, 2), int), "1-D array"),
+        (np.zeros((0, 2), int), "1-D array"),
+    ],
 )
 def test_selection_ids_rejects_bad_input(scene, bad, message):
     with pytest.raises(ValueError, match=message):
@@ -163,7 +169,12 @@ def test_rotate_quaternion_equals_matrix(scene):
 
 @pytest.mark.parametrize(
     "rotation, message",
-    [(np.diag([1.0, 1.0, -1.0]), "reflection"), (np.ones((3, 3)), "orthonormal"), (np.zeros(4), "non-zero"), (np.eye(2), "shape")],
+    [
+        (np.diag([1.0, 1.0, -1.0]), "reflection"),
+        (np.ones((3, 3)), "orthonormal"),
+        (np.zeros(4), "non-zero"),
+        (np.eye(2), "shape"),
+    ],
 )
 def test_rotation_errors(scene, rotation, message):
     with pytest.raises(ValueError, match=message):
@@ -208,11 +219,19 @@ def test_translate_moves_the_rendered_object_by_the_projected_offset(scene):
 
 def test_empty_selection_edits_change_nothing(scene):
     g = scene.gaussians
-    for out in (edit.rotate(g, [], np.eye(3)), edit.scale(g, [], 2.0), edit.translate(g, [], (1, 0, 0)), edit.tint(g, [], (1, 0, 0), 0.5)):
+    for out in (
+        edit.rotate(g, [], np.eye(3)),
+        edit.scale(g, [], 2.0),
+        edit.translate(g, [], (1, 0, 0)),
+        edit.tint(g, [], (1, 0, 0), 0.5),
+    ):
         np.testing.assert_array_equal(out.means, g.means)
         np.testing.assert_array_equal(out.sh, g.sh)
     # arguments are checked whether or not anything is selected
-    for call in (lambda: edit.rotate(g, [], np.eye(3), center=[np.nan, 0, 0]), lambda: edit.scale(g, [], 2.0, center=[1, 2])):
+    for call in (
+        lambda: edit.rotate(g, [], np.eye(3), center=[np.nan, 0, 0]),
+        lambda: edit.scale(g, [], 2.0, center=[1, 2]),
+    ):
         with pytest.raises(ValueError, match="center must be 3 finite numbers"):
             call()
 
@@ -233,11 +252,15 @@ def test_recolor_renders_the_colour(scene):
     ids = scene.members(0, 2)
     red = (0.9, 0.1, 0.2)
     out = edit.recolor(g, ids, red)
-    np.testing.assert_allclose(out.sh[ids, 0] * 0.28209479177387814 + 0.5, np.broadcast_to(red, (len(ids), 3)), atol=1e-6)
+    np.testing.assert_allclose(
+        out.sh[ids, 0] * 0.28209479177387814 + 0.5, np.broadcast_to(red, (len(ids), 3)), atol=1e-6
+    )
     assert not out.sh[ids, 1:].any()
     r = xs.render(edit.keep(out, ids), cam)
     covered = r.alpha > 0.5
-    np.testing.assert_allclose(r.rgb[covered] / r.alpha[covered, None], np.broadcast_to(red, (covered.sum(), 3)), atol=1e-4)
+    np.testing.assert_allclose(
+        r.rgb[covered] / r.alpha[covered, None], np.broadcast_to(red, (covered.sum(), 3)), atol=1e-4
+    )
     kept = edit.recolor(g, ids, red, keep_view_dependent=True)
     np.testing.assert_array_equal(kept.sh[ids, 1:], g.sh[ids, 1:])
     with pytest.raises(ValueError, match="rgb"):
@@ -286,9 +309,13 @@ def test_selection_cleanup_grow_shrink_outliers_components_crop():
     rng = np.random.default_rng(0)
     means = np.concatenate([rng.normal(0, 0.1, (200, 3)), rng.normal(0, 0.1, (30, 3)) + [3, 0, 0], [[9.0, 9, 9]]])
     n = len(means)
-    g = xs.Gaussians(means=means.astype(np.float32), quats=np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
-                     scales=np.full((n, 3), 0.05, np.float32), opacities=np.full(n, 0.9, np.float32),
-                     sh=np.zeros((n, 1, 3), np.float32))  # fmt: skip
+    g = xs.Gaussians(
+        means=means.astype(np.float32),
+        quats=np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
+        scales=np.full((n, 3), 0.05, np.float32),
+        opacities=np.full(n, 0.9, np.float32),
+        sh=np.zeros((n, 1, 3), np.float32),
+    )
     core = np.arange(100)
     grown = edit.grow(g, core, 0.5)
     assert set(core) <= set(grown) and set(grown) <= set(range(200))
@@ -321,10 +348,31 @@ def test_edit_package_keeps_every_name():
     from extrinsplat.edit import render, selection, transforms
 
     for name in edit.__all__:
-        assert getattr(edit, name) is getattr(selection, name, None) or getattr(edit, name) is getattr(
-            transforms, name, None
-        ) or getattr(edit, name) is getattr(render, name, None)
-    for old in ("selection_ids", "grow", "shrink", "drop_outliers", "largest_component", "crop_box", "remove",
-                "keep", "translate", "rotate", "scale", "recolor", "tint", "highlight_render", "HighlightRender",
-                "rotation_matrix", "sh_basis", "sh_rotation_matrix", "rotate_sh", "selection_center"):  # fmt: skip
+        assert (
+            getattr(edit, name) is getattr(selection, name, None)
+            or getattr(edit, name) is getattr(transforms, name, None)
+            or getattr(edit, name) is getattr(render, name, None)
+        )
+    for old in (
+        "selection_ids",
+        "grow",
+        "shrink",
+        "drop_outliers",
+        "largest_component",
+        "crop_box",
+        "remove",
+        "keep",
+        "translate",
+        "rotate",
+        "scale",
+        "recolor",
+        "tint",
+        "highlight_render",
+        "HighlightRender",
+        "rotation_matrix",
+        "sh_basis",
+        "sh_rotation_matrix",
+        "rotate_sh",
+        "selection_center",
+    ):
         assert old in edit.__all__ and callable(getattr(edit, old))

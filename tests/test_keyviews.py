@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 
 import cv2
-
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -14,7 +13,17 @@ from PIL import Image
 from scipy import ndimage
 
 from extrinsplat.grouping import ObjectGroups
-from extrinsplat.semantics.keyviews import GREEN, crop_box, fitted_size, is_small, key_view_images, largest_views, object_views, outline_thickness, outlined_view
+from extrinsplat.semantics.keyviews import (
+    GREEN,
+    crop_box,
+    fitted_size,
+    is_small,
+    key_view_images,
+    largest_views,
+    object_views,
+    outline_thickness,
+    outlined_view,
+)
 
 
 def green_pixels(image):
@@ -121,7 +130,9 @@ def test_thin_objects_are_never_painted_over(side, max_side, bar):
     out = outlined_view(image, mask, max_side=max_side)
     covered = cv2.resize(mask.astype(np.float32), out.shape[1::-1], interpolation=cv2.INTER_AREA) > 0
     assert not green_pixels(out)[covered].any()
-    np.testing.assert_array_equal(out[covered], cv2.resize(image, out.shape[1::-1], interpolation=cv2.INTER_AREA)[covered])
+    np.testing.assert_array_equal(
+        out[covered], cv2.resize(image, out.shape[1::-1], interpolation=cv2.INTER_AREA)[covered]
+    )
     assert green_pixels(out).sum() > 2 * 500 * out.shape[1] / side  # above and below the bar
 
 
@@ -180,8 +191,8 @@ def make_groups_and_views():
     height, width = 90, 120
     labels = np.zeros((3, 2, height, width), np.int32)
     for v, half in enumerate([10, 30, 20]):
-        labels[v, 0, 45 - half:45 + half, 60 - half:60 + half] = 1
-        labels[v, 1, 45 - half // 2:45 + half // 2, 60 - half // 2:60 + half // 2] = 1
+        labels[v, 0, 45 - half : 45 + half, 60 - half : 60 + half] = 1
+        labels[v, 1, 45 - half // 2 : 45 + half // 2, 60 - half // 2 : 60 + half // 2] = 1
     labels[0, 0, 5:15, 5:15] = 2
     labels[2, 0, 70:88, 95:118] = 2
     keys, rows, cols, data = {}, [], [], []
@@ -230,10 +241,12 @@ def test_key_view_images_of_every_object_load_each_view_once():
 
 def test_key_view_images_encoded_subset_crops_and_errors():
     groups, images, labels = make_groups_and_views()
-    arrays = key_view_images(groups, images, list(labels), n=3, objects=["L0_2"], encode=None, crop_below=0.3,
-                             min_crop_side=32)
-    encoded = key_view_images(groups, images, lambda v: labels[v], n=3, objects=["L0_2"], crop_below=0.3,
-                              min_crop_side=32, encode="png")
+    arrays = key_view_images(
+        groups, images, list(labels), n=3, objects=["L0_2"], encode=None, crop_below=0.3, min_crop_side=32
+    )
+    encoded = key_view_images(
+        groups, images, lambda v: labels[v], n=3, objects=["L0_2"], crop_below=0.3, min_crop_side=32, encode="png"
+    )
     jpeg = key_view_images(groups, images, labels, n=1, objects=["L0_2"])["L0_2"]  # the default
     assert len(jpeg) == 1 and jpeg[0].startswith(b"\xff\xd8\xff")
     decoded = np.asarray(Image.open(io.BytesIO(jpeg[0])).convert("RGB")).astype(int)
@@ -243,7 +256,10 @@ def test_key_view_images_encoded_subset_crops_and_errors():
     assert np.median(g) > 230 and np.median(rb) < 30  # the outline is still bright green over noise
     assert list(encoded) == ["L0_2"]
     assert len(arrays["L0_2"]) == 4  # two views, then a crop of each (the square is small)
-    assert arrays["L0_2"][2].shape[:2] == (36, 47)  # view 2: 18 x 23 box grown by half per side, rounded out, shifted in
+    assert arrays["L0_2"][2].shape[:2] == (
+        36,
+        47,
+    )  # view 2: 18 x 23 box grown by half per side, rounded out, shifted in
     assert arrays["L0_2"][3].shape[:2] == (32, 32)  # view 0's 10 x 10 box: min_crop_side wins
     for data, array in zip(encoded["L0_2"], arrays["L0_2"]):
         assert data.startswith(b"\x89PNG")

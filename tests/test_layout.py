@@ -31,8 +31,9 @@ MODULES = _modules()
 
 
 def _room(module: str) -> str:
+    """The room of a module; "" for the package root and its shared private modules."""
     parts = module.split(".")
-    return parts[1] if len(parts) > 1 else ""
+    return parts[1] if len(parts) > 1 and not parts[1].startswith("_") else ""
 
 
 def _is_package(module: str) -> bool:

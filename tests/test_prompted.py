@@ -14,8 +14,15 @@ import numpy as np
 import pytest
 
 import extrinsplat as xs
+from extrinsplat.masks.prompted import (
+    PromptedSelection,
+    grabcut_segment,
+    load_view_image,
+    sam_segmenter,
+    select_by_prompt,
+    selection_alpha,
+)
 from extrinsplat.testing import synthetic as sy
-from extrinsplat.masks.prompted import PromptedSelection, grabcut_segment, load_view_image, sam_segmenter, select_by_prompt, selection_alpha
 
 
 def _disk_image(h=96, w=128, centre=(60, 50), r=22, seed=0):
@@ -60,7 +67,6 @@ def test_grabcut_bad_input():
         grabcut_segment(img.astype(np.uint16) * 257, box=(30, 20, 90, 80))
     with pytest.raises(ValueError, match=r"values in \[0, 1\]"):
         grabcut_segment(img.astype(np.float32), box=(30, 20, 90, 80))
-
 
 
 @functools.lru_cache(maxsize=1)
@@ -163,17 +169,41 @@ def test_select_by_prompt_bad_input():
     with pytest.raises(ValueError, match="aspect ratio"):
         load_view_image(cams[0], np.zeros((50, 50, 3), np.uint8))
     with pytest.raises(ValueError, match="empty mask"):
-        select_by_prompt(scene.gaussians, cams, images, 0, box=(0, 0, 10, 10), segmenter=lambda im, **kw: np.zeros(im.shape[:2], bool))
-    for bad_view, message in ((99, "out of range for 12 cameras"), (3.7, "camera index or name"), (cams[0], "camera index or name")):
+        select_by_prompt(
+            scene.gaussians,
+            cams,
+            images,
+            0,
+            box=(0, 0, 10, 10),
+            segmenter=lambda im, **kw: np.zeros(im.shape[:2], bool),
+        )
+    for bad_view, message in (
+        (99, "out of range for 12 cameras"),
+        (3.7, "camera index or name"),
+        (cams[0], "camera index or name"),
+    ):
         with pytest.raises(ValueError, match=message):
             select_by_prompt(scene.gaussians, cams, images, bad_view, box=(0, 0, 10, 10))
     turned = [xs.Camera(np.diag([-1.0, 1.0, -1.0, 1.0]) @ c.viewmat, c.K, c.width, c.height, c.name) for c in cams]
     with pytest.raises(ValueError, match="holds no Gaussian of the scene"):  # a camera looking away from it
-        select_by_prompt(scene.gaussians, turned, images, 0, box=(0, 0, 60, 60), rounds=0,
-                         segmenter=lambda im, **kw: np.ones(im.shape[:2], bool))  # fmt: skip
+        select_by_prompt(
+            scene.gaussians,
+            turned,
+            images,
+            0,
+            box=(0, 0, 60, 60),
+            rounds=0,
+            segmenter=lambda im, **kw: np.ones(im.shape[:2], bool),
+        )
+
     # a segmenter's NaN score ranks last, not first
-    two = lambda im, **kw: (np.stack([np.zeros(im.shape[:2], bool), np.ones(im.shape[:2], bool)]), np.array([np.nan, 0.5]))  # noqa: E731
-    assert select_by_prompt(scene.gaussians, cams, images, 0, box=(0, 0, 10, 10), rounds=0, segmenter=two).gaussians.size > 0
+    def two(im, **kw):
+        return np.stack([np.zeros(im.shape[:2], bool), np.ones(im.shape[:2], bool)]), np.array([np.nan, 0.5])
+
+    assert (
+        select_by_prompt(scene.gaussians, cams, images, 0, box=(0, 0, 10, 10), rounds=0, segmenter=two).gaussians.size
+        > 0
+    )
 
 
 # -- real data ----------------------------------------------------------------------------
@@ -212,7 +242,9 @@ def test_box_around_the_doll_selects_the_doll(shared_data):
     assert not set(sel.views.tolist()) & {names.index(n) for n in CHECK}
     # measured: inside 0.892, 0.949, 0.778; covers 0.685, 0.700, 0.502; 40,104 Gaussians;
     # Jaccard between rounds 0.899, 0.992
-    inside, cover = zip(*(_box_scores(selection_alpha(g, cams[names.index(n)], sel.gaussians), b) for n, b in CHECK.items()))
+    inside, cover = zip(
+        *(_box_scores(selection_alpha(g, cams[names.index(n)], sel.gaussians), b) for n, b in CHECK.items())
+    )
     assert min(inside) > 0.7 and np.mean(inside) > 0.8, inside
     assert min(cover) > 0.4 and np.mean(cover) > 0.55, cover
     assert sel.history[-1].jaccard > 0.95
@@ -250,7 +282,11 @@ def draw_figure(root: Path, out: Path) -> Path:
 
 if __name__ == "__main__":
     data = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared" / "data"
-    print(draw_figure(data / "snowmiku", Path(__file__).resolve().parents[1] / "docs" / "images" / "prompted_snowmiku.png"))
+    print(
+        draw_figure(
+            data / "snowmiku", Path(__file__).resolve().parents[1] / "docs" / "images" / "prompted_snowmiku.png"
+        )
+    )
 
 
 def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
@@ -264,8 +300,9 @@ def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
     seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
     true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
     paper = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2)
-    ruled = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2,
-                             visibility_tol=0.1, margin=0.2)  # fmt: skip
+    ruled = select_by_prompt(
+        scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2, visibility_tol=0.1, margin=0.2
+    )
     assert set(ruled.gaussians.tolist()) <= set(paper.gaussians.tolist()) | true
     got = set(ruled.gaussians.tolist())
     assert len(true & got) / len(true | got) > 0.85
@@ -274,6 +311,8 @@ def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
     assert len(true & got) / len(true | got) > 0.85
     with pytest.raises(ValueError, match="rule must be one of"):
         select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rule="best")
+    with pytest.raises(ValueError, match="band must be"):
+        select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, band=0.0)
 
 
 def test_fill_small_holes_and_depth_clip():

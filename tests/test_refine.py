@@ -26,9 +26,13 @@ def _blobs(seed=0):
 
 def _gaussians(means, scale=0.05):
     n = len(means)
-    return xs.Gaussians(means=np.asarray(means, np.float32), quats=np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
-                        scales=np.full((n, 3), scale, np.float32), opacities=np.full(n, 0.9, np.float32),
-                        sh=np.zeros((n, 1, 3), np.float32))  # fmt: skip
+    return xs.Gaussians(
+        means=np.asarray(means, np.float32),
+        quats=np.tile([1, 0, 0, 0], (n, 1)).astype(np.float32),
+        scales=np.full((n, 3), scale, np.float32),
+        opacities=np.full(n, 0.9, np.float32),
+        sh=np.zeros((n, 1, 3), np.float32),
+    )
 
 
 def test_components_split_two_blobs_largest_first():

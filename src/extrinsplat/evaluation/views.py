@@ -150,7 +150,7 @@ class ViewScores:
                     "precision": round(s.precision, 4),
                     "recall": round(s.recall, 4),
                     "split": s.split,
-                }  # fmt: skip
+                }
                 for k, s in self.per_view.items()
             },
         }
@@ -184,8 +184,13 @@ def score_mask(selected: np.ndarray, mask: np.ndarray, split: str = "") -> ViewS
     if selected.shape != mask.shape:
         raise ValueError(f"selection {selected.shape} and mask {mask.shape} differ in shape")
     inter, union = int((selected & mask).sum()), int((selected | mask).sum())
-    return ViewScore(_ratio(inter, union), float((selected == mask).mean()), _ratio(inter, int(selected.sum())),
-                     _ratio(inter, int(mask.sum())), split)  # fmt: skip
+    return ViewScore(
+        _ratio(inter, union),
+        float((selected == mask).mean()),
+        _ratio(inter, int(selected.sum())),
+        _ratio(inter, int(mask.sum())),
+        split,
+    )
 
 
 def load_view_masks(folder, obj: str | int, views: Sequence[str] | None = None, split: str | None = None) -> dict:

@@ -1,6 +1,6 @@
 """The `extrinsplat` command line: its parser and main (see docs/cli.md).
 
-What each subcommand does is in extrinsplat.build.commands.
+What each subcommand does is in extrinsplat.cli.commands.
 
 Bad input (a missing file, a malformed folder, an option that does not fit) ends with exit
 code 2 and one line naming the problem; an interrupted build ends with 130 and resumes when
@@ -16,19 +16,10 @@ import sys
 
 import numpy as np
 
-from extrinsplat.build.commands import (
-    cmd_build,
-    cmd_demo,
-    cmd_edit,
-    cmd_eval_lerf,
-    cmd_eval_scannet,
-    cmd_eval_views,
-    cmd_info,
-    cmd_query,
-    cmd_render,
-    cmd_select,
-    cmd_view,
-)
+from extrinsplat.cli.commands import cmd_build, cmd_demo, cmd_info, cmd_render
+from extrinsplat.cli.eval_commands import cmd_eval_lerf, cmd_eval_scannet, cmd_eval_views
+from extrinsplat.cli.query_commands import cmd_edit, cmd_query
+from extrinsplat.cli.view_commands import cmd_select, cmd_view
 from extrinsplat.semantics.vlm import VLMError
 
 
