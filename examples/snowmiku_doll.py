@@ -45,6 +45,7 @@ import extrinsplat as xs
 from extrinsplat import edit
 from extrinsplat.evaluation.views import load_view_masks, score_views
 from extrinsplat.grouping import ObjectGroups
+from extrinsplat.grouping.refine import remnants
 from extrinsplat.io.files import save_png, to_uint8, write_atomically
 from extrinsplat.masks.prompted import RULES, load_view_image, select_by_prompt, selection_alpha
 from extrinsplat.semantics import (
@@ -390,23 +391,32 @@ def main(argv=None) -> int:
         ]
     )
 
-    # 6. the doll removed, and the doll alone
-    no_doll = edit.remove(g, ids)
+    # 6. the doll removed (with the remnants next to it that lie mostly inside its masks), and the doll alone
+    extra = remnants(g, cams, sel.masks, ids)
+    no_doll = edit.remove(g, np.union1d(ids, extra))
     xs.save_ply(out / "snowmiku_no_doll.ply", no_doll, overwrite=True)
     xs.save_ply(out / "snowmiku_doll.ply", edit.keep(g, ids), overwrite=True)
     again = xs.load_ply(out / "snowmiku_no_doll.ply")
     rows = []
     for name in REMOVED_VIEWS:
         cam = cams[names.index(name)]
-        before = np.clip(xs.render(g, cam).rgb, 0, 1)
-        after = np.clip(xs.render(again, cam).rgb, 0, 1)
-        rows.append(side_by_side([with_box(before, None, f"{name} before"), with_box(after, None, "doll removed")]))
+        bare = edit.before_after_render(g, edit.remove(g, ids), cam)
+        full = edit.before_after_render(g, again, cam)
+        rows.append(
+            side_by_side(
+                [
+                    with_box(np.clip(bare.before, 0, 1), None, f"{name} before"),
+                    with_box(np.clip(bare.after, 0, 1), None, "selection removed"),
+                    with_box(np.clip(full.after, 0, 1), None, "and its remnants"),
+                ]
+            )
+        )
     pictures["removed"] = stack_rows(rows)
     print(
-        f"{out / 'snowmiku_no_doll.ply'}: {len(again):,} Gaussians ({len(g) - len(again):,} removed); "
-        f"the doll alone in {out / 'snowmiku_doll.ply'}"
+        f"{out / 'snowmiku_no_doll.ply'}: {len(again):,} Gaussians ({len(ids):,} selected and {len(extra):,} "
+        f"remnants removed); the doll alone in {out / 'snowmiku_doll.ply'}"
     )
-    summary.update(no_doll_gaussians=len(again))
+    summary.update(no_doll_gaussians=len(again), remnants_removed=len(extra))
 
     for name, picture in pictures.items():
         save_png(out / f"snowmiku_doll_{name}.png", picture, overwrite=True)

@@ -82,7 +82,7 @@ def camera(width=90, height=70, eye=EYE, cx=None, cy=None, **kwargs) -> Camera:
 def run_cli(*argv) -> int:
     """`extrinsplat ARGV...` in-process (arguments may be paths or numbers): main's return code,
     or the code of a SystemExit (argparse errors exit 2)."""
-    from extrinsplat.cli.main import main
+    from extrinsplat.cli.app import main
 
     try:
         return main([str(a) for a in argv])

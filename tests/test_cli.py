@@ -15,7 +15,7 @@ from PIL import Image
 
 from extrinsplat import raster
 from extrinsplat.io.cameras import Camera
-from extrinsplat.cli.main import main
+from extrinsplat.cli.app import main
 from extrinsplat.build.demo import MARKER
 from extrinsplat.io.files import to_uint8
 from extrinsplat.io.ply import save_ply
@@ -324,7 +324,7 @@ def test_no_command_is_an_argparse_error(capsys):
 
 
 def test_library_hints_are_given_as_options():
-    from extrinsplat.cli.main import _in_cli_words
+    from extrinsplat.cli.app import _in_cli_words
 
     assert (
         _in_cli_words("x.json: file exists; pass overwrite=True to replace it")
@@ -343,7 +343,7 @@ def test_negative_seed_is_an_option_error(capsys):
 
 def test_output_cut_short_by_the_reader_is_not_an_error():
     """`extrinsplat ... | head -1`: the closed pipe ends the command quietly."""
-    code = ("import sys, extrinsplat.cli.main as c\n"
+    code = ("import sys, extrinsplat.cli.app as c\n"
             "c.cmd_info = lambda args: [print('x' * 100) for _ in range(100000)] and 0\n"
             "sys.exit(c.main(['info', 'any.ply']))")  # fmt: skip
     proc = subprocess.run(

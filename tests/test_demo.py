@@ -12,7 +12,7 @@ import pytest
 from PIL import Image
 
 from extrinsplat import load_index
-from extrinsplat.cli.main import main
+from extrinsplat.cli.app import main
 from extrinsplat.build.demo import MARKER, QUERIES, run_demo
 from helpers import DEMO_FILES
 

@@ -154,7 +154,7 @@ def shell_commands(body: str) -> list[str]:
 
 
 def test_every_quickstart_command_parses_with_the_real_options():
-    from extrinsplat.cli.main import build_parser
+    from extrinsplat.cli.app import build_parser
 
     parser = build_parser()
     commands = [c for mark, lang, body in quickstart_blocks() if lang == "bash" for c in shell_commands(body)]
@@ -176,7 +176,7 @@ def test_quickstart_marks_only_known_actions():
 def run_shell_block(body: str, capsys) -> str:
     """Run a bash block of the page in-process: `extrinsplat ...` through cli.main, `echo 'X' > F`
     as written; anything else is an error (the page may only show commands the test runs)."""
-    from extrinsplat.cli.main import main
+    from extrinsplat.cli.app import main
 
     printed = []
     for command in shell_commands(body):

@@ -176,7 +176,8 @@ def test_snowmiku_doll_on_the_real_scene(shared_data, tmp_path):
     assert set(s["box_checks"]) == set(snowmiku_doll.CHECK_BOXES)  # held-out photos only
     assert not set(s["propagated_into"]) & set(s["box_checks"])
     assert s["weight_inside_mean"] > 0.7, s["box_checks"]
-    assert s["no_doll_gaussians"] == len(xs.load_ply(out / "snowmiku_no_doll.ply")) == 105_308 - s["group_size"]
+    removed = s["group_size"] + s["remnants_removed"]
+    assert s["no_doll_gaussians"] == len(xs.load_ply(out / "snowmiku_no_doll.ply")) == 105_308 - removed
     assert all((figures / f"snowmiku_doll_{n}.png").is_file() for n in snowmiku_doll.FIGURES)
     # the pictures are not replaced without --overwrite
     assert snowmiku_doll.main([*small, "--out", str(tmp_path / "out2")]) == 2

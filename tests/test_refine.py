@@ -12,6 +12,7 @@ from extrinsplat.grouping.refine import (
     keep_components,
     outlier_mask,
     refine_group,
+    remnants,
     scale_outliers,
     visibility_votes,
 )
@@ -83,3 +84,19 @@ def test_visibility_votes_drop_what_is_seen_outside():
     far = np.full((32, 32), 0.5 * float(z[0]), np.float32)  # both hidden behind a nearer surface
     inside, outside = visibility_votes(g, [cam], {0: mask}, [0, 1], {0: far})
     assert inside.tolist() == [0, 0] and outside.tolist() == [0, 0]
+
+
+def test_remnants_are_unselected_neighbours_mostly_inside_the_masks():
+    cam = xs.Camera.look_at((0, -3, 0), (0, 0, 0), width=48, height=48, fov_x_deg=60)
+    # 0-2 the selection; 3 next to it, inside the mask; 4 next to it, outside; 5 inside but far away
+    g = _gaussians([[0, 0, 0], [0.05, 0, 0], [0.1, 0, 0], [0.15, 0, 0.0], [-0.6, 0, 0], [0.3, 3.0, 0]], scale=0.02)
+    uv, _ = cam.project(np.asarray(g.means, np.float64))
+    mask = np.zeros((48, 48), bool)
+    mask[:, int(uv[0, 0]) - 1 : int(uv[3, 0]) + 2] = True
+    mask[:, int(uv[5, 0]) - 1 : int(uv[5, 0]) + 2] = True
+    got = remnants(g, [cam], {0: mask}, [0, 1, 2], radius=0.2)
+    assert got.tolist() == [3]
+    assert remnants(g, [cam], {0: mask}, [0, 1, 2], radius=10.0).tolist() == [3, 5]
+    assert remnants(g, [cam], {0: mask}, []).size == 0
+    with pytest.raises(ValueError, match="share"):
+        remnants(g, [cam], {0: mask}, [0], share=1.5)

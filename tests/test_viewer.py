@@ -293,7 +293,7 @@ def test_browser_query_and_drawn_box(browser_page):
 
 
 def test_cli_select_starts_an_index_folder(demo_dir, tmp_path, capsys):
-    from extrinsplat.cli.main import main
+    from extrinsplat.cli.app import main
     from extrinsplat.build.pipeline import open_built
 
     out = tmp_path / "new_index"

@@ -1,6 +1,6 @@
 """What each subcommand of `extrinsplat` does: demo, info, render, build, query, edit, eval.
 
-Each ``cmd_*`` function takes the parsed options (extrinsplat.cli.main.build_parser) and returns
+Each ``cmd_*`` function takes the parsed options (extrinsplat.cli.app.build_parser) and returns
 the exit code; bad input raises ValueError or OSError, which cli.main prints as one line.
 """
 

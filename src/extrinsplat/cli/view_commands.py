@@ -18,7 +18,9 @@ def cmd_view(args) -> int:
     except ImportError as e:  # viser is the optional extra
         raise ValueError(f"the viewer needs viser: pip install 'extrinsplat[viewer]' ({e})") from None
     state = open_state(args.source)
-    ViewerServer(state, host=args.host, port=args.port, render=args.render, max_side=args.max_side).serve_forever()
+    ViewerServer(
+        state, host=args.host, port=args.port, render=args.render, max_side=args.max_side, moving_side=args.moving_side
+    ).serve_forever()
     return 0
 
 

@@ -25,8 +25,18 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.raster import INRIA, RasterSettings, contributions
 
-__all__ = ["component_labels", "default_radius", "keep_components", "outlier_mask", "refine_group", "scale_outliers"]
+__all__ = [
+    "component_labels",
+    "default_radius",
+    "keep_components",
+    "outlier_mask",
+    "refine_group",
+    "remnants",
+    "scale_outliers",
+    "visibility_votes",
+]
 
 
 def _ids(ids) -> np.ndarray:
@@ -294,3 +304,70 @@ def visibility_votes(
         inside += seen & m
         outside += seen & ~m
     return inside, outside
+
+
+def remnants(
+    g: Gaussians,
+    cams,
+    masks: dict,
+    ids,
+    share: float = 0.3,
+    radius: float | None = None,
+    settings: RasterSettings = INRIA,
+) -> np.ndarray:
+    """Unselected Gaussians next to a selection that put a good share of their weight inside its masks.
+
+    W1 > W0 (Sec. 3.3, Eq. (3)) leaves out the Gaussians that fall inside the object's masks a
+    little less than half of the time: small ones on its edge, its colours on its far side.
+    Removing the object without them leaves a ghost of it in views the masks never covered.
+    These are the Gaussians, not selected, with W1 >= share * (W1 + W0) over the masks and a
+    centre within `radius` of a selected centre: what to remove along with the selection.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cams : sequence of Camera
+        All cameras (indexed by the keys of masks).
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool mask of the object}, e.g. ``PromptedSelection.masks``.
+    ids : array_like
+        (n,) int selected Gaussian ids (or an (N,) bool mask).
+    share : float, optional
+        Least share of a Gaussian's weight inside the masks, in (0, 1).
+    radius : float, optional
+        Greatest distance to a selected centre, scene units; default six times the selection's
+        median 8th-neighbour distance.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    numpy.ndarray
+        (m,) int64 sorted ids, none of them selected.
+
+    Raises
+    ------
+    ValueError
+        For a share outside (0, 1).
+    """
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"share must be in (0, 1), got {share}")
+    ids = _ids(ids)
+    if len(ids) == 0 or not masks:
+        return np.zeros(0, np.int64)
+    w1, total = np.zeros(len(g)), np.zeros(len(g))
+    for v, mask in masks.items():
+        c = contributions(g, cams[v], np.asarray(mask).astype(np.int32), settings)
+        total += np.asarray(c.total, np.float64)
+        if c.weights.shape[1] > 1:
+            w1 += np.asarray(c.weights.tocsc()[:, 1].todense(), np.float64).ravel()
+    means = np.asarray(g.means, np.float64)
+    tree = cKDTree(means[ids])
+    if radius is None:
+        k = min(8, len(ids) - 1)
+        radius = 6.0 * float(np.median(tree.query(means[ids], k + 1)[0][:, k])) if k > 0 else 0.0
+    near = tree.query(means, 1, distance_upper_bound=radius)[0] <= radius
+    out = (total > 0) & (w1 >= share * total) & near
+    out[ids] = False
+    return np.flatnonzero(out).astype(np.int64)

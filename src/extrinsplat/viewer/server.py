@@ -91,35 +91,49 @@ class _FrameWorker:
         self.thread = threading.Thread(target=self._loop, name=f"frames-{client.client_id}", daemon=True)
         self.thread.start()
 
-    def key(self) -> tuple:
+    def key(self, max_side: int | None = None) -> tuple:
         """(what a frame shows now: the state's version and the camera, the camera)."""
-        cam = self.viewer.client_camera(self.client)
+        cam = self.viewer.client_camera(self.client, max_side)
         return (self.viewer.state.version, cam.width, cam.height, cam.viewmat.tobytes(), cam.K.tobytes()), cam
 
     def current(self) -> bool:
-        """Whether the last frame sent shows the present state from the present camera."""
+        """Whether the last frame sent is the full-size frame of the present state and camera."""
         return self.shown == self.key()[0]
 
+    def _send(self, cam, g) -> None:
+        t0 = time.perf_counter()
+        rgb = rasterize(g, cam, background=self.viewer.background).rgb
+        self.client.scene.set_background_image(to_uint8(rgb), format="jpeg", jpeg_quality=90)
+        self.last_seconds = time.perf_counter() - t0
+        self.frames += 1
+        self.viewer.frames_shown += 1
+
     def _loop(self) -> None:
-        seen = None
+        # Progressive frames: while the camera keeps moving, each frame is rendered at
+        # `moving_side` pixels (a quarter of the full frame's pixels at the defaults), so the
+        # view follows the mouse; once the camera has rested `settle_s`, one full-size frame.
+        last_key, changed_at, preview = None, 0.0, None
         while not self.done:
-            self.wake.wait(0.25)
+            self.wake.wait(self.viewer.settle_s if preview is not None else 0.25)
             self.wake.clear()
             if self.done:
                 return
             try:
                 key, cam = self.key()
-                version, g = self.viewer.state.display()
-                if key == seen:
+                now = time.perf_counter()
+                if key != last_key:
+                    last_key, changed_at = key, now
+                if key == self.shown:
                     continue
-                t0 = time.perf_counter()
-                rgb = rasterize(g, cam, background=self.viewer.background).rgb
-                self.client.scene.set_background_image(to_uint8(rgb), format="jpeg", jpeg_quality=90)
-                self.last_seconds = time.perf_counter() - t0
-                self.frames += 1
-                seen = self.shown = key
-                self.shown_version = version
-                self.viewer.frames_shown += 1
+                version, g = self.viewer.state.display()
+                moving = now - changed_at < self.viewer.settle_s and self.frames > 0
+                if moving and self.viewer.moving_side < self.viewer.max_side:
+                    if preview != key:
+                        self._send(self.key(self.viewer.moving_side)[1], g)
+                        preview = key
+                    continue
+                self._send(cam, g)
+                self.shown, self.shown_version, preview = key, version, None
             except Exception:  # noqa: BLE001  (a client that left mid-frame; the next wake tries again)
                 if self.done:
                     return
@@ -142,6 +156,11 @@ class ViewerServer:
         rasterizer).
     max_side : int, optional
         Server mode: the longer side of a rendered frame, pixels (the browser scales it up).
+    moving_side : int, optional
+        Server mode: the longer side of the frames sent while the camera moves; a full
+        `max_side` frame follows once it has rested `settle_s` seconds.
+    settle_s : float, optional
+        Server mode: how long the camera must rest before the full-size frame.
     background : tuple of float, optional
         (3,) RGB background of the server's frames, in [0, 1].
 
@@ -152,13 +171,22 @@ class ViewerServer:
     """
 
     def __init__(
-        self, state: ViewerState, host="127.0.0.1", port=0, render="splats", max_side=640, background=(0, 0, 0)
+        self,
+        state: ViewerState,
+        host="127.0.0.1",
+        port=0,
+        render="splats",
+        max_side=640,
+        background=(0, 0, 0),
+        moving_side=320,
+        settle_s=0.15,
     ):
         if render not in RENDER_MODES:
             raise ValueError(f"render must be one of {RENDER_MODES}, got {render!r}")
         import viser  # the optional extra: pip install "extrinsplat[viewer]"
 
         self.state, self.render_mode, self.max_side = state, render, int(max_side)
+        self.moving_side, self.settle_s = min(int(moving_side), self.max_side), float(settle_s)
         self.background = tuple(float(c) for c in background)
         self.frames_shown = 0
         self.host = host
@@ -252,11 +280,14 @@ class ViewerServer:
         z = z[z > 0]
         return float(np.median(z)) if z.size else 1.0
 
-    def client_camera(self, client):
-        """The `Camera` of a browser's view, at most `max_side` pixels on its longer side."""
+    def client_camera(self, client, max_side: int | None = None):
+        """The `Camera` of a browser's view, at most `max_side` pixels on its longer side.
+
+        `max_side` defaults to the server's full frame size.
+        """
         cam = client.camera
         w, h = int(cam.image_width or 640), int(cam.image_height or 480)
-        s = min(1.0, self.max_side / max(w, h))
+        s = min(1.0, (max_side or self.max_side) / max(w, h))
         return browser_camera(cam.position, cam.wxyz, cam.fov, max(1, round(w * s)), max(1, round(h * s)))
 
     def _connect(self, client) -> None:

@@ -322,6 +322,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="splats: the browser draws the Gaussians (WebGL); server: frames of this project's rasterizer",
     )
     vw.add_argument("--max-side", type=_positive_int, default=640, help="--render server: frame size, pixels")
+    vw.add_argument(
+        "--moving-side",
+        type=_positive_int,
+        default=320,
+        help="--render server: frame size while the camera moves (a full frame follows when it rests)",
+    )
     vw.set_defaults(func=cmd_view)
 
     sl = sub.add_parser("select", help="index one object from a box and/or points in one photo (prompted selection)")
