@@ -5,8 +5,8 @@ The scene (`../shared/data/snowmiku/trained/point_cloud.ply`, 105,308 Gaussians)
 that resolution this script
 
 1. draws a box around the doll in one training photo and selects its Gaussians
-   (masks.prompted.select_by_prompt with OpenCV's GrabCut, propagated into 12 other training
-   photos, never a held-out one);
+   (masks.prompted.select_by_prompt with OpenCV's GrabCut and the "clean" rule, --rule;
+   propagated into 12 other training photos, never a held-out one);
 2. lifts the selection's masks into an object group (group_objects: the group the index stores,
    with the views where its mask is largest);
 3. gives the group its nouns: typed on the command line (--nouns, the default), or asked of a
@@ -14,10 +14,11 @@ that resolution this script
    views with the green outline (answers cached in OUT/vlm_cache);
 4. builds the index with the MiniLM encoder (OUT/index.npz) and runs a query that should match
    ("doll") and one that should not ("door");
-5. renders the selection in the held-out photos, and measures, in five of them, how much of the
-   selection's rendered weight falls inside a box drawn around the doll by eye;
-6. writes the scene with the doll removed (OUT/snowmiku_no_doll.ply) and the doll alone
-   (OUT/snowmiku_doll.ply), and renders the removal.
+5. renders the selection in the held-out photos, measures, in five of them, how much of the
+   selection's rendered weight falls inside a box drawn around the doll by eye, and scores it
+   against the hand-checked masks of all 13 (benchmarks/data/snowmiku_masks);
+6. writes the scene with the doll and its remnants removed (OUT/snowmiku_no_doll.ply) and the
+   doll alone (OUT/snowmiku_doll.ply), and renders the removal.
 
     python examples/snowmiku_doll.py                                     # into out/snowmiku_doll
     python examples/snowmiku_doll.py --nouns "plush toy,stuffed doll,doll" --out out/doll2

@@ -93,7 +93,7 @@ def test_cli_eval_views_scores_an_ids_file(tmp_path, capsys):
     assert out["miou"] == pytest.approx(1.0) and out["n_views"] == 3
     assert out["tune_miou"] == pytest.approx(1.0) and out["holdout_miou"] == pytest.approx(1.0)
     assert "mIoU 1.0000" in capsys.readouterr().out
-    assert run_cli(*argv, "--json", report) == 1  # not replaced without --overwrite
+    assert run_cli(*argv, "--json", report) == 2  # not replaced without --overwrite
     assert run_cli(*argv, "--split", "holdout") == 0
     assert "holdout  mIoU" in capsys.readouterr().out
-    assert run_cli(*argv[:-2], "--ids", tmp_path / "none.txt") == 1
+    assert run_cli(*argv[:-2], "--ids", tmp_path / "none.txt") == 2

@@ -13,6 +13,7 @@ from extrinsplat.build.pipeline import load_scene, open_built
 from extrinsplat.cli.query_commands import _read_ids
 from extrinsplat.evaluation import lerf, scannet
 from extrinsplat.evaluation.scannet import labels_from_selections
+from extrinsplat.io.cameras import scale_cameras
 from extrinsplat.io.files import write_atomically
 
 # -- eval ------------------------------------------------------------------------------------------
@@ -231,7 +232,9 @@ def cmd_eval_views(args) -> int:
     if missing:
         raise ValueError(f"{args.masks}: views {', '.join(missing)} are not cameras of the scene")
     ids = _read_ids(Path(args.ids), len(scene.gaussians))
-    result = score_views(scene.gaussians, scene.cameras, ids, masks, threshold=args.threshold)
+    h, w = next(iter(masks.values()))[0].shape  # the cameras at the masks' size
+    cams = [c if (c.width, c.height) == (w, h) else scale_cameras([c], (w, h))[0] for c in scene.cameras]
+    result = score_views(scene.gaussians, cams, ids, masks, threshold=args.threshold)
     print(f"{args.object}: {ids.size:,} Gaussians scored in {len(result.per_view)} views (share >= {args.threshold})")
     for name, s in result.per_view.items():
         print(f"  {name:<20} {s.split:<8} IoU {s.iou:.3f}  Acc {s.accuracy:.3f}")
