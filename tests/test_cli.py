@@ -14,9 +14,9 @@ import pytest
 from PIL import Image
 
 from extrinsplat import raster
-from extrinsplat.io.cameras import Camera
-from extrinsplat.cli.app import main
 from extrinsplat.build.demo import MARKER
+from extrinsplat.cli.app import main
+from extrinsplat.io.cameras import Camera
 from extrinsplat.io.files import to_uint8
 from extrinsplat.io.ply import save_ply
 from helpers import DEMO_FILES, random_gaussians, run_cli

@@ -13,9 +13,9 @@ import plyfile
 import pytest
 
 from extrinsplat import load_ply
+from extrinsplat.build.pipeline import open_built
 from extrinsplat.evaluation import lerf
 from extrinsplat.index import query
-from extrinsplat.build.pipeline import open_built
 from helpers import run_cli, write_inria_scene
 
 pytest.importorskip("onnxruntime")

@@ -12,8 +12,8 @@ import pytest
 from PIL import Image
 
 from extrinsplat import load_index
-from extrinsplat.cli.app import main
 from extrinsplat.build.demo import MARKER, QUERIES, run_demo
+from extrinsplat.cli.app import main
 from helpers import DEMO_FILES
 
 W, H, VIEWS, GPO = 96, 72, 4, 200

@@ -16,15 +16,15 @@ import numpy as np
 import pytest
 
 from extrinsplat import load_ply, render, save_ply
-from extrinsplat.testing import synthetic
-from extrinsplat.io.cameras import Camera, load_cameras, save_gs_cameras_json
-from extrinsplat.io.files import to_uint8
-from extrinsplat.index import query
 from extrinsplat.build.errors import PipelineError
 from extrinsplat.build.pipeline import build_scene_index, open_built
-from extrinsplat.build.scene import Scene, load_scene, reopen_scene
 from extrinsplat.build.progress import Progress
+from extrinsplat.build.scene import Scene, load_scene, reopen_scene
+from extrinsplat.index import query
+from extrinsplat.io.cameras import Camera, load_cameras, save_gs_cameras_json
+from extrinsplat.io.files import to_uint8
 from extrinsplat.semantics.vlm import VLMError
+from extrinsplat.testing import synthetic
 from helpers import write_inria_scene
 
 pytest.importorskip("onnxruntime")

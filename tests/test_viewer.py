@@ -293,8 +293,8 @@ def test_browser_query_and_drawn_box(browser_page):
 
 
 def test_cli_select_starts_an_index_folder(demo_dir, tmp_path, capsys):
-    from extrinsplat.cli.app import main
     from extrinsplat.build.pipeline import open_built
+    from extrinsplat.cli.app import main
 
     out = tmp_path / "new_index"
     state = open_state(demo_dir)
