@@ -4,19 +4,23 @@ ExtrinSplat (CVPR 2026), Sec. 3.3, computed as group.py computes it, the views s
 workers of a `distributed.Client` (the pattern of stumpy's ``stumped(client, ...)`` beside
 ``stump``: one signature, the scene scattered once, one task per chunk of work, results merged):
 
-1. map: the Gaussians and cameras go to every worker once (``scatter(broadcast=True)``); the
-   used views are cut into consecutive chunks of about equal cost (more chunks than worker
-   threads, so that a slow worker or a lost one delays little), one task each. A task reads its
-   views' label images itself (a `LabelSource` holds paths, a callable is called on the
-   worker), computes each view's contributions w = T * alpha (Eq. (2)) and cuts them by
-   Gaussian range into `shards` sparse parts: per view, the range's visible Gaussians, their
-   CSR rows of weights per (level, label) column, their centre labels, totals and centre-inside
-   flags, and the view's objects with their mask areas.
-2. plan: one small task lists the objects of all views (sorted keys, mask areas, presence per
-   view), as group_objects does after its last view.
-3. reduce: one task per Gaussian range receives that range's parts of every chunk and streams
-   them, in view order, through the slot pool (accumulate.py) and the decisions (decide.py) of
-   group_objects; the client joins the ranges' members, object by object, in Gaussian order.
+1. map: the Gaussians (without their higher SH bands, which the CPU contributions do not read)
+   and cameras go to every worker once, in one ``scatter(broadcast=True)``; the used views are
+   cut into consecutive chunks of about equal cost (more chunks than worker threads, so that a
+   slow worker or a lost one delays little), one task each. A task reads its views' label
+   images itself (a `LabelSource` holds paths, a callable is called on the worker), computes
+   each view's contributions w = T * alpha (Eq. (2)) and cuts them by Gaussian range into
+   `shards` sparse parts, one `_ChunkPart` per range: per view, the range's visible Gaussians,
+   their CSR rows of weights per (level, label) column, their centre labels, totals and
+   centre-inside flags, and the view's objects with their mask areas, every field of the
+   chunk's views packed into one contiguous array (a few buffers per part to serialise and
+   send, not a few per view).
+2. reduce: one task per Gaussian range, placed preferably on its own worker, receives that
+   range's parts of every chunk, lists the objects of all views from the parts' small tables
+   (as group_objects does after its last view) and streams the parts, in view order, through
+   the slot pool (accumulate.py) and the decisions (decide.py) of group_objects; the client
+   joins the ranges' members, object by object, in Gaussian order. With one range the map's
+   result is the part itself; with several, a trivial task per (chunk, range) picks it out.
 
 Why ranges of Gaussians and not a tree of partial sums: floating-point sums depend on their
 order, so W1 summed per chunk and the chunks' sums then added would differ from group_objects'
@@ -144,64 +148,86 @@ def group_objects_dask(
     source = _mask_source(masks, cams)
     n = len(g)
     threads = client.nthreads()
+    workers = sorted(threads)
     n_chunks = CHUNKS_PER_THREAD * max(1, sum(threads.values())) if chunks is None else _positive("chunks", chunks)
     n_shards = max(1, len(threads)) if shards is None else _positive("shards", shards)
     costs = np.array([cams[v].width * cams[v].height for v in used], np.float64) + n  # pixels + projections
     view_runs = view_chunks(costs, n_chunks)
     ranges = gaussian_ranges(n, n_shards)
+    n_shards = len(ranges) - 1
     token = uuid.uuid4().hex[:10]
-    scene = client.scatter(g, broadcast=True, hash=False)
-    cameras = client.scatter(cams, broadcast=True, hash=False)
-    shared = None if source is None else client.scatter(source, broadcast=True, hash=False)
+    # one scatter (one round trip) for everything the tasks share; the CPU contributions read no
+    # colours, so the scene travels without its higher SH bands (a quarter of its bytes at degree 3)
+    payload = [_weights_only(g) if backend == "cpu" else g, cams] + ([] if source is None else [source])
+    sent = client.scatter(payload, broadcast=True, hash=False)
+    scene, cameras = sent[0], sent[1]
+    shared = sent[2] if source is not None else None
     futures = []
     try:
-        metas, parts = [], []  # per chunk: its meta future and its parts' futures, one per shard
+        maps, parts = [], []  # per chunk: its map future and its parts' futures, one per range
         for k, run in enumerate(view_runs):
             chunk_views = used[run]
             chunk_masks = shared if source is not None else _Shipped({int(v): masks[v] for v in chunk_views})
-            chunk = client.submit(
-                _map_task, scene, cameras, chunk_masks, chunk_views, ranges, settings, backend,
-                key=f"group-map-{token}-{k}",
-            )  # fmt: skip
-            metas.append(client.submit(_take, chunk, 0, key=f"group-meta-{token}-{k}"))
-            parts.append([client.submit(_part, chunk, s, key=f"group-part-{token}-{k}-{s}") for s in range(n_shards)])
-            futures += [chunk, metas[-1], *parts[-1]]
-        plan = client.submit(_plan_task, len(cams), *metas, key=f"group-plan-{token}")
+            maps.append(
+                client.submit(
+                    _map_task,
+                    scene,
+                    cameras,
+                    chunk_masks,
+                    chunk_views,
+                    ranges,
+                    settings,
+                    backend,
+                    key=f"group-map-{token}-{k}",
+                )
+            )
+            if n_shards == 1:  # the map's result is the one part: no task to pick it out
+                parts.append([maps[-1]])
+            else:
+                parts.append(
+                    [client.submit(_part, maps[-1], s, key=f"group-part-{token}-{k}-{s}") for s in range(n_shards)]
+                )
+                futures += parts[-1]
+        futures += maps
+        # reduce s preferably on worker s (a hint, not a rule: a lost worker's share goes
+        # elsewhere), so that the ranges spread over the workers whatever the scheduler's estimates
         reduced = [
             client.submit(
                 _reduce_task,
                 scene,
-                plan,
                 int(ranges[s]),
                 int(ranges[s + 1]),
                 used,
+                len(cams),
                 tau_h,
                 tau_alpha,
                 neutral,
+                s == 0,
                 *[chunk_parts[s] for chunk_parts in parts],
                 key=f"group-reduce-{token}-{s}",
-            )  # fmt: skip
+                workers=[workers[s % len(workers)]] if workers else None,
+                allow_other_workers=True,
+            )
             for s in range(n_shards)
         ]
-        futures += [plan, *reduced]
-        t_contrib = t_areas = 0.0
+        futures += reduced
         done = 0
-        for future in as_completed(metas):
-            meta = future.result()  # a task's error (bad masks, ...) is raised here
-            done += len(meta["views"])
-            t_contrib, t_areas = t_contrib + meta["seconds"][0], t_areas + meta["seconds"][1]
+        sizes = {f.key: len(run) for f, run in zip(maps, view_runs, strict=True)}
+        for future in as_completed(maps):
+            if future.status == "error":
+                future.result()  # a task's error (bad masks, ...) is raised here
+            done += sizes[future.key]
             if progress is not None:
                 progress(done, len(used))
-        table = plan.result()
         results = client.gather(reduced)
     finally:
-        client.cancel(futures + [scene, cameras] + ([] if shared is None else [shared]))
+        client.cancel(futures + sent)
     t0 = time.perf_counter()
+    table = results[0]["table"]
     decided = _join(results, ranges, table["object_keys"].size)
-    groups = _assemble_groups(
-        decided, table["object_keys"], table["areas"], cams, n, tau_h, tau_alpha, neutral, used
-    )  # fmt: skip
+    groups = _assemble_groups(decided, table["object_keys"], table["areas"], cams, n, tau_h, tau_alpha, neutral, used)
     if timings is not None:
+        t_contrib, t_areas = table["seconds"]
         grouping = t_areas + sum(r["seconds"] for r in results) + time.perf_counter() - t0
         timings["contributions"] = timings.get("contributions", 0.0) + t_contrib
         timings["grouping"] = timings.get("grouping", 0.0) + grouping
@@ -273,16 +299,32 @@ class _Shipped:
 
 
 @dataclass
-class _ViewPart:
-    """One view's contributions to one range of Gaussians a:b, as a map task ships them.
+class _ChunkPart:
+    """One chunk's contributions to one range of Gaussians a:b, as a map task ships them.
 
-    ids (k,) int32: the range's visible Gaussians, minus a, ascending; counts (k,): their CSR
-    rows' lengths, the rows' entries being indices (column) and data (float32 weight) in row
-    order; centres (L, k) int32: their centre labels; totals (k,) float32 and centre_in (k,)
-    bool: what _ViewTotals keeps; level_offsets, keys, object_keys: the view's columns and
-    objects (as group_objects passes them to the pool).
+    The chunk's views, in view order, each array the concatenation of its views' pieces, so that
+    a part travels as a few contiguous buffers. Per view j: rows row_offsets[j]:row_offsets[j + 1]
+    of ids (the range's visible Gaussians, minus a, ascending; int32), counts (their CSR rows'
+    lengths), centres (L, .) int32 (their centre labels), totals (float32) and centre_in (bool)
+    (what _ViewTotals keeps); entries entry_offsets[j]:entry_offsets[j + 1] of indices (column)
+    and data (float32 weight), in row order; objects key_offsets[j]:key_offsets[j + 1] of keys,
+    object_keys and areas (the view's columns, its objects as the masks number them, their mask
+    areas); level_offsets[j] its columns' level offsets. n_levels and seconds (contributions,
+    mask areas) are the chunk's.
     """
 
+    PER_VIEW = ("ids", "counts", "indices", "data", "centres", "totals", "centre_in")
+
+    views: np.ndarray
+    n_levels: int | None
+    seconds: tuple
+    key_offsets: np.ndarray
+    keys: np.ndarray
+    object_keys: np.ndarray
+    areas: np.ndarray
+    level_offsets: np.ndarray
+    row_offsets: np.ndarray
+    entry_offsets: np.ndarray
     ids: np.ndarray
     counts: np.ndarray
     indices: np.ndarray
@@ -290,18 +332,39 @@ class _ViewPart:
     centres: np.ndarray
     totals: np.ndarray
     centre_in: np.ndarray
-    level_offsets: np.ndarray
-    keys: np.ndarray
-    object_keys: np.ndarray
 
-    def contributions(self, n: int) -> _RangeContributions:
-        """The part as the pool reads a view's Contributions, over the range's n Gaussians."""
-        indptr = np.zeros(n + 1, self.counts.dtype if self.counts.dtype == np.int64 else np.int32)
-        indptr[self.ids.astype(np.int64) + 1] = self.counts
+    def meta(self) -> dict:
+        """The chunk's small table: its views, their objects and mask areas, the seconds spent."""
+        return dict(
+            views=self.views,
+            key_offsets=self.key_offsets,
+            object_keys=self.object_keys,
+            areas=self.areas,
+            seconds=self.seconds,
+        )
+
+    def view_keys(self, j: int) -> tuple[np.ndarray, np.ndarray]:
+        """View j's (keys, object_keys), as group_objects passes them to the pool."""
+        lo, hi = self.key_offsets[j], self.key_offsets[j + 1]
+        return self.keys[lo:hi], self.object_keys[lo:hi]
+
+    def view_rows(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """View j's (ids, totals, centre_in) in the range."""
+        lo, hi = self.row_offsets[j], self.row_offsets[j + 1]
+        return self.ids[lo:hi], self.totals[lo:hi], self.centre_in[lo:hi]
+
+    def contributions(self, j: int, n: int) -> _RangeContributions:
+        """View j's part as the pool reads a view's Contributions, over the range's n Gaussians."""
+        lo, hi = self.row_offsets[j], self.row_offsets[j + 1]
+        first, last = self.entry_offsets[j], self.entry_offsets[j + 1]
+        ids, counts = self.ids[lo:hi], self.counts[lo:hi]
+        indptr = np.zeros(n + 1, np.int64 if counts.dtype == np.int64 else np.int32)
+        indptr[ids.astype(np.int64) + 1] = counts
         np.cumsum(indptr, out=indptr)
         centres = np.full((self.centres.shape[0], n), -1, np.int32)
-        centres[:, self.ids] = self.centres
-        return _RangeContributions(_Csr(indptr, self.indices, self.data), self.level_offsets, centres)
+        centres[:, ids] = self.centres[:, lo:hi]
+        weights = _Csr(indptr, self.indices[first:last], self.data[first:last])
+        return _RangeContributions(weights, self.level_offsets[j], centres)
 
 
 @dataclass
@@ -346,25 +409,35 @@ def _mask_source(masks, cams: list[Camera]):
     return None  # an array, a sequence or a mapping of label images
 
 
-def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
-    """Contributions of one chunk of views, cut into one list of _ViewPart per Gaussian range.
+def _weights_only(g: Gaussians) -> Gaussians:
+    """The Gaussians with their SH DC term alone: all that the CPU contributions read (colours=False)."""
+    if g.sh.shape[1] == 1:
+        return g
+    return Gaussians(g.means, g.quats, g.scales, g.opacities, g.sh[:, :1])
 
-    Returns (meta, parts): meta has the chunk's views, their level count, their objects' keys
-    and mask areas, and the seconds spent; parts[s] the _ViewPart of each view, in view order.
+
+def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
+    """Contributions of one chunk of views, packed into one `_ChunkPart` per Gaussian range.
+
+    Returns the `_ChunkPart` itself when there is one range, else the list of them (range order).
     """
     get_masks = masks.__getitem__ if isinstance(masks, _Shipped) else mask_getter(masks, cams)
     n_shards = len(ranges) - 1
-    parts: list[list[_ViewPart]] = [[] for _ in range(n_shards)]
-    area_keys, area_values = [], []
+    pieces: list[dict[str, list]] = [
+        {name: [] for name in _ChunkPart.PER_VIEW} for _ in range(n_shards)
+    ]  # per range: each array's pieces, one per view
+    keys_of, object_keys_of, areas_of, level_offsets_of = [], [], [], []
     n_levels, t_contrib, t_areas = None, 0.0, 0.0
     for v in chunk_views:
         c, keys, object_keys, areas, (t_c, t_a) = _view_contributions(
             g, cams, get_masks, int(v), n_levels, settings, backend
-        )  # fmt: skip
+        )
         n_levels = c.n_levels
         t_contrib, t_areas = t_contrib + t_c, t_areas + t_a
-        area_keys.append(object_keys)
-        area_values.append(areas)
+        keys_of.append(keys)
+        object_keys_of.append(object_keys)
+        areas_of.append(areas)
+        level_offsets_of.append(c.level_offsets)
         seen = np.flatnonzero(c.visible).astype(np.int32)
         totals, centre_in = _ViewTotals.of_view(c, seen)
         cut = np.searchsorted(seen, ranges)
@@ -380,64 +453,100 @@ def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
                 keep[rows - a] = True
                 keep = np.repeat(keep, np.diff(w.indptr[a : b + 1]))
                 indices, data = indices[keep], data[keep]
-            parts[s].append(
-                _ViewPart(
-                    ids=(rows - a).astype(np.int32),
-                    counts=counts,
-                    indices=indices.copy(),  # copies: the view's whole arrays are not kept alive
-                    data=data.copy(),
-                    centres=c.centre_labels[:, rows],
-                    totals=totals[lo:hi],
-                    centre_in=centre_in[lo:hi],
-                    level_offsets=c.level_offsets,
-                    keys=keys,
-                    object_keys=object_keys,
-                )
-            )
+            piece = pieces[s]
+            piece["ids"].append((rows - a).astype(np.int32))
+            piece["counts"].append(counts)
+            piece["indices"].append(indices)
+            piece["data"].append(data)
+            piece["centres"].append(c.centre_labels[:, rows])
+            piece["totals"].append(totals[lo:hi])
+            piece["centre_in"].append(centre_in[lo:hi])
         del c, w
-    meta = dict(
-        views=np.asarray(chunk_views, np.int64),
+    views = np.asarray(chunk_views, np.int64)
+    key_offsets = _offsets(keys_of)
+    shared = dict(
+        views=views,
         n_levels=n_levels,
-        area_keys=area_keys,
-        area_values=area_values,
         seconds=(t_contrib, t_areas),
+        key_offsets=key_offsets,
+        keys=_cat(keys_of, np.int64),
+        object_keys=_cat(object_keys_of, np.int64),
+        areas=_cat(areas_of, np.int64),
+        level_offsets=np.stack(level_offsets_of) if level_offsets_of else np.zeros((0, 1), np.int64),
     )
-    return meta, parts
+    out = []
+    for piece in pieces:  # one contiguous array per field: a few buffers per part, not a few per view
+        row_offsets, entry_offsets = _offsets(piece["ids"]), _offsets(piece["indices"])
+        out.append(
+            _ChunkPart(
+                **shared,
+                row_offsets=row_offsets,
+                entry_offsets=entry_offsets,
+                ids=_cat(piece["ids"], np.int32),
+                counts=_cat(piece["counts"], np.int32),
+                indices=_cat(piece["indices"], np.int32),
+                data=_cat(piece["data"], np.float32),
+                centres=np.concatenate(piece["centres"], axis=1) if piece["centres"] else np.zeros((0, 0), np.int32),
+                totals=_cat(piece["totals"], np.float32),
+                centre_in=_cat(piece["centre_in"], bool),
+            )
+        )
+    return out[0] if n_shards == 1 else out
 
 
-def _take(result, i):
-    return result[i]
+def _offsets(arrays: list[np.ndarray]) -> np.ndarray:
+    """(len(arrays) + 1,) int64: where each array starts in their concatenation, then the end."""
+    out = np.zeros(len(arrays) + 1, np.int64)
+    np.cumsum([a.shape[-1] for a in arrays], out=out[1:])
+    return out
+
+
+def _cat(arrays: list[np.ndarray], empty_dtype) -> np.ndarray:
+    return np.concatenate(arrays) if arrays else np.zeros(0, empty_dtype)
 
 
 def _part(result, s):
-    return result[1][s]
+    return result[s]
 
 
-def _plan_task(n_views: int, *metas) -> dict:
-    """The objects of all views (object_table), with every chunk's level count checked."""
-    first = metas[0]["n_levels"] if metas else None
+def _object_plan(metas: list[dict], n_views: int) -> dict:
+    """The objects of all views (object_table) from the chunks' small tables, in chunk order."""
+    area_keys, area_values, area_views = [], [], []
     for meta in metas:
-        if meta["n_levels"] != first:
-            v = int(meta["views"][0])
-            raise ValueError(f"masks of view {v} have {meta['n_levels']} levels, the first view had {first}")
-    area_keys = [k for meta in metas for k in meta["area_keys"]]
-    area_values = [a for meta in metas for a in meta["area_values"]]
-    area_views = [np.full(k.size, v, np.int64) for meta in metas for k, v in zip(meta["area_keys"], meta["views"])]
+        for j, v in enumerate(meta["views"]):
+            lo, hi = meta["key_offsets"][j], meta["key_offsets"][j + 1]
+            area_keys.append(meta["object_keys"][lo:hi])
+            area_values.append(meta["areas"][lo:hi])
+            area_views.append(np.full(hi - lo, v, np.int64))
     object_keys, areas, present = _object_table(area_keys, area_values, area_views, n_views)
-    return dict(object_keys=object_keys, areas=areas, present=present)
+    seconds = (sum(m["seconds"][0] for m in metas), sum(m["seconds"][1] for m in metas))
+    return dict(object_keys=object_keys, areas=areas, present=present, seconds=seconds)
 
 
-def _reduce_task(g, plan, a, b, used, tau_h, tau_alpha, neutral, *chunk_parts) -> dict:
-    """Group the Gaussians a:b from their parts of every chunk, streamed in view order."""
+def _reduce_task(g, a, b, used, n_views, tau_h, tau_alpha, neutral, with_table, *chunk_parts) -> dict:
+    """Group the Gaussians a:b from their parts of every chunk, streamed in view order.
+
+    Every reduce task lists the objects itself from the parts' small tables (the same list in
+    each, every chunk's level count checked); the one `with_table` returns it for the client.
+    """
     t0 = time.perf_counter()
+    first = chunk_parts[0].n_levels if chunk_parts else None
+    for part in chunk_parts:
+        if part.n_levels != first:
+            v = int(part.views[0])
+            raise ValueError(f"masks of view {v} have {part.n_levels} levels, the first view had {first}")
+    plan = _object_plan([part.meta() for part in chunk_parts], n_views)
     acc, view_totals = _Accumulator(b - a, len(used)), _ViewTotals()
-    for chunk in chunk_parts:
-        for part in chunk:
-            acc.add(part.contributions(b - a), part.keys, part.object_keys, part.ids)
-            view_totals.add_arrays(part.ids, part.totals, part.centre_in)
+    for part in chunk_parts:
+        for j in range(part.views.size):
+            ids, totals, centre_in = part.view_rows(j)
+            acc.add(part.contributions(j, b - a), *part.view_keys(j), ids)
+            view_totals.add_arrays(ids, totals, centre_in)
     decided = _decide_members(
         g.opacities[a:b], acc, view_totals, plan["object_keys"], plan["present"], used, tau_h, tau_alpha, neutral
-    )  # fmt: skip
+    )
+    if with_table:
+        decided["table"] = plan
     decided["seconds"] = time.perf_counter() - t0
     return decided
 
