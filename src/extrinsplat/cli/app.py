@@ -338,6 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
     sl.add_argument("--nouns", required=True, help="comma-separated nouns of the object, e.g. 'doll,figurine'")
     sl.add_argument("--out", required=True, help="the index folder to add the object to (made when absent)")
     sl.add_argument("--rounds", type=_non_negative_int, default=3, help="propagation rounds (default 3)")
+    sl.add_argument(
+        "--rule",
+        choices=("paper", "clean"),
+        default="paper",
+        help="paper: W1 > W0 alone (default); clean: also the visibility vote, holes and depth (docs/snowmiku_doll.md)",
+    )
     sl.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")
     sl.add_argument("--images", help="the photos' folder, when the folder does not say")
     sl.set_defaults(func=cmd_select)
