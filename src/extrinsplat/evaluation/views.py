@@ -27,46 +27,10 @@ from PIL import Image
 
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import Gaussians
-from extrinsplat.raster import INRIA, RasterSettings, render
+from extrinsplat.masks.prompted import selection_share
+from extrinsplat.raster import INRIA, RasterSettings
 
 __all__ = ["ViewScore", "ViewScores", "load_view_masks", "score_views", "selection_share"]
-
-SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
-
-
-def selection_share(g: Gaussians, cam: Camera, ids, settings: RasterSettings = INRIA) -> np.ndarray:
-    """The selection's share of every pixel's rendered weight.
-
-    One render with indicator colours: red = 1 on the selected Gaussians, green = 1 on all, so
-    red / green = sum_sel T * alpha / sum_all T * alpha (Eq. (2) summed), the rest of the scene
-    occluding.
-
-    Parameters
-    ----------
-    g : Gaussians
-        The scene, N Gaussians.
-    cam : Camera
-        The view.
-    ids : array_like
-        (n,) int Gaussian ids in 0..N-1, or an (N,) bool mask.
-    settings : RasterSettings, optional
-        Rasterizer conventions.
-
-    Returns
-    -------
-    numpy.ndarray
-        (H, W) float32 share in [0, 1]; 0 where nothing is rendered.
-    """
-    ids = np.asarray(ids)
-    inside = np.zeros(len(g), np.float32)
-    inside[ids if ids.dtype == bool else ids.astype(np.int64)] = 1.0
-    sh = np.zeros((len(g), 1, 3), np.float32)
-    sh[:, 0, 0] = (inside - 0.5) / SH_C0
-    sh[:, 0, 1] = 0.5 / SH_C0
-    sh[:, 0, 2] = -0.5 / SH_C0
-    rgb = render(g.replace(sh=sh), cam, settings=settings, background=(0.0, 0.0, 0.0)).rgb
-    total = rgb[:, :, 1]
-    return np.where(total > 1e-6, rgb[:, :, 0] / np.maximum(total, 1e-6), 0.0).astype(np.float32)
 
 
 @dataclass(frozen=True)

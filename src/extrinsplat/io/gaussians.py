@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 SH_COUNTS = {1: 0, 4: 1, 9: 2, 16: 3}  # number of SH coefficients -> degree
+# The degree-0 real SH basis constant, 1 / (2 sqrt(pi)): colour = 0.5 + SH_C0 * sh[:, 0] (INRIA 3DGS).
+SH_C0 = 0.28209479177387814
 
 _LOGIT_RANGE = (-120.0, 120.0)  # sigmoid rounds to exactly 0.0 / 1.0 in float32 at these ends
 _LOG_SCALE_RANGE = (-120.0, 89.0)  # exp rounds to 0.0 at the low end, overflows at the high end

@@ -15,10 +15,10 @@ from typing import BinaryIO
 
 import numpy as np
 
-from extrinsplat.io.gaussians import Gaussians
-
-# The degree-0 SH basis constant: colour = 0.5 + SH_C0 * sh[:, 0] (INRIA 3DGS).
-SH_C0 = 0.28209479177387814
+from extrinsplat.io.gaussians import (
+    SH_C0,  # noqa: F401  (the formats' colour codecs use it from here)
+    Gaussians,
+)
 
 
 class SplatFormatError(ValueError):

@@ -44,7 +44,7 @@ from scipy import ndimage
 from extrinsplat.grouping.group import group_objects
 from extrinsplat.grouping.refine import refine_group, visibility_votes
 from extrinsplat.io.cameras import Camera
-from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.io.views import resolve_views
 from extrinsplat.raster import INRIA, RasterSettings, render
 
@@ -59,12 +59,13 @@ __all__ = [
     "sam_segmenter",
     "select_by_prompt",
     "selection_alpha",
+    "selection_share",
 ]
 
-SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
 
 # Named option sets of `select_by_prompt` (its ``rule``): the paper's rule alone, and the cleanup
-# measured best on a real scene (benchmarks/bench_prompted.py, docs/snowmiku_doll.md).
+# steps beyond the paper (a visibility vote, hole filling, depth clipping) with their settings;
+# docs/snowmiku_doll.md compares the two.
 RULES = {
     "paper": {},
     "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1},
@@ -329,6 +330,22 @@ def _object_depth_range(g, cam, ids, depth, rel_tol: float = 0.05, q: float = 0.
 # -- rendering and prompts from a selection -----------------------------------------------
 
 
+def _indicator_rgb(g: Gaussians, cam: Camera, ids, settings: RasterSettings) -> np.ndarray:
+    """(H, W, 3) render with indicator colours: red 1 on the selected Gaussians, green 1 on all.
+
+    Red is then sum T * alpha over the selection and green over every Gaussian (Eq. (2) summed),
+    the rest of the scene occluding; blue is 0.
+    """
+    ids = np.asarray(ids)
+    inside = np.zeros(len(g), np.float32)
+    inside[ids if ids.dtype == bool else ids.astype(np.int64)] = 1.0
+    sh = np.zeros((len(g), 1, 3), np.float32)
+    sh[:, 0, 0] = (inside - 0.5) / SH_C0
+    sh[:, 0, 1] = 0.5 / SH_C0
+    sh[:, 0, 2] = -0.5 / SH_C0
+    return render(g.replace(sh=sh), cam, settings=settings, background=(0.0, 0.0, 0.0)).rgb
+
+
 def selection_alpha(g: Gaussians, cam: Camera, ids, settings: RasterSettings = INRIA) -> np.ndarray:
     """The selected Gaussians' share of every pixel's weight, occlusion by the scene included.
 
@@ -352,12 +369,35 @@ def selection_alpha(g: Gaussians, cam: Camera, ids, settings: RasterSettings = I
     numpy.ndarray
         (H, W) float32 share in [0, 1].
     """
-    inside = np.zeros(len(g), np.float32)
-    inside[np.asarray(ids, np.int64)] = 1.0
-    sh = np.zeros((len(g), 1, 3), np.float32)
-    sh[:, 0, :] = ((inside - 0.5) / SH_C0)[:, None]
-    indicator = g.replace(sh=sh)
-    return render(indicator, cam, settings=settings).rgb[:, :, 0]
+    return _indicator_rgb(g, cam, ids, settings)[:, :, 0]
+
+
+def selection_share(g: Gaussians, cam: Camera, ids, settings: RasterSettings = INRIA) -> np.ndarray:
+    """The selection's share of every pixel's rendered weight, normalised by the pixel's weight.
+
+    sum over the selection of T * alpha divided by the sum over all Gaussians (Eq. (2) summed),
+    from the same indicator render as `selection_alpha`: a pixel belongs to the selection under the
+    NVOS / SPIn-NeRF protocol where this share is at least 0.5.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cam : Camera
+        The view.
+    ids : array_like
+        (n,) int Gaussian ids in 0..N-1, or an (N,) bool mask.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) float32 share in [0, 1]; 0 where nothing is rendered.
+    """
+    rgb = _indicator_rgb(g, cam, ids, settings)
+    total = rgb[:, :, 1]
+    return np.where(total > 1e-6, rgb[:, :, 0] / np.maximum(total, 1e-6), 0.0).astype(np.float32)
 
 
 def _prompt_from_alpha(alpha: np.ndarray, n_points: int = 3):

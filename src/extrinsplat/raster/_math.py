@@ -17,8 +17,9 @@ import math
 
 import numpy as np
 
+from extrinsplat.io.gaussians import SH_C0
+
 # Real spherical-harmonics constants (degree 0..3), as in the INRIA code.
-SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
 SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
 SH_C3 = (

@@ -412,10 +412,7 @@ class HTTPVLM(abc.ABC):
 
     def model_names(self, body: Any) -> list[str] | None:
         """The model names of the models listing (OpenAI's ``data[].id``); None when not such a listing."""
-        data = body.get("data") if isinstance(body, dict) else None
-        if not isinstance(data, list):
-            return None
-        return [str(m.get("id")) for m in data if isinstance(m, dict) and m.get("id") is not None]
+        return _listed_names(body, "data", "id")
 
     def knows(self, names: list[str]) -> bool:
         """Whether the model is among the listed `names`."""
@@ -673,10 +670,7 @@ class OllamaVLM(HTTPVLM):
 
     def model_names(self, body: Any) -> list[str] | None:
         """The ``models[].name`` of Ollama's tags; None when not such a listing."""
-        models = body.get("models") if isinstance(body, dict) else None
-        if not isinstance(models, list):
-            return None
-        return [str(m.get("name")) for m in models if isinstance(m, dict) and m.get("name") is not None]
+        return _listed_names(body, "models", "name")
 
     def knows(self, names: list[str]) -> bool:
         """Whether the model is pulled: its name, or its name with the implied ``:latest`` tag."""
@@ -719,6 +713,14 @@ class OllamaVLM(HTTPVLM):
     def answer_text(self, body: Any) -> str:
         """The message content."""
         return body["message"]["content"]
+
+
+def _listed_names(body: Any, list_key: str, name_key: str) -> list[str] | None:
+    """The ``body[list_key][].name_key`` of a models listing; None when `body` is not one."""
+    entries = body.get(list_key) if isinstance(body, dict) else None
+    if not isinstance(entries, list):
+        return None
+    return [str(m.get(name_key)) for m in entries if isinstance(m, dict) and m.get(name_key) is not None]
 
 
 #: The HTTP client class of each API name that ``EXTRINSPLAT_VLM_API`` and ``--vlm-api`` accept.

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from extrinsplat.io.files import to_uint8
+from extrinsplat.io.gaussians import SH_C0
 from extrinsplat.raster import render as rasterize
 from extrinsplat.viewer.frames import browser_camera, camera_pose
 from extrinsplat.viewer.panels import Panels
@@ -30,7 +31,6 @@ from extrinsplat.viewer.state import ViewerState
 __all__ = ["RENDER_MODES", "ViewerServer", "free_port", "splat_arrays"]
 
 RENDER_MODES = ("splats", "server")
-SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
 
 
 def free_port(host: str = "127.0.0.1") -> int:

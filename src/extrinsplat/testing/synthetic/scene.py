@@ -16,12 +16,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from extrinsplat._checks import is_whole
-from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.testing.synthetic.cameras import band_cameras, framing_cameras
 from extrinsplat.testing.synthetic.objects import KINDS, _build_objects
 from extrinsplat.testing.synthetic.shapes import Disk, Rect, _at, _footprint_radius, _Part, _Pose, _rot
 
-SH_C0 = 0.28209479177387814  # colour = SH_C0 * sh_dc + 0.5
 SPLAT_PER_SPACING = 0.8  # median tangential sigma / mean distance between neighbouring centres
 GAP = 0.25  # free space between object footprints, as a fraction of the smaller footprint radius
 
