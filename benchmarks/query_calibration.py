@@ -1,11 +1,12 @@
-"""Measure the query rules on the query set of benchmarks/data/queries, split by object.
+"""Measure the query rules on the query set of benchmarks/data/queries.
 
-Each half (calibration.json, test.json, holdout.json) holds scenes of objects, each object with the five nouns a
-VLM gives for it (the paper's prompt) and its queries: the LERF-OVS / ScanNet category name
-("category"), a descriptive phrase ("descriptive": colour, material, use) and a short sentence
-("sentence": position, use); per scene queries for things absent from it ("absent"). An index is
-built per scene and half from that half's objects only, and every query runs through
-`extrinsplat.index.query` (the code users call). A query's answer is
+Each half (calibration.json, calibration2.json, test.json, holdout.json, holdout2.json) holds scenes of objects,
+each object with the five nouns a VLM gives for it (the paper's prompt) and its queries: the
+LERF-OVS / ScanNet category name ("category"), a descriptive phrase ("descriptive": colour,
+material, use) and a short sentence ("sentence": position, use, often without the object's noun);
+per scene queries for things absent from it ("absent"). An index is built per scene and half from
+that half's objects only, and every query runs through `extrinsplat.index.query` (the code users
+call). A query's answer is
 
   right      it holds one of the query's objects (its target, or one the set says is also fine),
   wrong      it holds an object that is neither (a wrong-object answer),
@@ -13,13 +14,17 @@ built per scene and half from that half's objects only, and every query runs thr
 
 Reported per half, rule and query kind: recall (answers holding the target / queries), precision
 (right matched objects / matched objects), wrong-object rate (wrong answers / non-empty answers),
-and for absent things the share answered with nothing. The relative rule's constants were chosen
-on the calibration half only (`--grid` prints that search); the test half was written first and
-frozen before any rule ran on it; the holdout half (four other scenes, other objects and words) was
-written and frozen before the rule's second version ran on it, as an independent check.
+and for absent things the share answered with nothing. The relative rule's constants are chosen
+on the calibration material only, calibration.json and calibration2.json together (`--grid`
+prints that search); test.json, holdout.json and holdout2.json are frozen and never tuned on (the
+README there says what each has seen). A half kept outside the project, in the same format, is measured with
+`--extra-half PATH` (printed, never written to the docs).
 
-    python benchmarks/query_calibration.py                     # the three halves, MiniLM, both rules
+    python benchmarks/query_calibration.py                     # the five halves, MiniLM, both rules
+    python benchmarks/query_calibration.py --extra-half F.json # and a half kept elsewhere
     python benchmarks/query_calibration.py --clip model.onnx   # and a CLIP text tower
+    python benchmarks/query_calibration.py --misses            # the queries each rule got wrong
+    python benchmarks/query_calibration.py --grid              # the calibration search
     python benchmarks/query_calibration.py --write-docs        # rewrite its table in docs/encoders.md
     python benchmarks/query_calibration.py --timing            # 1,000 objects x 5 nouns, ms per query
 """
@@ -43,12 +48,37 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
-HALVES = ("calibration", "test", "holdout")
+HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2")
+CALIBRATION = ("calibration", "calibration2")  # the material the constants are chosen on
 
 
-def load_half(name: str) -> dict:
-    """One half of the query set: {scene: {"objects": {id: {...}}, "absent": [...]}}."""
-    return json.loads((DATA / f"{name}.json").read_text())["scenes"]
+def load_half(name: str | Path) -> dict:
+    """One half of the query set: {scene: {"objects": {id: {...}}, "absent": [...]}}.
+
+    `name` is a half of benchmarks/data/queries ("test") or the path of a file in its format.
+    """
+    path = Path(name) if str(name).endswith(".json") else DATA / f"{name}.json"
+    return json.loads(path.read_text())["scenes"]
+
+
+def calibration_material() -> dict:
+    """The calibration halves' scenes in one dict (scene names are prefixed by their half)."""
+    return {f"{h}/{name}": scene for h in CALIBRATION for name, scene in load_half(h).items()}
+
+
+class CachedEncoder:
+    """An encoder that encodes each text once (the grid reruns the same texts many times)."""
+
+    def __init__(self, encoder):
+        self.encoder, self.name, self.dim = encoder, encoder.name, encoder.dim
+        self.default_threshold = encoder.default_threshold
+        self.cache: dict[str, np.ndarray] = {}
+
+    def encode(self, texts):
+        new = [t for t in dict.fromkeys(texts) if t not in self.cache]
+        if new:
+            self.cache.update(zip(new, np.asarray(self.encoder.encode(new), np.float32)))
+        return np.stack([self.cache[t] for t in texts]) if texts else np.zeros((0, self.dim), np.float32)
 
 
 def tiny_groups(n_objects: int, per_object: int = 4):
@@ -130,53 +160,88 @@ def table(results: dict) -> list[str]:
     return lines
 
 
-def grid(encoder) -> None:
-    """The search that chose the relative rule's constants, on the calibration half only."""
+# The grid, in stages that each search the constants one kind of query depends on, the others
+# held at the previous stage's choice (coordinate ascent from the constants in `rules.CALIBRATED`):
+# the noun-level ones (sibling suppression, the bare-noun floor), the use queries' bars, the
+# phrase path's bars, then the first two again. A point qualifies when single nouns are found
+# >= MIN_CATEGORY (today's figure: no worse) with <= MAX_WRONG wrong answers, descriptive
+# phrases and sentences together have <= MAX_WRONG wrong answers (the pooled rate of the aim)
+# and absent things are rejected >= MIN_ABSENT; the qualifying point with the best descriptive +
+# sentence recall (then absent rejection, then fewer wrong answers) wins, the first in grid order
+# on ties.
+NOUN_STAGE = dict(sibling_tie=(0.05, 0.1, 0.15, 0.2, 2.0), noun_floor=(-1.0, 0.6, 0.65, 0.68, 0.7, 0.72, 0.75, 0.78))
+USE_STAGE = dict(
+    use_floor=(0.2, 0.25, 0.3, 0.35, 0.4),
+    use_margin=(0.0, 0.02, 0.04, 0.06, 0.08, 0.1, 0.12, 0.14, 0.16),
+    use_canonical_margin=(-0.1, 0.0, 0.05, 0.1, 0.15),
+    use_spread_factor=(0.0, 0.8, 1.0, 1.2, 1.5),
+)
+PHRASE_STAGE = dict(
+    centroid_weight=(0.3, 0.5),
+    floor=(0.3, 0.35, 0.4, 0.45),
+    runner_up_margin=(0.06, 0.08, 0.1, 0.12, 0.14, 0.16, 0.18),
+    canonical_margin=(0.1, 0.15, 0.2, 0.25, 0.3),
+    spread_factor=(0.0, 1.0, 1.5, 2.0),
+)
+GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, NOUN_STAGE, USE_STAGE)
+MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.04, 0.93, 1.0
+
+
+def score_point(half: dict, encoder) -> dict:
+    """The grid's figures of the relative rule with the constants now in `rules.CALIBRATED`."""
+    res = run_half(half, encoder, rule="relative")
+    f = {k: figures(res[k], k) for k in KINDS}
+    said = ("descriptive", "sentence")
+    answered = sum(res[k]["n"] - res[k]["empty"] for k in said)
+    return dict(
+        recall=sum(res[k]["right"] for k in said) / sum(res[k]["n"] for k in said),
+        wrong=sum(res[k]["wrong"] for k in said) / max(answered, 1),
+        absent=f["absent"]["rejected"],
+        category=f["category"]["recall"],
+        category_wrong=f["category"]["wrong"],
+    )
+
+
+def grid(encoder):
+    """The search that chose the relative rule's constants, on the calibration material only.
+
+    Starts from the rule's first calibrated constants (the phrase path alone: no sibling
+    suppression, bare-noun floor, spread or use bars), prints each stage's ten best qualifying
+    points and returns the chosen constants (the encoder's calibrated ones are left as they were).
+    """
     from extrinsplat.index import rules
 
-    half = load_half("calibration")
-    best = []
-    chosen = rules.CALIBRATED[encoder.name]
-    for eta, weight, floor, runner, canon in itertools.product(
-        (0.8, 0.85),
-        (0.0, 0.3, 0.5, 0.6),
-        np.arange(0.3, 0.56, 0.05),
-        np.arange(0.0, 0.2, 0.02),
-        np.arange(0.1, 0.4, 0.05),
-    ):
-        rules.CALIBRATED[encoder.name] = dataclasses.replace(
-            chosen,
-            eta=eta,
-            centroid_weight=weight,
-            floor=float(floor),
-            runner_up_margin=float(runner),
-            canonical_margin=float(canon),
-        )
-        res = run_half(half, encoder, rule="relative")
-        f = {k: figures(res[k], k) for k in KINDS}
-        recall = (res["descriptive"]["right"] + res["sentence"]["right"]) / (
-            res["descriptive"]["n"] + res["sentence"]["n"]
-        )
-        wrong = max(f[k]["wrong"] for k in KINDS[:3])
-        if f["absent"]["rejected"] >= 0.93 and wrong <= 0.04:
-            best.append(
-                (
-                    round(recall, 3),
-                    round(f["absent"]["rejected"], 3),
-                    eta,
-                    weight,
-                    round(floor, 2),
-                    round(runner, 2),
-                    round(canon, 2),
-                )
-            )
-    rules.CALIBRATED[encoder.name] = chosen
-    for row in sorted(best, reverse=True)[:10]:
-        recall, absent, eta, weight, floor, runner, canon = row
-        print(
-            f"recall {recall:.3f} absent {absent:.3f}  eta {eta:.2f} centroid {weight:.1f} floor {floor:.2f} "
-            f"runner-up {runner:.2f} canonical {canon:.2f}"
-        )
+    half = calibration_material()
+    cached = CachedEncoder(encoder)
+    kept = rules.CALIBRATED[encoder.name]
+    point = rules.RelativeRule(
+        eta=0.8, floor=0.4, runner_up_margin=0.1, canonical_margin=0.25, centroid_weight=0.5, modifier_tie=0.05
+    )
+    try:
+        for n, space in enumerate(GRID_STAGES, 1):
+            rows = []
+            for values in itertools.product(*space.values()):
+                trial = dataclasses.replace(point, **dict(zip(space, values)))
+                rules.CALIBRATED[encoder.name] = trial
+                f = score_point(half, cached)
+                if (
+                    f["wrong"] <= MAX_WRONG
+                    and f["category_wrong"] <= MAX_WRONG
+                    and f["absent"] >= MIN_ABSENT
+                    and f["category"] >= MIN_CATEGORY
+                ):
+                    rows.append((round(f["recall"], 3), round(f["absent"], 3), -round(f["wrong"], 3), values, trial))
+            rows.sort(key=lambda r: r[:3], reverse=True)
+            print(f"stage {n}: {len(rows)} qualifying points of {np.prod([len(v) for v in space.values()])}")
+            for recall, absent, wrong, values, _ in rows[:10]:
+                named = " ".join(f"{k} {v:g}" for k, v in zip(space, values))
+                print(f"  recall {recall:.3f} absent {absent:.3f} wrong {-wrong:.3f}  {named}")
+            if rows:
+                point = rows[0][-1]
+    finally:
+        rules.CALIBRATED[encoder.name] = kept
+    print("chosen:", point)
+    return point
 
 
 def timing(encoder, n_objects: int = 1000, repeats: int = 50) -> str:
@@ -190,7 +255,9 @@ def timing(encoder, n_objects: int = 1000, repeats: int = 50) -> str:
         for oid, w in zip(groups.object_ids, words)
     }
     index = build_index(groups, hyp, encoder, allow_missing=True)
-    texts = ["a toy sitting on the bed", "brown paper sack", "door", "something to cut bread with"]
+    # a sentence with a landmark, a phrase, a bare noun, a use query, and a noun that 85 % of the
+    # objects pass eta on at spread scores (sibling suppression checks each for nesting)
+    texts = ["a toy sitting on the bed", "brown paper sack", "door", "something to cut bread with", "thing1 box"]
     query(index, texts[0], encoder)  # warm: model session, canonical phrases
     lines = []
     for text in texts:
@@ -227,7 +294,17 @@ def main(argv=None) -> int:
     ap.add_argument("--timing", action="store_true", help="time one query over 1,000 objects x 5 nouns")
     ap.add_argument("--misses", action="store_true", help="list the queries each rule got wrong")
     ap.add_argument("--write-docs", action="store_true", help=f"replace the query-rule table of {DOC.name}")
+    ap.add_argument(
+        "--extra-half",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="PATH",
+        help="also measure a half kept elsewhere (a JSON file in this set's format); not written to the docs",
+    )
     args = ap.parse_args(argv)
+    if args.write_docs and args.extra_half:
+        ap.error("--write-docs writes this set's halves only: run --extra-half on its own")
     from extrinsplat.semantics.encoders import ClipTextEncoder, MiniLMEncoder
 
     encoders = [MiniLMEncoder()]
@@ -239,12 +316,15 @@ def main(argv=None) -> int:
     if args.timing:
         print(timing(encoders[0]))
         return 0
+    halves = {h: load_half(h) for h in HALVES}
+    for path in args.extra_half:
+        halves[f"{path.stem} (extra)"] = load_half(path)
     results = {}
     for enc in encoders:
         label = "MiniLM" if isinstance(enc, MiniLMEncoder) else "CLIP"
         for rule in ("paper", "relative"):
-            for half in HALVES:
-                results[(label, rule, half)] = res = run_half(load_half(half), enc, rule=rule)
+            for half, scenes in halves.items():
+                results[(label, rule, half)] = res = run_half(scenes, enc, rule=rule)
                 if args.misses:
                     print(f"-- {label} {rule} {half}: " + "; ".join(m for k in KINDS for m in res[k]["misses"]))
     text = "\n".join(table(results))

@@ -92,6 +92,105 @@ def test_relative_rule_refinements():
 C = rules.RelativeRule(eta=0.8, floor=0.4, runner_up_margin=0.13, canonical_margin=0.25)
 
 
+@pytest.mark.parametrize(
+    "text, kind",
+    [
+        ("something to drive nails with", "use"),
+        ("where I wash my hands", "use"),
+        ("the thing that wakes me up in the morning", "use"),
+        ("the things that hold shirts on the line", "use"),
+        ("hair dryer", "noun"),
+        ("a loaf of bread", "noun"),
+        ("door", "noun"),
+        ("brown paper sack", "phrase"),  # three content words
+        ("a toy sitting on the bed", "phrase"),
+        ("a box to keep my tools in", "phrase"),  # names its object before the use
+        ("the mug on the left", "phrase"),
+        ("", "phrase"),
+    ],
+)
+def test_query_kind(text, kind):
+    assert rules.query_kind(text) == kind
+
+
+def test_sibling_suppression():
+    c = rules.RelativeRule(0.8, 0.4, 0.1, 0.25, sibling_tie=0.1)
+    # "toilet": the toilet has the noun, the shampoo only "toiletry": the near-word drops out
+    m, margins = rules.decide("relative", np.array([1.0, 0.84, 0.2], np.float32), 0.2, 0.8, c)
+    assert m.tolist() == [True, False, False] and margins[1] < 0
+    # two objects sharing the noun itself both stay
+    m, _ = rules.decide("relative", np.array([1.0, 0.95, 0.2], np.float32), 0.2, 0.8, c)
+    assert m.tolist() == [True, True, False]
+    # off by default
+    m, _ = rules.decide("relative", np.array([1.0, 0.84, 0.2], np.float32), 0.2, 0.8, C)
+    assert m.tolist() == [True, True, False]
+
+
+def test_sibling_suppression_keeps_parts_and_wholes():
+    c = rules.RelativeRule(0.8, 0.4, 0.1, 0.25, sibling_tie=0.1)
+    scores = np.array([1.0, 0.84, 0.84], np.float32)
+    m, _ = rules.decide("relative", scores, 0.2, 0.8, c, nested=np.array([False, True, False]))
+    assert m.tolist() == [True, True, False]
+
+
+def test_part_query_answers_part_and_whole():
+    """ "mug handle": the handle has the noun, the mug only "mug"; the mug holds the handle's
+    Gaussians, so it is the handle's whole, not a sibling, and stays; a disjoint "mug" does not."""
+    enc = CountingEncoder()
+    rows = [np.arange(0, 6), np.arange(0, 2), np.arange(6, 9), np.arange(9, 12)]  # mug, its handle, two others
+    indptr = np.cumsum([0] + [len(r) for r in rows])
+    members = sp.csr_matrix((np.ones(indptr[-1], bool), np.concatenate(rows), indptr), shape=(4, 12))
+    groups = ObjectGroups(
+        members,
+        np.array([0, 1, 0, 0], np.int32),
+        np.arange(1, 5, dtype=np.int32),
+        sp.csr_matrix(np.ones((4, 1), np.int64)),
+        ("v0",),
+        12,
+    )
+    nouns = {"L0_1": ["mug"], "L1_2": ["mug handle"], "L0_3": ["mug"], "L0_4": ["lamp"]}
+    index = build_index(groups, nouns, enc)
+    c = rules.relative_constants(enc)
+    sel = query(index, "mug handle", enc)
+    assert sel.object_ids == ("L1_2", "L0_1")  # the part, its whole; not the other mug
+    assert c.eta < sel.scores[1] < 1 - c.sibling_tie  # "mug" passes eta but is below the sibling bar
+    assert np.array_equal(sel.gaussians, np.arange(6))
+
+
+def test_bare_noun_floor_and_use_bars():
+    c = rules.RelativeRule(
+        0.8, 0.4, 0.1, 0.25, noun_floor=0.7, use_floor=0.3, use_margin=0.12, use_canonical_margin=0.0
+    )
+    # a neighbour standing out for a bare noun ("a kettlebell" -> the dumbbells) is not the thing
+    near = np.array([0.66, 0.40, 0.35], np.float32)
+    assert rules.decide("relative", near, 0.3, 0.8, c, kind="phrase")[0].tolist() == [True, False, False]
+    m, margins = rules.decide("relative", near, 0.3, 0.8, c, kind="noun")
+    assert not m.any() and margins[0] == pytest.approx(0.66 - 0.7, abs=1e-6)
+    # a use query scores low everywhere: its own floor and margins let the clear best answer alone
+    use = np.array([0.38, 0.24, 0.22, 0.2], np.float32)
+    assert not rules.decide("relative", use, 0.3, 0.8, c, kind="phrase")[0].any()
+    assert rules.decide("relative", use, 0.3, 0.8, c, kind="use")[0].tolist() == [True, False, False, False]
+    # ... but not a close call
+    tie = np.array([0.38, 0.33, 0.22, 0.2], np.float32)
+    assert not rules.decide("relative", tie, 0.3, 0.8, c, kind="use")[0].any()
+    with pytest.raises(ValueError, match="kind must be one of"):
+        rules.decide("relative", use, 0.3, 0.8, c, kind="sentence")
+    assert c.bars("use") == (0.3, 0.12, 0.0, 0.0) and c.bars("noun") == (0.4, 0.1, 0.25, 0.0)
+
+
+def test_runner_up_margin_adapts_to_the_spread():
+    c = rules.RelativeRule(0.99, 0.3, 0.05, 0.0, spread_factor=2.0)
+    # the same 0.1 lead over the runner-up: enough in a flat field, not in a spread-out one
+    flat = np.array([0.6, 0.5, 0.5, 0.49, 0.51], np.float32)
+    spread_out = np.array([0.6, 0.5, 0.1, 0.3, 0.45], np.float32)
+    assert rules.decide("relative", flat, 0.0, 0.8, c)[0].tolist() == [True, False, False, False, False]
+    m, margins = rules.decide("relative", spread_out, 0.0, 0.8, c)
+    assert not m.any()
+    assert margins[0] == pytest.approx(0.1 - 2.0 * float(np.std([0.5, 0.1, 0.3, 0.45])), abs=1e-5)
+    # fewer than three competitors: no spread, the plain margin
+    assert rules.decide("relative", np.array([0.6, 0.5], np.float32), 0.0, 0.8, c)[0].tolist() == [True, False]
+
+
 def test_relative_rule_decisions():
     # one object stands out: matched, with its slack as margin
     m, margins = rules.decide("relative", np.array([0.60, 0.30, 0.20], np.float32), 0.2, 0.8, C)
@@ -192,6 +291,37 @@ def test_holdout_half_is_its_own():
     assert n_objects >= 25
 
 
+def test_second_calibration_half_is_its_own():
+    """calibration2: other scenes than every other half, use sentences without the object's noun."""
+    cal2 = json.loads((QUERIES / "calibration2.json").read_text())["scenes"]
+    for h in ("calibration", "test", "holdout"):
+        assert not set(cal2) & set(json.loads((QUERIES / f"{h}.json").read_text())["scenes"]), h
+    n_objects = n_use = 0
+    for scene in cal2.values():
+        assert len(scene["absent"]) == 7
+        for obj in scene["objects"].values():
+            assert len(obj["nouns"]) == 5
+            assert {k for k, _ in obj["queries"]} == {"category", "descriptive", "sentence"}
+            assert set(obj.get("also", ())) <= set(scene["objects"])
+            n_use += sum(k == "sentence" and rules.query_kind(t) == "use" for k, t in obj["queries"])
+            n_objects += 1
+    assert n_objects >= 40 and n_use >= 25
+
+
+def test_benchmark_reads_an_extra_half_by_path(tmp_path):
+    """benchmarks/query_calibration.py measures a half file given by path as one of its own."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("query_calibration", QUERIES.parents[1] / "query_calibration.py")
+    qc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(qc)
+    extra = tmp_path / "elsewhere.json"
+    extra.write_text((QUERIES / "test.json").read_text())
+    assert qc.load_half(extra) == qc.load_half("test")
+    material = qc.calibration_material()
+    assert len(material) == sum(len(qc.load_half(h)) for h in qc.CALIBRATION)
+
+
 def test_query_set_split_by_object():
     halves = {h: json.loads((QUERIES / f"{h}.json").read_text())["scenes"] for h in ("calibration", "test")}
     assert set(halves["calibration"]) == set(halves["test"])
@@ -239,3 +369,41 @@ def test_toy_on_the_bed_with_the_bed_in_the_index(minilm):
     assert query(index, "a toy sitting on the bed", minilm).object_ids == ("L0_1",)
     assert query(index, "the bed", minilm).object_ids == ("L0_2",)
     assert len(query(index, "door", minilm)) == 0
+
+
+def _index_of(nouns_by_name: dict, encoder):
+    ids = [f"L0_{i + 1}" for i in range(len(nouns_by_name))]
+    index = build_index(groups_of(len(ids)), dict(zip(ids, nouns_by_name.values())), encoder)
+    names = dict(zip(ids, nouns_by_name))
+    return lambda text: [names[i] for i in query(index, text, encoder).object_ids]
+
+
+def test_category_word_does_not_match_its_near_words_with_minilm(minilm):
+    """ "toilet" passes eta against "toiletries" too; sibling suppression keeps the toilet alone."""
+    ask = _index_of(
+        {
+            "toilet": ["toilet", "toilet bowl", "commode", "bathroom fixture", "wc"],
+            "shampoo": ["shampoo bottle", "shampoo", "toiletries", "bottle", "hair care"],
+            "toothbrush": ["toothbrush", "brush", "toiletry", "dental care", "oral hygiene"],
+        },
+        minilm,
+    )
+    assert ask("toilet") == ["toilet"]
+    assert ask("toothbrush") == ["toothbrush"] and ask("shampoo") == ["shampoo"]
+
+
+def test_use_query_and_near_absent_noun_with_minilm(minilm):
+    """A use query without the object's noun finds its clear best; a bare noun's neighbour is not it."""
+    ask = _index_of(
+        {
+            "jump_rope": ["jump rope", "skipping rope", "rope", "cord", "fitness equipment"],
+            "dumbbells": ["dumbbells", "weights", "hand weights", "dumbbell", "free weights"],
+            "treadmill": ["treadmill", "running machine", "exercise machine", "fitness equipment", "machine"],
+            "yoga_mat": ["yoga mat", "exercise mat", "mat", "foam mat", "fitness mat"],
+        },
+        minilm,
+    )
+    assert ask("something to skip with") == ["jump_rope"]
+    assert ask("what I lift to build my arms") == ["dumbbells"]
+    assert ask("a rowing machine") == []  # the treadmill stands out, but its best noun is no rowing machine
+    assert ask("treadmill") == ["treadmill"] and ask("dumbbells") == ["dumbbells"]

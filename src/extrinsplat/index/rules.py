@@ -26,8 +26,31 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       like a frog" -> "cup", shared by two mugs) are kept only when their full-text score is
       within a small tie of the best such score, so the best of a tie group answers, not all.
 
-The constants are chosen on the calibration half of benchmarks/data/queries (see
-benchmarks/query_calibration.py and docs/encoders.md), never on its test half.
+    Three more, the last two by the kind of text (`query_kind`):
+
+    - sibling suppression: of the objects passing eta, those more than `sibling_tie` below the
+      best of them are dropped, so a noun that one object has exactly and its siblings only
+      nearly ("toilet": toilet, and toiletries; "toy car": the toy car, and every toy) names the
+      first alone, while objects sharing the noun itself (two objects both "chair") stay, and so
+      do the best object's parts and the whole it is a part of (`nested`: "mug handle" gives the
+      handle and the mug, which hold the same Gaussians);
+    - a bare noun ("hair dryer", "a rowing machine": at most two content words, no relation word)
+      names a thing, and the nouns a VLM gives a thing hold its name or a near synonym, so such
+      a text matches by standing out only when its best noun also scores `noun_floor`: a close
+      neighbour (a rowing machine's treadmill) is not the thing;
+    - a use query, a text whose subject is a vague word and that names no object ("something to
+      drive nails with", "where I wash my hands"), scores low against every noun; it answers its
+      best object alone, with its own floor and margins (`use_floor`, `use_margin`,
+      `use_canonical_margin`, `use_spread_factor`).
+
+    The runner-up margin adapts to the field of scores: the best object must stand at least
+    max(margin, spread_factor x spread) above the runner-up, spread the standard deviation of the
+    other objects' standing-out scores, so a lead counts where the others score alike and not
+    where they are spread out so widely that the runner-up's place is chance.
+
+The constants are chosen on the calibration material of benchmarks/data/queries (calibration.json
+and calibration2.json; see benchmarks/query_calibration.py and docs/encoders.md), never on the
+test or holdout halves.
 """
 
 from __future__ import annotations
@@ -50,6 +73,7 @@ _RELATION = set(
 )
 _VAGUE = {
     "something",
+    "things",
     "somewhere",
     "anything",
     "thing",
@@ -153,6 +177,43 @@ def landmark_phrases(text: str) -> list[str]:
     return [p for p in out if p not in _NOT_LANDMARK and not (set(p.split()) <= _NOT_LANDMARK | {"of"})]
 
 
+QUERY_KINDS = ("noun", "phrase", "use")
+# A bare noun has at most this many content words ("hair dryer", "a loaf of bread").
+NOUN_WORDS = 2
+
+
+def query_kind(text: str) -> str:
+    """What kind of text a query is, for the relative rule: a bare noun, a use query or a phrase.
+
+    ``"use"``: its subject is a vague word and it names no object before a relation word
+    ("something to drive nails with", "where I wash my hands", "the thing that wakes me up").
+    ``"noun"``: no relation word and at most `NOUN_WORDS` content words after the determiners
+    ("hair dryer", "a loaf of bread", "door"). ``"phrase"``: anything else ("brown paper sack",
+    "a toy sitting on the bed", "a box to keep my tools in").
+
+    Parameters
+    ----------
+    text : str
+        The query.
+
+    Returns
+    -------
+    str
+        One of `QUERY_KINDS`.
+    """
+    words = _words(text)
+    while words and words[0] in _LEADING:
+        words = words[1:]
+    if not words:
+        return "phrase"
+    if words[0] in _VAGUE and head_phrase(text) is None:
+        return "use"
+    content = [w for w in words if w != "of"]
+    if len(content) <= NOUN_WORDS and not any(w in _RELATION for w in words):
+        return "noun"
+    return "phrase"
+
+
 @dataclass(frozen=True)
 class RelativeRule:
     """The constants of the ``"relative"`` rule (cosines, for one encoder).
@@ -173,6 +234,17 @@ class RelativeRule:
     modifier_tie : float, default 0.05
         Of the objects passing eta only through the head phrase, those whose full-text score is
         more than this below the best one's are dropped (the modifiers check).
+    sibling_tie : float, default 2
+        Of the objects passing eta, those more than this below the best one's score are dropped
+        (sibling suppression; 2, a cosine range, keeps every one).
+    noun_floor : float, default -1
+        The least score (best noun) of an object matching a bare noun by standing out.
+    spread_factor : float, default 0
+        The runner-up margin is at least this times the spread (standard deviation) of the
+        other competing objects' standing-out scores.
+    use_floor, use_margin, use_canonical_margin, use_spread_factor : float or None
+        The floor, runner-up margin, canonical margin and spread factor of a use query (None:
+        the phrase ones).
     """
 
     eta: float
@@ -181,14 +253,58 @@ class RelativeRule:
     canonical_margin: float
     centroid_weight: float = 0.0
     modifier_tie: float = 0.05
+    sibling_tie: float = 2.0
+    noun_floor: float = -1.0
+    spread_factor: float = 0.0
+    use_floor: float | None = None
+    use_margin: float | None = None
+    use_canonical_margin: float | None = None
+    use_spread_factor: float | None = None
+
+    def bars(self, kind: str) -> tuple[float, float, float, float]:
+        """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
+
+        Parameters
+        ----------
+        kind : {"noun", "phrase", "use"}
+            The query's kind (`query_kind`).
+
+        Returns
+        -------
+        tuple of float
+            The use query's own constants where set, else the phrase ones.
+        """
+        bars = (self.floor, self.runner_up_margin, self.canonical_margin, self.spread_factor)
+        if kind != "use":
+            return bars
+        own = (self.use_floor, self.use_margin, self.use_canonical_margin, self.use_spread_factor)
+        return tuple(b if u is None else u for b, u in zip(bars, own))
 
 
-# Chosen on the calibration half of benchmarks/data/queries (benchmarks/query_calibration.py).
-# modifier_tie is not tuned (the calibration half has no two objects sharing a head noun): 0.05 is
-# about the cosine spread of one object's paraphrases under MiniLM.
+# Chosen on the calibration material (calibration.json and calibration2.json of
+# benchmarks/data/queries) by `python benchmarks/query_calibration.py --grid`, in the middle of
+# the plateau of equal points where there is one: floor 0.30-0.40, sibling_tie 0.05-0.15,
+# use_floor 0.20-0.30, use_margin 0-0.06 score alike. runner_up_margin 0.06 is the grid's lowest
+# value, kept just above the cosine spread of one object's paraphrases under MiniLM (about
+# 0.05); use_spread_factor 1.0 is one step above the grid's 0.8, which scores the same there but
+# is next to 0.6, where the use queries' wrong answers double. noun_floor 0.68 is the highest
+# that keeps every calibration category name found. modifier_tie is not tuned (0.05, that
+# paraphrase spread).
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
-        eta=0.8, floor=0.4, runner_up_margin=0.1, canonical_margin=0.25, centroid_weight=0.5, modifier_tie=0.05
+        eta=0.8,
+        floor=0.35,
+        runner_up_margin=0.06,
+        canonical_margin=0.15,
+        centroid_weight=0.5,
+        modifier_tie=0.05,
+        sibling_tie=0.1,
+        noun_floor=0.68,
+        spread_factor=0.0,
+        use_floor=0.25,
+        use_margin=0.04,
+        use_canonical_margin=0.1,
+        use_spread_factor=1.0,
     )
 }
 
@@ -223,6 +339,8 @@ def decide(
     full: np.ndarray | None = None,
     centroid: np.ndarray | None = None,
     landmark: np.ndarray | None = None,
+    kind: str = "phrase",
+    nested: np.ndarray | None = None,
 ):
     """The matched objects of one text and each object's margin to the rule's bar.
 
@@ -246,6 +364,13 @@ def decide(
     landmark : (O,) float32, optional
         Each object's best score over the text's landmark phrases; an object scoring higher on
         them than in `scores` is a landmark and does not compete in the standing-out test.
+    kind : {"phrase", "noun", "use"}, default "phrase"
+        The text's kind (`query_kind`): a bare noun must also reach `noun_floor` to stand out, a
+        use query stands out by its own bars (`RelativeRule.bars`). Used by "relative".
+    nested : (O,) bool, optional
+        Objects that share most of their Gaussians with the best-scoring object passing eta (a
+        part of it, or the whole it is a part of: "mug handle" names the handle, and the mug
+        holding it too): exempt from sibling suppression, as they are no siblings.
 
     Returns
     -------
@@ -253,9 +378,15 @@ def decide(
         I_m.
     margins : (O,) float32
         Per object how far its score is above the bar it had to pass (negative: below it). For
-        "paper" s_i - eta; for "relative" the larger of s_i - eta and, for the best object, the
-        smallest slack of the floor, runner-up and canonical tests (for the others, their distance
-        below the best object's score, as they could match only by passing eta).
+        "paper" s_i - eta; for "relative" the larger of s_i - eta (less what sibling suppression
+        or the modifiers check took) and, for the best object, the smallest slack of the floor,
+        runner-up and canonical tests (for the others, their distance below the best object's
+        score, as they could match only by passing eta).
+
+    Raises
+    ------
+    ValueError
+        When `kind` is not one of `QUERY_KINDS`.
     """
     scores = np.asarray(scores, np.float32)
     valid = np.isfinite(scores)
@@ -263,32 +394,47 @@ def decide(
     if rule == "paper":
         margins[valid] = scores[valid] - eta
         return valid & (scores > eta), margins
+    if kind not in QUERY_KINDS:
+        raise ValueError(f"kind must be one of {QUERY_KINDS}, got {kind!r}")
     c = constants
     margins[valid] = scores[valid] - c.eta
+    passing = valid & (margins > 0)
+    if passing.sum() > 1:
+        # sibling suppression: a near-word of the best passing noun is not that noun
+        bar = scores[passing].max() - c.sibling_tie
+        siblings = passing if nested is None else passing & ~np.asarray(nested, bool)
+        margins[siblings] = np.minimum(margins[siblings], scores[siblings] - bar)
+        passing = valid & (margins > 0)
     if full is not None:
         full = np.asarray(full, np.float32)
-        passing = valid & (margins > 0)
         by_head = passing & ~(full > c.eta)
         if by_head.any() and passing.sum() > 1:
             # the modifiers check: among objects named by the head noun alone, the text's
             # modifiers pick the best (ties kept); an exact full-text match always stays
-            tied = full >= full[passing].max() - c.modifier_tie
-            drop = by_head & ~tied
-            margins[drop] = np.minimum(margins[drop], full[drop] - full[passing].max() + c.modifier_tie)
+            best_full = full[passing].max()
+            drop = by_head & ~(full >= best_full - c.modifier_tie)
+            margins[drop] = np.minimum(margins[drop], full[drop] - best_full + c.modifier_tie)
     standing = scores
     if centroid is not None and c.centroid_weight:
         standing = (1.0 - c.centroid_weight) * scores + c.centroid_weight * np.asarray(centroid, np.float32)
     compete = valid.copy()
     if landmark is not None:
         compete &= ~(np.asarray(landmark, np.float32) > scores)
-    if compete.any():
-        order = np.argsort(-np.where(compete, standing, -np.inf), kind="stable")
-        top = int(order[0])
-        second = float(standing[order[1]]) if compete.sum() > 1 else -1.0
+    n = int(compete.sum())
+    if n:
+        floor, runner_up, canonical_margin, spread_factor = c.bars(kind)
+        ranked = np.where(compete, standing, -np.inf)
+        top = int(np.argmax(ranked))
+        rest = standing[compete & (np.arange(len(scores)) != top)]
+        second = float(rest.max()) if n > 1 else -1.0
+        # the margin adapts to the field: sigma of the others' standing-out scores (0 for fewer than 2)
+        spread = float(rest.std()) if n > 2 else 0.0
         slack = min(
-            standing[top] - c.floor,
-            standing[top] - second - c.runner_up_margin,
-            standing[top] - canonical - c.canonical_margin,
+            standing[top] - floor,
+            standing[top] - second - max(runner_up, spread_factor * spread),
+            standing[top] - canonical - canonical_margin,
         )
+        if kind == "noun":
+            slack = min(slack, scores[top] - c.noun_floor)
         margins[top] = max(margins[top], slack)
     return valid & (margins > 0), margins

@@ -142,7 +142,10 @@ def query(
     (Eq. (7)). Rule "paper": score > eta (Eq. (6)). Rule "relative" (the default): the paper's test
     at the encoder's calibrated eta, or the best object alone when it stands out from the
     runner-up object and from canonical phrases; the text's head phrase ("a toy sitting on the
-    bed" -> "toy") is scored too and each object keeps the better score (`extrinsplat.index.rules`).
+    bed" -> "toy") is scored too and each object keeps the better score; of several objects
+    passing eta, those well below the best one are dropped unless nested with it (sibling
+    suppression); bare nouns and use queries ("something to drive nails with") have their own
+    bars (`extrinsplat.index.rules`).
 
     Parameters
     ----------
@@ -217,7 +220,8 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
 
     Returns (scores, best, canonical, extras): each object's better score of the text and its
     head phrase (T, O) with that noun's row, the texts' best canonical cosine (T,), and per text
-    the (full, centroid, landmark) arrays of `rules.decide` (landmark None without landmarks).
+    the (full, centroid, landmark, kind) inputs of `rules.decide` (landmark None without
+    landmarks, kind `rules.query_kind`).
     """
     if not texts:
         z = np.zeros((0, len(index)), np.float32)
@@ -247,7 +251,7 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
             best[i] = np.where(better, all_best[j], best[i])
             canon[i] = max(canon[i], canonical[j])
         landmark = all_scores[list(mark_rows[i])].max(axis=0) if len(mark_rows[i]) else None
-        extras.append((full, centroids[i], landmark))
+        extras.append((full, centroids[i], landmark, rules.query_kind(texts[i])))
     return scores, best, canon, extras
 
 
@@ -307,19 +311,45 @@ def canonical_vectors(encoder) -> np.ndarray:
     return _CANONICAL[key]
 
 
+def _nested(index: ExtrinsicIndex, scores: np.ndarray, constants) -> np.ndarray | None:
+    """Which objects sibling suppression would drop share most Gaussians with the best passing one.
+
+    An object is nested with the best object passing eta when at least half of the smaller of the
+    two groups lies in the other (a part and its whole, from two granularities of one build). Only
+    the objects below the sibling bar are checked; None when there are none.
+    """
+    passing = np.flatnonzero(np.isfinite(scores) & (scores > constants.eta))
+    if len(passing) < 2:
+        return None
+    best = passing[np.argmax(scores[passing])]
+    below = passing[scores[passing] < scores[best] - constants.sibling_tie]
+    if not len(below):
+        return None
+    nested = np.zeros(len(scores), bool)
+    g_best = index.gaussians(best)
+    in_best = np.zeros(index.n_gaussians, bool)
+    in_best[g_best] = True
+    for o in below:
+        g = index.gaussians(o)
+        shared = int(in_best[g].sum())
+        nested[o] = shared > 0 and shared >= 0.5 * min(len(g), len(g_best))
+    return nested
+
+
 def _select(
     index, text, scores, best, canonical, rule, eta, constants, top_k, best_if_none, flat_nouns, extra=None
 ) -> Selection:
     """One text's Selection from its (O,) scores and best-noun rows: I_m (Eq. (6)), G_final (Eq. (7)).
 
-    `extra`: the relative rule's (full, centroid, landmark) arrays of `rules.decide`, or None.
+    `extra`: the relative rule's (full, centroid, landmark, kind) inputs of `rules.decide`, or None.
     """
     valid = np.isfinite(scores)
     if eta is None:  # ranking mode: every object with nouns, best first
         passing, margins, rule = valid, np.where(valid, 0.0, -np.inf).astype(np.float32), "rank"
     else:
-        full, centroid, landmark = extra if extra is not None else (None, None, None)
-        passing, margins = rules.decide(rule, scores, canonical, eta, constants, full, centroid, landmark)
+        full, centroid, landmark, kind = extra if extra is not None else (None, None, None, "phrase")
+        nested = _nested(index, scores, constants) if rule == "relative" else None
+        passing, margins = rules.decide(rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested)
     closest = -1
     if valid.any():
         closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties
