@@ -3,8 +3,8 @@
 From one box in one training photo (never a held-out one), `select_by_prompt` selects the doll,
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
-the paper's rule and for the "clean" rule (masks.prompted.RULES), on the "tune" and "holdout" splits
-separately, with the wall time of each selection.
+the paper's rule and for the "clean" rule (masks.prompted.RULES; "clean_box": the same without its
+growth band), on the "tune" and "holdout" splits separately, with the wall time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -31,13 +31,19 @@ PROMPTS = [
     ("door", "20240212_003937", (160, 0, 248, 186)),
     ("bed", "20240212_003920", (0, 112, 218, 186)),
 ]
-RULES = {"paper": {"rule": "paper"}, "visibility": {"visibility_tol": 0.1}, "clean": {"rule": "clean"}}
+RULES = {
+    "paper": {"rule": "paper"},
+    "visibility": {"visibility_tol": 0.1},
+    "clean": {"rule": "clean"},
+    # the clean rule with GrabCut kept to the rendered silhouette's box (no growth band)
+    "clean_box": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1},
+}
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
-    p.add_argument("--rules", default="paper,clean", help="comma-separated: paper, visibility, clean")
+    p.add_argument("--rules", default="paper,clean", help="comma-separated: paper, visibility, clean, clean_box")
     p.add_argument(
         "--propagate-every",
         type=int,

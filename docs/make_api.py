@@ -223,6 +223,8 @@ def _constant_block(name: str, value) -> list[str]:
     text = f"{name} = {value!r}"
     if len(text) <= WIDTH:
         return [text]
+    if isinstance(value, dict):  # one item a line
+        return [f"{name} = {{"] + [f"    {k!r}: {v!r}," for k, v in value.items()] + ["}"]
     head, _, rest = text.partition("(")
     return [f"{head}("] + [f"    {p}," for p in rest[:-1].split(", ")] + [")"]
 

@@ -334,3 +334,62 @@ def test_fill_small_holes_and_depth_clip():
     clipped = depth_clip(m, depth, 1.8, 2.2, 0.1)
     assert clipped[:, :30].all() and not clipped[:, 30:].any()
     assert not depth_clip(m, depth, 3.0, 6.0, 0.1)[:, 3:30].any()
+
+
+def test_band_region_is_the_disk_dilation():
+    from scipy import ndimage
+
+    from extrinsplat.masks.prompted import band_region
+
+    rng = np.random.default_rng(3)
+    mask = ndimage.binary_opening(rng.random((60, 80)) > 0.93)
+    mask[30, 40] = True
+    for r in (0, 1, 2.5, 7, 15):
+        k = int(np.floor(r))
+        y, x = np.ogrid[-k : k + 1, -k : k + 1]
+        disk = x * x + y * y <= r * r
+        np.testing.assert_array_equal(band_region(mask, r), ndimage.binary_dilation(mask, disk), err_msg=f"r={r}")
+    assert not band_region(np.zeros((5, 5), bool), 3).any()
+
+
+def test_grabcut_band_lets_an_object_grow_past_its_silhouette():
+    from extrinsplat.masks.prompted import band_region
+
+    img, truth = _disk_image()
+    half = truth.copy()
+    half[:, 60:] = False  # the rendered silhouette shows the disk's left half only
+    rows, cols = np.nonzero(half)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    boxed = grabcut_segment(img, box=box, init_mask=half.astype(np.float32))  # the paper's route
+    assert not boxed[:, box[2] :].any() and _iou(boxed, truth) < 0.6
+    grown = grabcut_segment(img, init_mask=half.astype(np.float32), band_px=30)
+    assert _iou(grown, truth) > 0.9
+    assert not (grown & ~band_region(half, 30)).any()  # never past the band
+
+
+def test_clean_rule_grows_with_its_band(monkeypatch):
+    import extrinsplat.masks.prompted as prompted
+    from extrinsplat.masks.prompted import RULES
+
+    scene = _scene()
+    cams = scene.cameras
+    images = [np.clip(xs.render(scene.gaussians, c).rgb, 0, 1) for c in cams]
+    truth0 = sy.render_label_images(scene, cams[0])[0]
+    rows, cols = np.nonzero(truth0 == 3)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    calls = []
+    real = prompted.grabcut_segment
+
+    def spy(image, box=None, points=None, labels=None, init_mask=None, **kw):
+        if init_mask is not None:
+            calls.append((kw.get("band_px"), int((np.asarray(init_mask) >= 0.5).sum())))
+        return real(image, box=box, points=points, labels=labels, init_mask=init_mask, **kw)
+
+    monkeypatch.setattr(prompted, "grabcut_segment", spy)
+    assert RULES["clean"]["band"] == 1.0 and "band" not in RULES["paper"]
+    select_by_prompt(scene.gaussians, cams, images, 0, box=box, rounds=1, rule="paper")
+    assert calls and all(b is None for b, _ in calls)
+    for rule, band, factor in (("clean", None, 1.0), ("clean", 0.3, 0.3)):
+        calls.clear()
+        select_by_prompt(scene.gaussians, cams, images, 0, box=box, rounds=1, rule=rule, band=band)
+        assert calls and all(b == max(2, int(round(factor * np.sqrt(a)))) for b, a in calls)

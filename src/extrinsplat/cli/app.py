@@ -342,7 +342,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--rule",
         choices=("paper", "clean"),
         default="paper",
-        help="paper: W1 > W0 alone (default); clean: also the visibility vote, holes and depth (docs/snowmiku_doll.md)",
+        help=(
+            "paper: W1 > W0 alone (default); clean: also the visibility vote, holes, depth and GrabCut's growth "
+            "band (docs/snowmiku_doll.md)"
+        ),
     )
     sl.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")
     sl.add_argument("--images", help="the photos' folder, when the folder does not say")

@@ -52,6 +52,7 @@ __all__ = [
     "RULES",
     "PromptRound",
     "PromptedSelection",
+    "band_region",
     "grabcut_segment",
     "depth_clip",
     "fill_small_holes",
@@ -63,12 +64,11 @@ __all__ = [
 ]
 
 
-# Named option sets of `select_by_prompt` (its ``rule``): the paper's rule alone, and the cleanup
-# steps beyond the paper (a visibility vote, hole filling, depth clipping) with their settings;
-# docs/snowmiku_doll.md compares the two.
+# Named option sets of `select_by_prompt` (its ``rule``): the paper's rule alone, and the steps beyond
+# it (visibility vote, hole filling, depth clip, growth band); docs/snowmiku_doll.md compares them.
 RULES = {
     "paper": {},
-    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1},
+    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0},
 }
 
 
@@ -180,9 +180,8 @@ def grabcut_segment(
         if not fg.any():
             return np.zeros((h, w), bool)
         band = max(2, int(round(0.2 * np.sqrt(fg.sum())))) if band_px is None else int(band_px)
-        disk = _disk(band)
         mask[:] = cv2.GC_BGD
-        mask[ndimage.binary_dilation(fg, disk)] = cv2.GC_PR_BGD
+        mask[band_region(fg, band)] = cv2.GC_PR_BGD
         mask[fg] = cv2.GC_PR_FGD
     elif box is None:  # points alone: the box around the object points, padded by 20 %
         pad = 0.2 * max(h, w)
@@ -233,9 +232,28 @@ def sam_segmenter(model) -> Callable:
     return segment
 
 
-def _disk(r: int) -> np.ndarray:
-    y, x = np.ogrid[-r : r + 1, -r : r + 1]
-    return x * x + y * y <= r * r
+def band_region(mask: np.ndarray, radius: float) -> np.ndarray:
+    """The pixels within `radius` of a mask: the mask dilated by a disk of that radius.
+
+    By a Euclidean distance transform, linear in the pixels (a dilation costs radius^2 times more).
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    radius : float
+        Pixels, >= 0: a pixel is in the band where its distance to the nearest mask pixel,
+        centre to centre, is at most this.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a superset of `mask` (all False for an empty mask).
+    """
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    return ndimage.distance_transform_edt(~mask) <= radius
 
 
 def _segment(segmenter, image, **prompt) -> np.ndarray:
@@ -638,10 +656,11 @@ def select_by_prompt(
     min_jaccard : float, optional
         Stop early once a round changes the selection less than this (Jaccard index).
     rule : {"paper", "clean"}, optional
-        Defaults of the four options below: "paper" (default) lifts every mask by the paper's
-        rule alone (all None); "clean" is the set measured best on the real Snow Miku scene
-        (``RULES["clean"]``: visibility_tol 0.1, fill_holes 0.05, depth_tol 0.1; see
-        docs/snowmiku_doll.md). An option given explicitly overrides its preset.
+        Defaults of margin, visibility_tol, fill_holes, depth_tol and band: "paper" (default)
+        lifts every mask by the paper's rule alone (all None); "clean" is the set measured best
+        on the "tune" views of the real Snow Miku scene (``RULES["clean"]``: visibility_tol 0.1,
+        fill_holes 0.05, depth_tol 0.1, band 1.0; see docs/snowmiku_doll.md). An option given
+        explicitly overrides its preset.
     tau_h, tau_alpha : float, optional
         Entropy and opacity thresholds of neutral points, as in ``group_objects``.
     neutral : str, optional
@@ -666,9 +685,9 @@ def select_by_prompt(
         With the default segmenter (GrabCut), beyond the paper's route: in the propagated views,
         the object may grow past the rendered silhouette's bounding box, within a band of this
         fraction of the square root of the silhouette's area (probable background): how far a
-        round may grow it. None (default): GrabCut keeps to the silhouette's box, band 0.2.
-        Objects larger than the prompt view shows of them (a bed, a door) need a band and more
-        rounds (0.5 and 8 on the Snow Miku bed: docs/snowmiku_doll.md).
+        round may grow it. None: the rule's (1.0 under "clean"; under "paper" GrabCut keeps to
+        the silhouette's box, band 0.2). Objects larger than the prompt view shows of them (a
+        bed, a door) need it; the depth clip (depth_tol) then bounds the growth.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -690,6 +709,7 @@ def select_by_prompt(
     visibility_tol = preset.get("visibility_tol") if visibility_tol is None else visibility_tol
     fill_holes = preset.get("fill_holes") if fill_holes is None else fill_holes
     depth_tol = preset.get("depth_tol") if depth_tol is None else depth_tol
+    band = preset.get("band") if band is None else band
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
