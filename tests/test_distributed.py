@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+import platform
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -87,9 +89,9 @@ def test_gaussian_ranges():
     np.testing.assert_array_equal(gaussian_ranges(0, 4), [0, 0])
 
 
-# the defaults (one shard per worker), and more shards than workers with uneven chunks; one view
-# per chunk is the killed-worker test's
-@pytest.mark.parametrize("chunks, shards", [(None, None), (3, 5)])
+# the defaults (one shard per worker), more shards than workers with uneven chunks, and one shard
+# over two workers (the parts travel whole); one view per chunk is the killed-worker test's
+@pytest.mark.parametrize("chunks, shards", [(None, None), (3, 5), (None, 1)])
 def test_same_bits_as_group_objects(client, scene, masks, reference, chunks, shards):
     seen = []
     timings = {}
@@ -100,6 +102,110 @@ def test_same_bits_as_group_objects(client, scene, masks, reference, chunks, sha
     assert_identical(groups, reference)
     assert seen[-1] == (8, 8) and [d for d, _ in seen] == sorted(d for d, _ in seen)
     assert set(timings) == {"contributions", "grouping", "wall"}
+
+
+def test_narrowed_parts_hold_the_same_values():
+    """Parts that travel carry column indices and centre labels in the narrowest type; the pool
+    reads them back as int32."""
+    from extrinsplat.grouping.distributed import _narrow, _widen
+
+    for low, high, dtype in ((0, 255, np.uint8), (-1, 127, np.int8), (0, 256, np.uint16), (-1, 200, np.int16)):
+        values = np.array([low, high, 0], np.int32)
+        narrow = _narrow(values, low, high)
+        assert narrow.dtype == dtype
+        back = _widen(narrow)
+        assert back.dtype == np.int32 and np.array_equal(back, values)
+    wide = np.array([-1, 40_000], np.int32)
+    assert _narrow(wide, -1, 40_000) is wide and _widen(wide) is wide
+
+
+def test_local_cluster_environment():
+    """The clusters dask_client starts: Numba's pool the worker's share of the cores, no glibc
+    malloc tunable (which would turn off glibc's dynamic mmap threshold), no worker profiler."""
+    from extrinsplat.build.cluster import local_cluster_config, worker_environment
+    from extrinsplat.grouping.distributed import MALLOC_TUNABLES
+
+    env = worker_environment(2, cores=16)
+    assert env["NUMBA_NUM_THREADS"] == "8" and all(env[name] is None for name in MALLOC_TUNABLES)
+    assert worker_environment(4, cores=2)["NUMBA_NUM_THREADS"] == "1"
+    assert worker_environment(1)["NUMBA_NUM_THREADS"] == str(os.cpu_count() or 1)
+    config = local_cluster_config(3, cores=6)
+    assert config["distributed.nanny.pre-spawn-environ.NUMBA_NUM_THREADS"] == "2"
+    assert config["distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"] is None
+    assert config["distributed.worker.profile.enabled"] is False
+
+
+def worker_environ() -> dict:
+    """On a worker: the variables of the spawn environment and whether its profiler runs."""
+    import dask
+    import numba
+
+    names = ("MALLOC_TRIM_THRESHOLD_", "NUMBA_NUM_THREADS")
+    return {**{n: os.environ.get(n) for n in names}, "threads": numba.config.NUMBA_NUM_THREADS,
+            "profile": dask.config.get("distributed.worker.profile.enabled")}  # fmt: skip
+
+
+def test_dask_client_spawns_workers_untuned(client):
+    """`--workers N`: the workers have no malloc tunable (even after a cluster with distributed's
+    default config, the module's, left one in this process's environment) and a Numba pool of
+    cores / N; this process's environment is as it was afterwards."""
+    from extrinsplat.build.cluster import dask_client
+
+    os.environ["MALLOC_TRIM_THRESHOLD_"] = "65536"  # as the module's cluster's nanny left it
+    before = {n: os.environ.get(n) for n in ("MALLOC_TRIM_THRESHOLD_", "NUMBA_NUM_THREADS")}
+    try:
+        with dask_client(workers=2) as ours:
+            seen = list(ours.run(worker_environ).values())
+        assert os.environ.get("MALLOC_TRIM_THRESHOLD_") == "65536"
+        assert {n: os.environ.get(n) for n in before} == before
+    finally:
+        os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    threads = str(max(1, (os.cpu_count() or 1) // 2))
+    assert len(seen) == 2
+    for env in seen:
+        assert env == {"MALLOC_TRIM_THRESHOLD_": None, "NUMBA_NUM_THREADS": threads, "threads": int(threads),
+                       "profile": False}  # fmt: skip
+    # distributed's default cluster (the module's) does tune malloc: the case the tasks remedy
+    assert all(e["MALLOC_TRIM_THRESHOLD_"] == "65536" for e in client.run(worker_environ).values())
+
+
+UNTUNE_CHECK = """
+import resource, sys
+import numpy as np
+from extrinsplat.grouping.distributed import _untune_malloc
+if sys.argv[1] == "untune":
+    assert _untune_malloc()
+faults = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(200):  # a 4 MiB array, written, freed: mapped afresh each time when malloc is tuned
+    a = np.empty(1 << 20, np.float32)
+    a[:] = 1.0
+    del a
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - faults)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc only")
+def test_tasks_untune_malloc_in_a_tuned_worker():
+    """In a process started with MALLOC_TRIM_THRESHOLD_ (distributed's worker default), large
+    arrays are mapped and faulted in afresh at every allocation; the tasks' _untune_malloc gives
+    glibc back its large thresholds, and the faults go."""
+    import subprocess
+
+    def faults(*args, tuned=True):
+        env = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+        if tuned:
+            env["MALLOC_TRIM_THRESHOLD_"] = "65536"
+        out = subprocess.run([sys.executable, "-c", UNTUNE_CHECK, *args], env=env, capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        return int(out.stdout.split()[-1])
+
+    tuned, untuned, plain = faults("keep"), faults("untune"), faults("keep", tuned=False)
+    assert tuned > 200 * 100  # hundreds of page faults a 4 MiB array, every time
+    assert untuned < 200 * 50 and plain < 200 * 50
+    code = "from extrinsplat.grouping.distributed import _untune_malloc; print(_untune_malloc())"
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.stdout.split()[-1] == "False"  # an untuned process is left alone
 
 
 def test_views_and_modes(client, scene, masks):
@@ -271,3 +377,44 @@ def test_a_killed_worker_loses_nothing(client, scene, masks, reference, tmp_path
     assert flag.exists()  # a worker did die
     assert_identical(groups, reference)
     client.wait_for_workers(2, timeout=60)  # the nanny's new worker, for any test after this one
+
+
+class ForgetsSceneOnce:
+    """Label images from an array; the first task to read view `v` has the scheduler forget the
+    scattered scene (as when a worker dies with its last replica), once."""
+
+    def __init__(self, masks: np.ndarray, v: int, flag: Path):
+        self.masks, self.v, self.flag = masks, v, str(flag)
+
+    def __call__(self, v, camera):
+        if v == self.v:
+            try:
+                os.close(os.open(self.flag, os.O_CREAT | os.O_EXCL))
+            except FileExistsError:
+                pass
+            else:
+                from distributed import Future, get_client, get_worker
+
+                scene = [k for k in get_worker().data if str(k).startswith("Gaussians-")]
+                get_client().cancel([Future(k) for k in scene], force=True)
+        return self.masks[v]
+
+
+def test_a_lost_scene_starts_the_call_again(client, scene, masks, reference, tmp_path, monkeypatch):
+    """Scattered data cannot be recomputed: when it is lost, the call starts again, scatter
+    included, with the same result (and without the new start, the call fails)."""
+    import extrinsplat.grouping.distributed as dist
+
+    with monkeypatch.context() as m:
+        m.setattr(dist, "SHARED_DATA_RETRIES", 0)
+        with pytest.raises(dist._SharedDataLost):
+            group_objects_dask(client, scene.gaussians, scene.cameras, ForgetsSceneOnce(masks, 5, tmp_path / "once"))
+    flag = tmp_path / "forgotten"
+    seen = []
+    groups = group_objects_dask(
+        client, scene.gaussians, scene.cameras, ForgetsSceneOnce(masks, 5, flag), chunks=8,
+        progress=lambda done, total: seen.append(done),
+    )  # fmt: skip
+    assert flag.exists()
+    assert_identical(groups, reference)
+    assert seen[-1] == 8

@@ -8,15 +8,74 @@ tasks through `map_unordered`, the grouping through grouping.distributed.group_o
 
 Needs the `dask` extra (``pip install "extrinsplat[dask]"``); docs/distributed.md has the
 cluster recipes.
+
+The local cluster's workers are spawned with the environment of `worker_environment`: distributed's
+nanny by default sets ``MALLOC_TRIM_THRESHOLD_`` in every worker's environment, and any glibc malloc
+tunable set so turns off glibc's dynamic mmap threshold, so that every array above 128 KiB is
+mapped afresh and its pages faulted in and zeroed on each allocation (some 14 % of the grouping's
+time); and Numba's pool must be the worker's share of the cores, not all of them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import os
 import uuid
 from collections.abc import Callable, Iterator, Sequence
 
-__all__ = ["dask_client", "map_unordered"]
+from extrinsplat.grouping.distributed import MALLOC_TUNABLES
+
+__all__ = ["dask_client", "local_cluster_config", "map_unordered", "worker_environment"]
+
+
+def worker_environment(workers: int, cores: int | None = None) -> dict[str, str | None]:
+    """The environment variables of the worker processes of a local cluster of `workers` processes.
+
+    ``NUMBA_NUM_THREADS`` is the worker's share of the cores (Numba's pool runs inside each task;
+    Numba reads it once, when the process starts its threads); the glibc malloc tunables are
+    unset (None), so that glibc keeps its dynamic mmap threshold; the BLAS and OpenMP pools keep
+    distributed's one thread.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes on this machine, >= 1.
+    cores : int, optional
+        The machine's cores; default ``os.cpu_count()``.
+
+    Returns
+    -------
+    dict of str to str or None
+        Variable -> value, None for a variable to leave unset, as
+        ``distributed.nanny.pre-spawn-environ`` takes them.
+    """
+    cores = (os.cpu_count() or 1) if cores is None else cores
+    env: dict[str, str | None] = {name: None for name in MALLOC_TUNABLES}
+    env["NUMBA_NUM_THREADS"] = str(max(1, cores // max(1, workers)))
+    return env
+
+
+def local_cluster_config(workers: int, cores: int | None = None) -> dict:
+    """The dask config under which `dask_client` starts its local cluster of `workers` processes.
+
+    The workers' spawn environment (`worker_environment`) and no statistical profiler on the
+    workers (it samples every thread's stack every 10 ms, for a dashboard the local cluster does
+    not serve).
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes, >= 1.
+    cores : int, optional
+        The machine's cores; default ``os.cpu_count()``.
+
+    Returns
+    -------
+    dict
+        Dotted config keys -> values, for ``dask.config.set``.
+    """
+    spawn = {f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in worker_environment(workers, cores).items()}
+    return {**spawn, "distributed.worker.profile.enabled": False}
 
 
 @contextlib.contextmanager
@@ -28,7 +87,9 @@ def dask_client(address: str | None = None, workers: int | None = None) -> Itera
     address : str, optional
         A running scheduler, e.g. ``tcp://host:8786``.
     workers : int, optional
-        Start a local cluster of this many worker processes, one thread each, instead.
+        Start a local cluster of this many worker processes, one thread each, instead (spawned
+        with `local_cluster_config`: Numba's pool the worker's share of the cores, glibc's
+        malloc untuned).
 
     Yields
     ------
@@ -50,6 +111,7 @@ def dask_client(address: str | None = None, workers: int | None = None) -> Itera
     if workers is not None and workers < 1:
         raise ValueError(f"--workers must be at least 1, got {workers}")
     try:
+        import dask
         import distributed
     except ImportError:
         raise ImportError('--dask and --workers need dask[distributed]: pip install "extrinsplat[dask]"') from None
@@ -57,10 +119,33 @@ def dask_client(address: str | None = None, workers: int | None = None) -> Itera
         with distributed.Client(address) as client:
             yield client
         return
-    with distributed.LocalCluster(
+    with _spawn_environ(), dask.config.set(local_cluster_config(workers)), distributed.LocalCluster(
         n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
     ) as cluster, distributed.Client(cluster) as client:  # fmt: skip
         yield client
+
+
+@contextlib.contextmanager
+def _spawn_environ() -> Iterator[None]:
+    """Run the local cluster's lifetime with no malloc tunable in this process's environment, then restore it.
+
+    A worker process inherits this process's environment: a nanny started earlier in it with
+    distributed's default config has left ``MALLOC_TRIM_THRESHOLD_`` there (the nanny sets its
+    pre-spawn variables in its own process). The nanny also sets ``NUMBA_NUM_THREADS`` here;
+    both are put back as they were on exit.
+    """
+    names = (*MALLOC_TUNABLES, "NUMBA_NUM_THREADS")
+    saved = {name: os.environ.get(name) for name in names}
+    for name in MALLOC_TUNABLES:
+        os.environ.pop(name, None)
+    try:
+        yield
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
 
 
 def map_unordered(client, fn: Callable, items: Sequence, *, shared: Sequence = (), name: str = "build") -> Iterator:

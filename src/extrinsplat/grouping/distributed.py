@@ -10,14 +10,15 @@ workers of a `distributed.Client` (the pattern of stumpy's ``stumped(client, ...
    slow worker or a lost one delays little), one task each. A task reads its views' label
    images itself (a `LabelSource` holds paths, a callable is called on the worker), computes
    each view's contributions w = T * alpha (Eq. (2)) and cuts them by Gaussian range into
-   `shards` sparse parts, one `_ChunkPart` per range: per view, the range's visible Gaussians,
-   their CSR rows of weights per (level, label) column, their centre labels, totals and
-   centre-inside flags, and the view's objects with their mask areas, every field of the
-   chunk's views packed into one contiguous array (a few buffers per part to serialise and
-   send, not a few per view).
+   `shards` parts, one `_ViewPart` per view and range, in the very form the slot pool reads a
+   view: the range's CSR rows of weights and centre labels, its visible Gaussians, their totals
+   and centre-inside flags, the view's objects with their mask areas. With one range these are
+   the contributions' own arrays (nothing copied, nothing rebuilt); on a cluster of several
+   workers, where parts travel, a part keeps the visible rows alone, its column indices and
+   centre labels in the narrowest integer type that holds them.
 2. reduce: one task per Gaussian range, placed preferably on its own worker, receives that
    range's parts of every chunk, lists the objects of all views from the parts' small tables
-   (as group_objects does after its last view) and streams the parts, in view order, through
+   (as group_objects does after its last view) and streams the parts, in view order, into
    the slot pool (accumulate.py) and the decisions (decide.py) of group_objects; the client
    joins the ranges' members, object by object, in Gaussian order. With one range the map's
    result is the part itself; with several, a trivial task per (chunk, range) picks it out.
@@ -31,11 +32,18 @@ reduce task adds exactly the numbers group_objects adds, in the same order (view
 order, a row's entries in the row's order), with the same compiled code, and so gets the same
 bits, whatever the chunks, the shards, the workers or the order in which tasks finish. Each
 reduce task holds 1/shards of the parts; no node holds them all.
+
+A worker spawned by distributed's nanny has ``MALLOC_TRIM_THRESHOLD_`` in its environment, which
+makes glibc map and fault in every large array afresh: the tasks restore glibc's thresholds in
+such a worker (`_untune_malloc`); the clusters of build.cluster are spawned without it.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import os
+import sys
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -44,7 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
-from extrinsplat.grouping.accumulate import _Accumulator, _ViewTotals
+from extrinsplat.grouping.accumulate import _Accumulator, _trim_heap, _ViewTotals
 from extrinsplat.grouping.group import (
     _assemble_groups,
     _check_thresholds,
@@ -62,6 +70,16 @@ from extrinsplat.raster import INRIA, RasterSettings
 __all__ = ["gaussian_ranges", "group_objects_dask", "view_chunks"]
 
 CHUNKS_PER_THREAD = 4  # default chunks per worker thread: a lost or slow chunk costs little
+# Calls started again when a worker dies holding the last replica of the scattered scene (the
+# scheduler's active memory manager drops broadcast replicas that no task waits for, and data
+# scattered by the client cannot be recomputed)
+SHARED_DATA_RETRIES = 3
+# the glibc malloc tunables of the environment (read at process start) that turn off its dynamic
+# mmap threshold; distributed's nanny sets the first in every worker it spawns
+MALLOC_TUNABLES = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_TOP_PAD_", "MALLOC_MMAP_MAX_")
+# glibc's mallopt parameters, and the cap of its dynamic mmap threshold on 64-bit systems
+# (DEFAULT_MMAP_THRESHOLD_MAX = 4 MiB * sizeof(long)); its trim threshold follows at twice that
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX = -1, -3, 32 << 20
 
 
 def group_objects_dask(
@@ -119,7 +137,8 @@ def group_objects_dask(
         Reduce tasks (consecutive ranges of Gaussians, `gaussian_ranges`); default one per
         worker. Each holds about 1/shards of all views' sparse contributions.
     progress : callable, optional
-        Called as ``progress(views_done, views_total)`` as map tasks finish.
+        Called as ``progress(views_done, views_total)`` as map tasks finish (from 0 again when
+        the call starts again, see Raises).
     timings : dict, optional
         Seconds added under "contributions" (summed over the workers' tasks), "grouping" (mask
         areas, reduce tasks and the final join, summed) and "wall" (this call).
@@ -138,7 +157,16 @@ def group_objects_dask(
         As `group_objects` (raised on a worker and re-raised here), or `chunks` / `shards` < 1.
     TypeError
         As `group_objects`.
+
+    Notes
+    -----
+    Tasks lost with a worker are rerun by the scheduler. The scattered scene cannot be
+    recomputed, and the scheduler's active memory manager drops its replicas that no task
+    waits for; if a worker dies with the last one, the call starts again, scatter included (at
+    most `SHARED_DATA_RETRIES` times), and gives the same result.
     """
+    from concurrent.futures import CancelledError
+
     from distributed import as_completed
 
     started = time.perf_counter()
@@ -155,73 +183,90 @@ def group_objects_dask(
     view_runs = view_chunks(costs, n_chunks)
     ranges = gaussian_ranges(n, n_shards)
     n_shards = len(ranges) - 1
-    token = uuid.uuid4().hex[:10]
-    # one scatter (one round trip) for everything the tasks share; the CPU contributions read no
-    # colours, so the scene travels without its higher SH bands (a quarter of its bytes at degree 3)
-    payload = [_weights_only(g) if backend == "cpu" else g, cams] + ([] if source is None else [source])
-    sent = client.scatter(payload, broadcast=True, hash=False)
-    scene, cameras = sent[0], sent[1]
-    shared = sent[2] if source is not None else None
-    futures = []
-    try:
-        maps, parts = [], []  # per chunk: its map future and its parts' futures, one per range
-        for k, run in enumerate(view_runs):
-            chunk_views = used[run]
-            chunk_masks = shared if source is not None else _Shipped({int(v): masks[v] for v in chunk_views})
-            maps.append(
+
+    def map_reduce() -> list[dict]:
+        """Scatter, submit the map and reduce tasks, follow the maps, gather the reduces' dicts."""
+        token = uuid.uuid4().hex[:10]
+        compact = len(workers) > 1  # parts travel between worker processes: narrow their integers
+        # one scatter (one round trip) for everything the tasks share; the CPU contributions read no
+        # colours, so the scene travels without its higher SH bands (a quarter of its bytes at degree 3)
+        payload = [_weights_only(g) if backend == "cpu" else g, cams] + ([] if source is None else [source])
+        sent = client.scatter(payload, broadcast=True, hash=False)
+        scene, cameras = sent[0], sent[1]
+        shared = sent[2] if source is not None else None
+        futures, maps = [], []
+        try:
+            parts = []  # per chunk: its map future and its parts' futures, one per range
+            for k, run in enumerate(view_runs):
+                chunk_views = used[run]
+                chunk_masks = shared if source is not None else _Shipped({int(v): masks[v] for v in chunk_views})
+                maps.append(
+                    client.submit(
+                        _map_task,
+                        scene,
+                        cameras,
+                        chunk_masks,
+                        chunk_views,
+                        ranges,
+                        settings,
+                        backend,
+                        compact,
+                        key=f"group-map-{token}-{k}",
+                    )
+                )
+                if n_shards == 1:  # the map's result is the one part: no task to pick it out
+                    parts.append([maps[-1]])
+                else:
+                    parts.append(
+                        [client.submit(_part, maps[-1], s, key=f"group-part-{token}-{k}-{s}") for s in range(n_shards)]
+                    )
+                    futures += parts[-1]
+            # reduce s preferably on worker s (a hint, not a rule: a lost worker's share goes
+            # elsewhere), so that the ranges spread over the workers whatever the scheduler's estimates
+            reduced = [
                 client.submit(
-                    _map_task,
+                    _reduce_task,
                     scene,
-                    cameras,
-                    chunk_masks,
-                    chunk_views,
-                    ranges,
-                    settings,
-                    backend,
-                    key=f"group-map-{token}-{k}",
+                    int(ranges[s]),
+                    int(ranges[s + 1]),
+                    used,
+                    len(cams),
+                    tau_h,
+                    tau_alpha,
+                    neutral,
+                    s == 0,
+                    *[chunk_parts[s] for chunk_parts in parts],
+                    key=f"group-reduce-{token}-{s}",
+                    workers=[workers[s % len(workers)]] if workers else None,
+                    allow_other_workers=True,
                 )
-            )
-            if n_shards == 1:  # the map's result is the one part: no task to pick it out
-                parts.append([maps[-1]])
-            else:
-                parts.append(
-                    [client.submit(_part, maps[-1], s, key=f"group-part-{token}-{k}-{s}") for s in range(n_shards)]
-                )
-                futures += parts[-1]
-        futures += maps
-        # reduce s preferably on worker s (a hint, not a rule: a lost worker's share goes
-        # elsewhere), so that the ranges spread over the workers whatever the scheduler's estimates
-        reduced = [
-            client.submit(
-                _reduce_task,
-                scene,
-                int(ranges[s]),
-                int(ranges[s + 1]),
-                used,
-                len(cams),
-                tau_h,
-                tau_alpha,
-                neutral,
-                s == 0,
-                *[chunk_parts[s] for chunk_parts in parts],
-                key=f"group-reduce-{token}-{s}",
-                workers=[workers[s % len(workers)]] if workers else None,
-                allow_other_workers=True,
-            )
-            for s in range(n_shards)
-        ]
-        futures += reduced
-        done = 0
-        sizes = {f.key: len(run) for f, run in zip(maps, view_runs, strict=True)}
-        for future in as_completed(maps):
-            if future.status == "error":
-                future.result()  # a task's error (bad masks, ...) is raised here
-            done += sizes[future.key]
-            if progress is not None:
-                progress(done, len(used))
-        results = client.gather(reduced)
-    finally:
-        client.cancel(futures + sent)
+                for s in range(n_shards)
+            ]
+            futures += reduced
+            done, future = 0, None
+            sizes = {f.key: len(run) for f, run in zip(maps, view_runs, strict=True)}
+            for future in as_completed(maps):
+                if future.status == "error":
+                    future.result()  # a task's error (bad masks, ...) is raised here
+                done += sizes[future.key]
+                if progress is not None:
+                    progress(done, len(used))
+            results = client.gather(reduced)
+        except BaseException as error:  # an error or a Ctrl-C: stop what still runs
+            lost = isinstance(error, CancelledError) and any(f.status != "finished" for f in sent)
+            client.cancel(futures + maps + sent)
+            if lost:
+                raise _SharedDataLost from error
+            raise
+        return results  # the futures go with this frame: the cluster drops their data, no round trip
+
+    for attempt in range(1 + SHARED_DATA_RETRIES):
+        try:
+            results = map_reduce()
+            break
+        except _SharedDataLost:  # a worker died with the last replica of the scattered scene
+            if attempt == SHARED_DATA_RETRIES:
+                raise
     t0 = time.perf_counter()
     table = results[0]["table"]
     decided = _join(results, ranges, table["object_keys"].size)
@@ -288,6 +333,10 @@ def gaussian_ranges(n: int, n_shards: int) -> np.ndarray:
     return (np.arange(k + 1, dtype=np.int64) * int(n)) // k
 
 
+class _SharedDataLost(Exception):
+    """The scattered scene, cameras or label source were lost with a worker: the call starts again."""
+
+
 @dataclass
 class _Shipped:
     """Label images of one chunk's views, travelling with its task: view index -> labels."""
@@ -299,72 +348,59 @@ class _Shipped:
 
 
 @dataclass
-class _ChunkPart:
-    """One chunk's contributions to one range of Gaussians a:b, as a map task ships them.
+class _ViewPart:
+    """One view's contributions to one range of n Gaussians a:b, in the form the slot pool reads.
 
-    The chunk's views, in view order, each array the concatenation of its views' pieces, so that
-    a part travels as a few contiguous buffers. Per view j: rows row_offsets[j]:row_offsets[j + 1]
-    of ids (the range's visible Gaussians, minus a, ascending; int32), counts (their CSR rows'
-    lengths), centres (L, .) int32 (their centre labels), totals (float32) and centre_in (bool)
-    (what _ViewTotals keeps); entries entry_offsets[j]:entry_offsets[j + 1] of indices (column)
-    and data (float32 weight), in row order; objects key_offsets[j]:key_offsets[j + 1] of keys,
-    object_keys and areas (the view's columns, its objects as the masks number them, their mask
-    areas); level_offsets[j] its columns' level offsets. n_levels and seconds (contributions,
-    mask areas) are the chunk's.
+    rows: the range's visible Gaussians, minus a, ascending (int32); indptr (n + 1,), indices,
+    data: the CSR rows of weights per (level, label) column of the range's Gaussians (indptr from
+    0, in the contributions' own dtype); centres (L, n) int32: their centre labels; totals
+    (float32) and centre_in (bool) per row of `rows` (what _ViewTotals keeps); keys, object_keys,
+    areas: the view's columns, its objects as the masks number them, their mask areas;
+    level_offsets: its columns' level offsets. With one range every array is the contributions'
+    own (no copy). A compact part, made to travel to another worker, keeps the visible rows
+    alone: indptr empty (its dtype alone), counts (the rows' entry counts) and centres (L, rows) in the narrowest
+    integer types that hold them (`_narrow`), and indices narrowed too; `contributions` rebuilds
+    the pool's form.
     """
 
-    PER_VIEW = ("ids", "counts", "indices", "data", "centres", "totals", "centre_in")
-
-    views: np.ndarray
-    n_levels: int | None
-    seconds: tuple
-    key_offsets: np.ndarray
-    keys: np.ndarray
-    object_keys: np.ndarray
-    areas: np.ndarray
-    level_offsets: np.ndarray
-    row_offsets: np.ndarray
-    entry_offsets: np.ndarray
-    ids: np.ndarray
-    counts: np.ndarray
+    n: int
+    rows: np.ndarray
+    indptr: np.ndarray
+    counts: np.ndarray | None
     indices: np.ndarray
     data: np.ndarray
     centres: np.ndarray
     totals: np.ndarray
     centre_in: np.ndarray
+    keys: np.ndarray
+    object_keys: np.ndarray
+    areas: np.ndarray
+    level_offsets: np.ndarray
 
-    def meta(self) -> dict:
-        """The chunk's small table: its views, their objects and mask areas, the seconds spent."""
-        return dict(
-            views=self.views,
-            key_offsets=self.key_offsets,
-            object_keys=self.object_keys,
-            areas=self.areas,
-            seconds=self.seconds,
-        )
+    def contributions(self) -> _RangeContributions:
+        """The part as the pool reads a view's Contributions, over the range's n Gaussians."""
+        indptr, centres = self.indptr, self.centres
+        if self.counts is not None:  # compact: the visible rows' counts and centre labels, spread out again
+            indptr = np.zeros(self.n + 1, self.indptr.dtype)
+            indptr[self.rows.astype(np.int64) + 1] = self.counts
+            np.cumsum(indptr, out=indptr)
+            centres = np.full((self.centres.shape[0], self.n), -1, np.int32)
+            centres[:, self.rows] = self.centres
+        weights = _Csr(indptr, _widen(self.indices), self.data)
+        return _RangeContributions(weights, self.level_offsets, _widen(centres))
 
-    def view_keys(self, j: int) -> tuple[np.ndarray, np.ndarray]:
-        """View j's (keys, object_keys), as group_objects passes them to the pool."""
-        lo, hi = self.key_offsets[j], self.key_offsets[j + 1]
-        return self.keys[lo:hi], self.object_keys[lo:hi]
 
-    def view_rows(self, j: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """View j's (ids, totals, centre_in) in the range."""
-        lo, hi = self.row_offsets[j], self.row_offsets[j + 1]
-        return self.ids[lo:hi], self.totals[lo:hi], self.centre_in[lo:hi]
+@dataclass
+class _ChunkPart:
+    """One chunk's contributions to one range of Gaussians: its views' parts, in view order.
 
-    def contributions(self, j: int, n: int) -> _RangeContributions:
-        """View j's part as the pool reads a view's Contributions, over the range's n Gaussians."""
-        lo, hi = self.row_offsets[j], self.row_offsets[j + 1]
-        first, last = self.entry_offsets[j], self.entry_offsets[j + 1]
-        ids, counts = self.ids[lo:hi], self.counts[lo:hi]
-        indptr = np.zeros(n + 1, np.int64 if counts.dtype == np.int64 else np.int32)
-        indptr[ids.astype(np.int64) + 1] = counts
-        np.cumsum(indptr, out=indptr)
-        centres = np.full((self.centres.shape[0], n), -1, np.int32)
-        centres[:, ids] = self.centres[:, lo:hi]
-        weights = _Csr(indptr, self.indices[first:last], self.data[first:last])
-        return _RangeContributions(weights, self.level_offsets[j], centres)
+    n_levels and seconds (contributions, mask areas) are the chunk's.
+    """
+
+    views: np.ndarray
+    n_levels: int | None
+    seconds: tuple
+    parts: list
 
 
 @dataclass
@@ -385,6 +421,20 @@ class _RangeContributions:
     @property
     def n_levels(self) -> int:
         return self.level_offsets.shape[0] - 1
+
+
+def _narrow(values: np.ndarray, low: int, high: int) -> np.ndarray:
+    """`values` (all in [low, high]) in the narrowest of int8/uint8/int16/uint16 that holds them, else as is."""
+    for dtype in (np.uint8, np.int8, np.uint16, np.int16):
+        info = np.iinfo(dtype)
+        if info.min <= low and high <= info.max:
+            return values.astype(dtype)
+    return values
+
+
+def _widen(values: np.ndarray) -> np.ndarray:
+    """A narrowed array back in int32, the type the pool's kernels are compiled for."""
+    return values if values.dtype == np.int32 else values.astype(np.int32)
 
 
 def _positive(name: str, value) -> int:
@@ -416,17 +466,50 @@ def _weights_only(g: Gaussians) -> Gaussians:
     return Gaussians(g.means, g.quats, g.scales, g.opacities, g.sh[:, :1])
 
 
-def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
-    """Contributions of one chunk of views, packed into one `_ChunkPart` per Gaussian range.
+@functools.cache
+def _untune_malloc() -> bool:
+    """Give glibc's malloc back its large thresholds in a worker whose environment tuned it; once per process.
 
-    Returns the `_ChunkPart` itself when there is one range, else the list of them (range order).
+    distributed's nanny starts each worker with ``MALLOC_TRIM_THRESHOLD_`` set (its config
+    "distributed.nanny.pre-spawn-environ"). Any malloc threshold set from the environment turns
+    off glibc's dynamic mmap threshold, which otherwise rises with the first large frees to
+    32 MiB (trim threshold 64 MiB): every array above 128 KiB is then mapped afresh and its pages
+    faulted in and zeroed at each allocation, some 14 % of the grouping's time. This sets the
+    two thresholds to the values the dynamic threshold reaches (mallopt); the reduce tasks hand
+    freed memory back with malloc_trim when they end, as the environment's setting asks.
+
+    Returns
+    -------
+    bool
+        True when the environment had tuned malloc and the thresholds were set.
     """
+    tunables = os.environ.get("GLIBC_TUNABLES", "")
+    tuned = any(name in os.environ for name in MALLOC_TUNABLES) or any(
+        f"glibc.malloc.{name}" in tunables for name in ("trim_threshold", "mmap_threshold", "top_pad", "mmap_max")
+    )
+    if not tuned or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return bool(
+            libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
+            and libc.mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX)
+        )
+    except (OSError, AttributeError):  # not glibc
+        return False
+
+
+def _map_task(g, cams, masks, chunk_views, ranges, settings, backend, compact=False):
+    """Contributions of one chunk of views, cut into one `_ChunkPart` per Gaussian range.
+
+    compact: narrow the column indices and centre labels (`_narrow`), for parts that travel to
+    another worker. Returns the `_ChunkPart` itself when there is one range, else the list of
+    them (range order).
+    """
+    _untune_malloc()
     get_masks = masks.__getitem__ if isinstance(masks, _Shipped) else mask_getter(masks, cams)
     n_shards = len(ranges) - 1
-    pieces: list[dict[str, list]] = [
-        {name: [] for name in _ChunkPart.PER_VIEW} for _ in range(n_shards)
-    ]  # per range: each array's pieces, one per view
-    keys_of, object_keys_of, areas_of, level_offsets_of = [], [], [], []
+    parts: list[list[_ViewPart]] = [[] for _ in range(n_shards)]
     n_levels, t_contrib, t_areas = None, 0.0, 0.0
     for v in chunk_views:
         c, keys, object_keys, areas, (t_c, t_a) = _view_contributions(
@@ -434,92 +517,68 @@ def _map_task(g, cams, masks, chunk_views, ranges, settings, backend):
         )
         n_levels = c.n_levels
         t_contrib, t_areas = t_contrib + t_c, t_areas + t_a
-        keys_of.append(keys)
-        object_keys_of.append(object_keys)
-        areas_of.append(areas)
-        level_offsets_of.append(c.level_offsets)
         seen = np.flatnonzero(c.visible).astype(np.int32)
         totals, centre_in = _ViewTotals.of_view(c, seen)
         cut = np.searchsorted(seen, ranges)
-        w = c.weights
+        w, n_columns = c.weights, int(c.level_offsets[-1])
+        top_label = int(np.diff(c.level_offsets).max(initial=1)) - 1
         for s in range(n_shards):
             a, b, lo, hi = int(ranges[s]), int(ranges[s + 1]), cut[s], cut[s + 1]
-            rows = seen[lo:hi]
-            first, last = int(w.indptr[a]), int(w.indptr[b])
-            counts = (w.indptr[rows + 1] - w.indptr[rows]).astype(w.indptr.dtype)
-            indices, data = w.indices[first:last], w.data[first:last]
-            if int(counts.sum()) != last - first:  # entries of invisible rows (none expected): left out
-                keep = np.zeros(b - a, bool)
-                keep[rows - a] = True
-                keep = np.repeat(keep, np.diff(w.indptr[a : b + 1]))
-                indices, data = indices[keep], data[keep]
-            piece = pieces[s]
-            piece["ids"].append((rows - a).astype(np.int32))
-            piece["counts"].append(counts)
-            piece["indices"].append(indices)
-            piece["data"].append(data)
-            piece["centres"].append(c.centre_labels[:, rows])
-            piece["totals"].append(totals[lo:hi])
-            piece["centre_in"].append(centre_in[lo:hi])
+            if n_shards == 1:  # the contributions' own arrays: nothing copied
+                rows, indptr, indices, data, centres = seen, w.indptr, w.indices, w.data, c.centre_labels
+            else:  # the range's rows of the CSR (an invisible row's entries, if any, are never read)
+                first, last = w.indptr[a], w.indptr[b]
+                rows, indptr = seen[lo:hi] - np.int32(a), w.indptr[a : b + 1] - first
+                indices, data = w.indices[first:last], w.data[first:last]
+                centres = np.ascontiguousarray(c.centre_labels[:, a:b])
+            counts = None
+            if compact:
+                counts = np.diff(indptr)[rows]
+                counts = _narrow(counts, 0, int(counts.max(initial=0)))
+                indices, indptr = _narrow(indices, 0, n_columns - 1), indptr[:0]  # empty: its dtype alone
+                centres = _narrow(centres[:, rows], -1, top_label)
+                if int(counts.sum(dtype=np.int64)) != indices.size:  # entries of invisible rows: left out
+                    keep = np.zeros(b - a, bool)
+                    keep[rows] = True
+                    kept = np.repeat(keep, np.diff(w.indptr[a : b + 1]))
+                    indices, data = indices[kept], data[kept]
+            parts[s].append(
+                _ViewPart(
+                    b - a,
+                    rows,
+                    indptr,
+                    counts,
+                    indices,
+                    data,
+                    centres,
+                    totals[lo:hi],
+                    centre_in[lo:hi],
+                    keys,
+                    object_keys,
+                    areas,
+                    c.level_offsets,
+                )  # fmt: skip
+            )
         del c, w
     views = np.asarray(chunk_views, np.int64)
-    key_offsets = _offsets(keys_of)
-    shared = dict(
-        views=views,
-        n_levels=n_levels,
-        seconds=(t_contrib, t_areas),
-        key_offsets=key_offsets,
-        keys=_cat(keys_of, np.int64),
-        object_keys=_cat(object_keys_of, np.int64),
-        areas=_cat(areas_of, np.int64),
-        level_offsets=np.stack(level_offsets_of) if level_offsets_of else np.zeros((0, 1), np.int64),
-    )
-    out = []
-    for piece in pieces:  # one contiguous array per field: a few buffers per part, not a few per view
-        row_offsets, entry_offsets = _offsets(piece["ids"]), _offsets(piece["indices"])
-        out.append(
-            _ChunkPart(
-                **shared,
-                row_offsets=row_offsets,
-                entry_offsets=entry_offsets,
-                ids=_cat(piece["ids"], np.int32),
-                counts=_cat(piece["counts"], np.int32),
-                indices=_cat(piece["indices"], np.int32),
-                data=_cat(piece["data"], np.float32),
-                centres=np.concatenate(piece["centres"], axis=1) if piece["centres"] else np.zeros((0, 0), np.int32),
-                totals=_cat(piece["totals"], np.float32),
-                centre_in=_cat(piece["centre_in"], bool),
-            )
-        )
+    out = [_ChunkPart(views, n_levels, (t_contrib, t_areas), view_parts) for view_parts in parts]
     return out[0] if n_shards == 1 else out
-
-
-def _offsets(arrays: list[np.ndarray]) -> np.ndarray:
-    """(len(arrays) + 1,) int64: where each array starts in their concatenation, then the end."""
-    out = np.zeros(len(arrays) + 1, np.int64)
-    np.cumsum([a.shape[-1] for a in arrays], out=out[1:])
-    return out
-
-
-def _cat(arrays: list[np.ndarray], empty_dtype) -> np.ndarray:
-    return np.concatenate(arrays) if arrays else np.zeros(0, empty_dtype)
 
 
 def _part(result, s):
     return result[s]
 
 
-def _object_plan(metas: list[dict], n_views: int) -> dict:
-    """The objects of all views (object_table) from the chunks' small tables, in chunk order."""
+def _object_plan(chunk_parts: list[_ChunkPart], n_views: int) -> dict:
+    """The objects of all views (object_table) from the chunks' view parts, in chunk order."""
     area_keys, area_values, area_views = [], [], []
-    for meta in metas:
-        for j, v in enumerate(meta["views"]):
-            lo, hi = meta["key_offsets"][j], meta["key_offsets"][j + 1]
-            area_keys.append(meta["object_keys"][lo:hi])
-            area_values.append(meta["areas"][lo:hi])
-            area_views.append(np.full(hi - lo, v, np.int64))
+    for part in chunk_parts:
+        for v, view_part in zip(part.views, part.parts, strict=True):
+            area_keys.append(view_part.object_keys)
+            area_values.append(view_part.areas)
+            area_views.append(np.full(view_part.object_keys.size, v, np.int64))
     object_keys, areas, present = _object_table(area_keys, area_values, area_views, n_views)
-    seconds = (sum(m["seconds"][0] for m in metas), sum(m["seconds"][1] for m in metas))
+    seconds = (sum(p.seconds[0] for p in chunk_parts), sum(p.seconds[1] for p in chunk_parts))
     return dict(object_keys=object_keys, areas=areas, present=present, seconds=seconds)
 
 
@@ -530,21 +589,24 @@ def _reduce_task(g, a, b, used, n_views, tau_h, tau_alpha, neutral, with_table, 
     each, every chunk's level count checked); the one `with_table` returns it for the client.
     """
     t0 = time.perf_counter()
+    tuned = _untune_malloc()
     first = chunk_parts[0].n_levels if chunk_parts else None
     for part in chunk_parts:
         if part.n_levels != first:
             v = int(part.views[0])
             raise ValueError(f"masks of view {v} have {part.n_levels} levels, the first view had {first}")
-    plan = _object_plan([part.meta() for part in chunk_parts], n_views)
+    plan = _object_plan(list(chunk_parts), n_views)
     acc, view_totals = _Accumulator(b - a, len(used)), _ViewTotals()
     for part in chunk_parts:
-        for j in range(part.views.size):
-            ids, totals, centre_in = part.view_rows(j)
-            acc.add(part.contributions(j, b - a), *part.view_keys(j), ids)
-            view_totals.add_arrays(ids, totals, centre_in)
+        for view_part in part.parts:
+            acc.add(view_part.contributions(), view_part.keys, view_part.object_keys, view_part.rows)
+            view_totals.add_arrays(view_part.rows, view_part.totals, view_part.centre_in)
     decided = _decide_members(
         g.opacities[a:b], acc, view_totals, plan["object_keys"], plan["present"], used, tau_h, tau_alpha, neutral
     )
+    del acc, view_totals, chunk_parts
+    if tuned:  # the worker's environment asked for freed memory to go back: it does, once per task
+        _trim_heap()
     if with_table:
         decided["table"] = plan
     decided["seconds"] = time.perf_counter() - t0
