@@ -4,7 +4,8 @@ From one box in one training photo (never a held-out one), `select_by_prompt` se
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
 the paper's rule and for the "clean" rule (masks.prompted.RULES; "clean_box": the same without its
-growth band), on the "tune" and "holdout" splits separately, with the wall time of each selection.
+growth band; "clean_all_masks": without its mask check), on the "tune" and "holdout" splits
+separately, with the wall and CPU time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -36,14 +37,18 @@ RULES = {
     "visibility": {"visibility_tol": 0.1},
     "clean": {"rule": "clean"},
     # the clean rule with GrabCut kept to the rendered silhouette's box (no growth band)
-    "clean_box": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1},
+    "clean_box": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "mask_check": 0.8},
+    # the clean rule with every propagated mask kept (no mask check)
+    "clean_all_masks": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0},
 }
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
-    p.add_argument("--rules", default="paper,clean", help="comma-separated: paper, visibility, clean, clean_box")
+    p.add_argument(
+        "--rules", default="paper,clean", help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks"
+    )
     p.add_argument(
         "--propagate-every",
         type=int,
@@ -73,7 +78,8 @@ def main(argv=None) -> int:
         assert names.index(view) not in heldout
         masks = load_view_masks(MASKS, obj)
         for rule in args.rules.split(","):
-            t0 = time.perf_counter()
+            options = dict(RULES[rule]) if args.band is None else {**RULES[rule], "band": args.band}
+            t0, c0 = time.perf_counter(), time.process_time()
             sel = select_by_prompt(
                 g,
                 cams,
@@ -82,19 +88,23 @@ def main(argv=None) -> int:
                 box=box,
                 views=propagate,
                 rounds=args.rounds,
-                band=args.band,
                 min_jaccard=args.min_jaccard,
-                **RULES[rule],
+                **options,
             )
-            seconds = time.perf_counter() - t0
+            seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
             s = score_views(g, cams, sel.gaussians, masks)
-            row = {"seconds": round(seconds, 1), "gaussians": len(sel.gaussians), **s.summary()}
+            row = {
+                "seconds": round(seconds, 1),
+                "cpu_seconds": round(cpu, 1),
+                "gaussians": len(sel.gaussians),
+                **s.summary(),
+            }
             row.update(tune_miou=round(s.subset("tune").miou, 4), holdout_miou=round(s.subset("holdout").miou, 4))
             report[f"{obj}/{rule}"] = row
             print(
                 f"{obj:5s} {rule:10s} mIoU {row['miou']:.3f} (tune {row['tune_miou']:.3f}, holdout "
                 f"{row['holdout_miou']:.3f}) min {row['min_iou']:.3f} mAcc {row['macc']:.3f} "
-                f"{row['gaussians']:,} Gaussians {seconds:.0f} s",
+                f"{row['gaussians']:,} Gaussians {seconds:.0f} s ({cpu:.0f} s CPU)",
                 flush=True,
             )
     if args.json:

@@ -393,3 +393,58 @@ def test_clean_rule_grows_with_its_band(monkeypatch):
         calls.clear()
         select_by_prompt(scene.gaussians, cams, images, 0, box=box, rounds=1, rule=rule, band=band)
         assert calls and all(b == max(2, int(round(factor * np.sqrt(a)))) for b, a in calls)
+
+
+def test_disagreeing_views_is_relative_to_the_median():
+    from extrinsplat.masks.prompted import disagreeing_views, silhouette_ious
+
+    m = np.zeros((10, 10), bool)
+    m[2:8, 2:8] = True  # 36 px
+    spill = m.copy()
+    spill[2:8, 8:10] = True  # 12 px more: IoU 0.75
+    ious = silhouette_ious({1: m, 2: m, 3: spill, 4: np.zeros_like(m)}, {1: m, 2: m, 3: m, 4: np.zeros_like(m)})
+    assert ious == {1: 1.0, 2: 1.0, 3: 0.75, 4: 1.0}
+    assert disagreeing_views(ious, 0.8) == [3]
+    assert disagreeing_views(ious, 0.7) == []
+    # all rough alike: none out
+    assert disagreeing_views({1: 0.5, 2: 0.45, 3: 0.55}, 0.8) == []
+    assert disagreeing_views({}, 0.8) == []
+
+
+def test_mask_check_leaves_out_one_corrupted_propagated_mask():
+    scene = _scene()
+    cams = scene.cameras
+    truth0 = sy.render_label_images(scene, cams[0])[0]
+    k = 3
+    rows, cols = np.nonzero(truth0 == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    oracle = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    # the propagated view where another object shows largest against the object: its mask spills
+    # onto that object (20 times the object's own area in view 3)
+    truths = [sy.render_label_images(scene, c)[0] for c in cams]
+    ratio = {
+        (v, j): (truths[v] == j).sum() / (truths[v] == k).sum()
+        for v in range(1, len(cams))
+        for j in range(1, 5)
+        if j != k and (truths[v] == k).any()
+    }
+    bad, other = max(ratio, key=ratio.get)
+
+    def seg(image, **kw):
+        mask, score = oracle(image, **kw)
+        return (mask | (truths[bad] == other) if image is images[bad] else mask), score
+
+    plain = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2)
+    checked = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2, mask_check=0.8)
+    assert bad in plain.masks and bad not in checked.masks and bad not in checked.views
+    assert len(checked.masks) >= len(cams) - 2  # the good views kept (one neighbour of the spill may go)
+    true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
+
+    def jaccard(sel):
+        got = set(sel.gaussians.tolist())
+        return len(true & got) / len(true | got)
+
+    assert jaccard(checked) > 0.9 and jaccard(checked) > jaccard(plain) + 0.05  # measured 0.919, 0.842
+    with pytest.raises(ValueError, match="mask_check must be"):
+        select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, mask_check=0.0)

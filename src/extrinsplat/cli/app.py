@@ -343,8 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("paper", "clean"),
         default="paper",
         help=(
-            "paper: W1 > W0 alone (default); clean: also the visibility vote, holes, depth and GrabCut's growth "
-            "band (docs/snowmiku_doll.md)"
+            "paper: W1 > W0 alone (default); clean: also the visibility vote, holes, depth, GrabCut's growth "
+            "band and the propagated masks' check (docs/snowmiku_doll.md)"
         ),
     )
     sl.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")

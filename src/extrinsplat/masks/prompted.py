@@ -23,7 +23,8 @@ How it works, for a few rounds or until the selection stops changing:
    as ``init_mask`` (the share itself: GrabCut makes it probable foreground, a band around it
    probable background, the rest background) together with its box and a few interior points
    (for SAM; GrabCut gets no sure pixels, so that a wrong part of the selection can drop out);
-4. the refined masks of all views are lifted again.
+4. the refined masks of all views are lifted again (with ``mask_check``, a view whose mask the
+   lifted selection's silhouette there does not reproduce is left out, and the rest lifted again).
 
 The prompt view's mask stays as the prompt made it. Each round records the Jaccard index of the
 selection with the previous round's (``history``).
@@ -46,6 +47,14 @@ from extrinsplat.grouping.refine import refine_group, visibility_votes
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.io.views import resolve_views
+from extrinsplat.masks.propagation import (
+    band_region,
+    depth_clip,
+    disagreeing_views,
+    fill_small_holes,
+    object_depth_range,
+    silhouette_ious,
+)
 from extrinsplat.raster import INRIA, RasterSettings, render
 
 __all__ = [
@@ -55,20 +64,23 @@ __all__ = [
     "band_region",
     "grabcut_segment",
     "depth_clip",
+    "disagreeing_views",
     "fill_small_holes",
     "load_view_image",
     "sam_segmenter",
     "select_by_prompt",
     "selection_alpha",
     "selection_share",
+    "silhouette_ious",
 ]
 
 
 # Named option sets of `select_by_prompt` (its ``rule``): the paper's rule alone, and the steps beyond
-# it (visibility vote, hole filling, depth clip, growth band); docs/snowmiku_doll.md compares them.
+# it (visibility vote, hole filling, depth clip, growth band, mask check); docs/snowmiku_doll.md
+# compares them.
 RULES = {
     "paper": {},
-    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0},
+    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0, "mask_check": 0.8},
 }
 
 
@@ -232,30 +244,6 @@ def sam_segmenter(model) -> Callable:
     return segment
 
 
-def band_region(mask: np.ndarray, radius: float) -> np.ndarray:
-    """The pixels within `radius` of a mask: the mask dilated by a disk of that radius.
-
-    By a Euclidean distance transform, linear in the pixels (a dilation costs radius^2 times more).
-
-    Parameters
-    ----------
-    mask : numpy.ndarray
-        (H, W) bool.
-    radius : float
-        Pixels, >= 0: a pixel is in the band where its distance to the nearest mask pixel,
-        centre to centre, is at most this.
-
-    Returns
-    -------
-    numpy.ndarray
-        (H, W) bool, a superset of `mask` (all False for an empty mask).
-    """
-    mask = np.asarray(mask, bool)
-    if not mask.any():
-        return np.zeros(mask.shape, bool)
-    return ndimage.distance_transform_edt(~mask) <= radius
-
-
 def _segment(segmenter, image, **prompt) -> np.ndarray:
     """Call a segmenter and return its mask (H, W) bool.
 
@@ -273,76 +261,6 @@ def _segment(segmenter, image, **prompt) -> np.ndarray:
     if out.shape != (h, w):
         raise ValueError(f"segmenter returned a mask of shape {out.shape}, expected ({h}, {w})")
     return out.astype(bool) if out.dtype == bool else out > 0.5 if out.dtype.kind == "f" else out > 0
-
-
-def fill_small_holes(mask: np.ndarray, max_fraction: float) -> np.ndarray:
-    """A mask with its holes filled where a hole is smaller than max_fraction of the mask's area.
-
-    A box's segmenter often leaves out small parts of a different colour inside the object (a
-    doll's eyes and mouth); an enclosed hole that small is the object's. Larger holes (what lies
-    behind a ring, a gap between an object's parts) are kept.
-
-    Parameters
-    ----------
-    mask : numpy.ndarray
-        (H, W) bool.
-    max_fraction : float
-        Largest hole filled, as a fraction of the mask's area (pixels), >= 0.
-
-    Returns
-    -------
-    numpy.ndarray
-        (H, W) bool, a superset of `mask`.
-    """
-    mask = np.asarray(mask, bool)
-    holes = ndimage.binary_fill_holes(mask) & ~mask
-    if not holes.any():
-        return mask
-    lab, n = ndimage.label(holes)
-    sizes = np.bincount(lab.ravel(), minlength=n + 1)
-    small = sizes <= max_fraction * mask.sum()
-    small[0] = False
-    return mask | small[lab]
-
-
-def depth_clip(mask: np.ndarray, depth: np.ndarray, lo: float, hi: float, tol: float) -> np.ndarray:
-    """A mask less the pixels whose rendered scene depth lies outside [lo / (1 + tol), hi * (1 + tol)].
-
-    A segmenter grown from a silhouette spills onto neighbours of like colour; those behind the
-    object (a wall, a door) or well in front of it show in the scene's own depth.
-
-    Parameters
-    ----------
-    mask : numpy.ndarray
-        (H, W) bool.
-    depth : numpy.ndarray
-        (H, W) float rendered expected depth of the whole scene (0 where nothing is drawn).
-    lo, hi : float
-        The object's depth range in this view, scene units.
-    tol : float
-        Relative tolerance, >= 0.
-
-    Returns
-    -------
-    numpy.ndarray
-        (H, W) bool, a subset of `mask` (pixels of depth 0 are kept).
-    """
-    depth = np.asarray(depth)
-    out = (depth < lo / (1.0 + tol)) | (depth > hi * (1.0 + tol))
-    return np.asarray(mask, bool) & ~(out & (depth > 0))
-
-
-def _object_depth_range(g, cam, ids, depth, rel_tol: float = 0.05, q: float = 0.02):
-    """(lo, hi) quantiles q, 1 - q of the view depth of the selected centres seen in this view, or None."""
-    uv, z = cam.project(np.asarray(g.means, np.float64)[ids])
-    with np.errstate(invalid="ignore"):
-        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
-        ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
-    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
-    zs = z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
-    if zs.size < 10:
-        return None
-    return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
 
 
 # -- rendering and prompts from a selection -----------------------------------------------
@@ -624,6 +542,7 @@ def select_by_prompt(
     fill_holes: float | None = None,
     depth_tol: float | None = None,
     band: float | None = None,
+    mask_check: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -656,11 +575,11 @@ def select_by_prompt(
     min_jaccard : float, optional
         Stop early once a round changes the selection less than this (Jaccard index).
     rule : {"paper", "clean"}, optional
-        Defaults of margin, visibility_tol, fill_holes, depth_tol and band: "paper" (default)
-        lifts every mask by the paper's rule alone (all None); "clean" is the set measured best
-        on the "tune" views of the real Snow Miku scene (``RULES["clean"]``: visibility_tol 0.1,
-        fill_holes 0.05, depth_tol 0.1, band 1.0; see docs/snowmiku_doll.md). An option given
-        explicitly overrides its preset.
+        Defaults of margin, visibility_tol, fill_holes, depth_tol, band and mask_check: "paper"
+        (default) lifts every mask by the paper's rule alone (all None); "clean" is the set
+        measured best on the "tune" views of the real Snow Miku scene (``RULES["clean"]``:
+        visibility_tol 0.1, fill_holes 0.05, depth_tol 0.1, band 1.0, mask_check 0.8; see
+        docs/snowmiku_doll.md). An option given explicitly overrides its preset.
     tau_h, tau_alpha : float, optional
         Entropy and opacity thresholds of neutral points, as in ``group_objects``.
     neutral : str, optional
@@ -688,6 +607,13 @@ def select_by_prompt(
         round may grow it. None: the rule's (1.0 under "clean"; under "paper" GrabCut keeps to
         the silhouette's box, band 0.2). Objects larger than the prompt view shows of them (a
         bed, a door) need it; the depth clip (depth_tol) then bounds the growth.
+    mask_check : float, optional
+        Beyond the paper, in (0, 1]: after each round's lift, the selection is rendered into
+        the propagated views, and a view whose mask's IoU with that silhouette is below this
+        fraction of the median IoU over those views is left out of the round (its mask
+        disagrees with the consensus of the others: `disagreeing_views`); the masks left are
+        lifted again. A view left out is segmented afresh in the next round. None: every mask
+        is kept (0.8 under "clean").
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -710,12 +636,15 @@ def select_by_prompt(
     fill_holes = preset.get("fill_holes") if fill_holes is None else fill_holes
     depth_tol = preset.get("depth_tol") if depth_tol is None else depth_tol
     band = preset.get("band") if band is None else band
+    mask_check = preset.get("mask_check") if mask_check is None else mask_check
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
         raise ValueError(f"rounds must be >= 0, got {rounds}")
     if band is not None and not band > 0:
         raise ValueError(f"band must be > 0, got {band}")
+    if mask_check is not None and not 0 < mask_check <= 1:
+        raise ValueError(f"mask_check must be in (0, 1], got {mask_check}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -771,12 +700,18 @@ def select_by_prompt(
             if depth_tol is not None and mask.any():
                 if v not in depths:
                     depths[v] = render(g, cams[v], settings=settings).depth
-                span = _object_depth_range(g, cams[v], ids, depths[v])
+                span = object_depth_range(g, cams[v], ids, depths[v])
                 if span is not None:
                     mask = depth_clip(mask, depths[v], *span, depth_tol)
             if mask.any():
                 masks[v] = mask
         new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
+        if mask_check is not None and len(new_ids) and len(masks) > 2:
+            sil = {v: selection_alpha(g, cams[v], new_ids, settings) >= 0.5 for v in masks if v != view}
+            out = disagreeing_views(silhouette_ious(masks, sil), mask_check)
+            if out:
+                masks = {v: m for v, m in masks.items() if v not in out}
+                new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
         jac = _jaccard(ids, new_ids)
         ids = new_ids
         areas = {v: int(m.sum()) for v, m in masks.items()}

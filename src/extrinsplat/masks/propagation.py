@@ -1,0 +1,191 @@
+"""Mask refinement in the propagated views of a prompted selection, and each view's share of a member.
+
+Used by `extrinsplat.masks.prompted.select_by_prompt` between its rounds: the growth band of
+GrabCut (`band_region`), small holes filled (`fill_small_holes`), the scene's rendered depth as a
+bound on a propagated mask (`object_depth_range`, `depth_clip`), and a check of each propagated
+mask against the consensus of all views (`silhouette_ious`, `disagreeing_views`): one wrong mask
+(a segmenter's spill onto a neighbour) shows as a view whose mask the lifted selection does not
+reproduce there.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = [
+    "band_region",
+    "depth_clip",
+    "disagreeing_views",
+    "fill_small_holes",
+    "object_depth_range",
+    "silhouette_ious",
+]
+
+
+def band_region(mask: np.ndarray, radius: float) -> np.ndarray:
+    """The pixels within `radius` of a mask: the mask dilated by a disk of that radius.
+
+    By a Euclidean distance transform, linear in the pixels (a dilation costs radius^2 times more).
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    radius : float
+        Pixels, >= 0: a pixel is in the band where its distance to the nearest mask pixel,
+        centre to centre, is at most this.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a superset of `mask` (all False for an empty mask).
+    """
+    mask = np.asarray(mask, bool)
+    if not mask.any():
+        return np.zeros(mask.shape, bool)
+    return ndimage.distance_transform_edt(~mask) <= radius
+
+
+def fill_small_holes(mask: np.ndarray, max_fraction: float) -> np.ndarray:
+    """A mask with its holes filled where a hole is smaller than max_fraction of the mask's area.
+
+    A box's segmenter often leaves out small parts of a different colour inside the object (a
+    doll's eyes and mouth); an enclosed hole that small is the object's. Larger holes (what lies
+    behind a ring, a gap between an object's parts) are kept.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    max_fraction : float
+        Largest hole filled, as a fraction of the mask's area (pixels), >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a superset of `mask`.
+    """
+    mask = np.asarray(mask, bool)
+    holes = ndimage.binary_fill_holes(mask) & ~mask
+    if not holes.any():
+        return mask
+    lab, n = ndimage.label(holes)
+    sizes = np.bincount(lab.ravel(), minlength=n + 1)
+    small = sizes <= max_fraction * mask.sum()
+    small[0] = False
+    return mask | small[lab]
+
+
+def depth_clip(mask: np.ndarray, depth: np.ndarray, lo: float, hi: float, tol: float) -> np.ndarray:
+    """A mask less the pixels whose rendered scene depth lies outside [lo / (1 + tol), hi * (1 + tol)].
+
+    A segmenter grown from a silhouette spills onto neighbours of like colour; those behind the
+    object (a wall, a door) or well in front of it show in the scene's own depth.
+
+    Parameters
+    ----------
+    mask : numpy.ndarray
+        (H, W) bool.
+    depth : numpy.ndarray
+        (H, W) float rendered expected depth of the whole scene (0 where nothing is drawn).
+    lo, hi : float
+        The object's depth range in this view, scene units.
+    tol : float
+        Relative tolerance, >= 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W) bool, a subset of `mask` (pixels of depth 0 are kept).
+    """
+    depth = np.asarray(depth)
+    out = (depth < lo / (1.0 + tol)) | (depth > hi * (1.0 + tol))
+    return np.asarray(mask, bool) & ~(out & (depth > 0))
+
+
+def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q: float = 0.02):
+    """The depth range of a selection in one view, from its visible centres.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene.
+    cam : Camera
+        The view.
+    ids : array_like
+        (n,) int ids of the selected Gaussians.
+    depth : numpy.ndarray
+        (H, W) float rendered expected depth of the whole scene (0 where nothing is drawn).
+    rel_tol : float, optional
+        A centre is visible where it projects into the image, in front of the camera, no deeper
+        than the rendered depth there by this fraction of it.
+    q : float, optional
+        Quantile: the range is [quantile q, quantile 1 - q] of the visible centres' view depth.
+
+    Returns
+    -------
+    tuple of float or None
+        (lo, hi) in scene units, or None when fewer than 10 centres are visible.
+    """
+    uv, z = cam.project(np.asarray(g.means, np.float64)[np.asarray(ids, np.int64)])
+    with np.errstate(invalid="ignore"):
+        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+    zs = z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
+    if zs.size < 10:
+        return None
+    return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+
+
+def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
+    """Per view, the IoU of its mask with the selection's rendered silhouette there.
+
+    Parameters
+    ----------
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool mask of the object}.
+    silhouettes : dict of int to numpy.ndarray
+        {view index: (H, W) bool rendered silhouette of the lifted selection}, for (some of)
+        the same views.
+
+    Returns
+    -------
+    dict of int to float
+        {view index: IoU in [0, 1]} over the views of both (1.0 where both are empty).
+    """
+    out = {}
+    for v, sil in silhouettes.items():
+        m, s = np.asarray(masks[v], bool), np.asarray(sil, bool)
+        union = int((m | s).sum())
+        out[v] = 1.0 if union == 0 else float((m & s).sum()) / union
+    return out
+
+
+def disagreeing_views(ious: dict, fraction: float) -> list:
+    """The views whose mask agrees with the lifted selection much less than the others' do.
+
+    The lift (W1 > W0 over all the views' masks) is a consensus of the views: a mask that
+    takes in a neighbour of the object (a segmenter's spill onto a bed, a door) is outvoted
+    there by the other views, and the selection's silhouette in that view keeps to the object
+    while the mask does not. A view is out when its IoU is below `fraction` times the median
+    IoU of all the views: relative, so that an object whose masks are all rough (a door seen
+    in strips) loses no more views than one whose masks are sharp.
+
+    Parameters
+    ----------
+    ious : dict of int to float
+        {view index: IoU of its mask with the selection's silhouette} (`silhouette_ious`).
+    fraction : float
+        In (0, 1].
+
+    Returns
+    -------
+    list of int
+        The view indices out, in the order of `ious`.
+    """
+    if not ious:
+        return []
+    threshold = fraction * float(np.median(list(ious.values())))
+    return [v for v, iou in ious.items() if iou < threshold]
