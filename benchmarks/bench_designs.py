@@ -6,12 +6,13 @@ the views and repetitions of each pair's own ratio, in wall time and in the proc
 Per workload (orbit views of the real guitar or biker splat with 15 / 50 / 150 clustered labels,
 as bench_raster.py, or the synthetic room with its true levels):
 
-  bit check     the prototype kernel's merged weights against today's, bit for bit, every view
+  bit check     the column-cut kernel's merged weights against today's, bit for bit, every view
+  tuple check   the joint-tuple kernel's merged weights against today's: their sums round
+                differently, so the largest absolute and relative differences, and how many differ
   lane counts   masked-sum lanes per view of each slot design (count_masked_sums): today's; with
                 label uniformity checked over the rows each entry reaches (design 3, blocks);
-                with one slot per distinct tuple of the levels' labels (design 1: counted only,
-                its level sums are sums of tuple sums and round differently from today's); both;
-                and today's less the slots whose columns the Gaussian's alpha ellipse misses
+                with one slot per distinct tuple of the levels' labels (design 1, joint_kernel);
+                both; and today's less the slots whose columns the Gaussian's alpha ellipse misses
   stages        contributions split into projection + binning, the records kernel, the merge (and
                 its two halves: rows by depth rank with duplicates summed, then the CSR by
                 Gaussian id, the part that feeding the grouping straight from the records
@@ -21,6 +22,10 @@ as bench_raster.py, or the synthetic room with its true levels):
                 per entry and level), with 3 levels and with 1
   column cut    the records kernel skipping slots the alpha ellipse misses (colcut_kernel)
                 against today's, on the same captured tile lists
+  joint tuples  the records kernel with one masked sum per distinct tuple of the mixed levels'
+                slots, each level's sums added from its tuples' (joint_kernel), against today's,
+                on the same tile lists; and the two kernels' per-tile preparation alone (slots,
+                masks, tuples: the kernels over empty tile lists)
 
     python benchmarks/bench_designs.py --workload guitar --views 8 --repeats 5
     python benchmarks/bench_designs.py --workload biker --views 6
@@ -161,6 +166,155 @@ def colcut_kernel(
                         break
                     rec_rank[out] = g
                     rec_col[out] = slot_col[s]
+                    rec_weight[out] = acc
+                    out += 1
+        rec_count[t] = -1 if overflow else out - rec_start[t]
+
+
+@numba.njit(cache=True, inline="always")
+def tile_tuples(n_levels, n_slots, slot_of_pixel, n_x, n_y, tuple_of_pixel, tuple_slot, tuple_span, tuple_size):
+    """The tile's distinct tuples (slot at each mixed level) of its pixels' labels.
+
+    A level is mixed where it has more than one slot. Fills tuple_of_pixel (256,) with each
+    pixel's tuple (-1 outside the image), tuple_slot (256, L) with each tuple's slot per level
+    (0 at the uniform levels), tuple_span (256, 2) with its pixels [first row, last row + 1) and
+    tuple_size (256,) with its pixel count; returns the number of tuples. The levels are nested,
+    so the tuples are few: about as many as the finest mixed level has slots.
+    """
+    tuple_of_pixel[:] = -1
+    key_of = np.empty(256, np.int64)  # slot ids < 256: 8 bits per level
+    n_tup = 0
+    prev_key, prev_tup = np.int64(-1), 0
+    for r in range(n_y):
+        for i in range(n_x):
+            p = 16 * r + i
+            key = np.int64(0)
+            for lv in range(n_levels):
+                if n_slots[lv] > 1:
+                    key |= np.int64(slot_of_pixel[lv, p]) << np.int64(8 * lv)
+            if key != prev_key:
+                k = 0
+                while k < n_tup and key_of[k] != key:
+                    k += 1
+                if k == n_tup:
+                    key_of[k] = key
+                    for lv in range(n_levels):
+                        tuple_slot[k, lv] = slot_of_pixel[lv, p] if n_slots[lv] > 1 else 0
+                    tuple_span[k, 0], tuple_span[k, 1] = 256, 0
+                    tuple_size[k] = 0
+                    n_tup += 1
+                prev_key, prev_tup = key, k
+            tuple_of_pixel[p] = prev_tup
+            tuple_span[prev_tup, 0] = min(tuple_span[prev_tup, 0], 16 * r)
+            tuple_span[prev_tup, 1] = max(tuple_span[prev_tup, 1], 16 * (r + 1))
+            tuple_size[prev_tup] += 1
+    return n_tup
+
+
+@numba.njit(parallel=True, cache=True, fastmath=C.FMA)
+def joint_kernel(
+    tiles, tile_start, ids, rows, grid_x, width, height, labels, level_offsets, zero_from, packed,
+    opacities, params, exact, rec_start, rec_end, rec_rank, rec_col, rec_weight, rec_count,
+):  # fmt: skip
+    """composite._contrib_kernel with one masked sum per distinct tuple of the mixed levels' slots.
+
+    Design 1 of issue 29. Per entry: the sum of w over each tuple's pixels (the largest tuple as
+    total - the others' where that is at least REST_MIN_FRACTION of the total, as today's REST),
+    and each (level, label) sum of a mixed level as the sum of its tuples' sums (the level is
+    nested in the tuples: each tuple lies in one slot of each level). Uniform levels get the
+    total (WHOLE), left-out slots no record. The records are today's format, in the same order
+    (level after level, the slots in first-seen order), so today's merge applies; their values
+    round differently where a slot holds several tuples.
+    """
+    n_levels = labels.shape[0]
+    for i_tile in numba.prange(tiles.shape[0]):
+        t = tiles[i_tile]
+        px, py, T, e = C._tile_state()
+        w = np.empty(256, F32)
+        slot_of_pixel = np.empty((n_levels, 256), np.int64)
+        slot_label = np.empty((n_levels, 256), np.int64)
+        n_slots = np.empty(n_levels, np.int64)
+        C._tile_label_slots(labels, t, grid_x, slot_of_pixel, slot_label, n_slots)
+        x0, y0 = (t % grid_x) * 16, (t // grid_x) * 16
+        n_x, n_y = min(16, width - x0), min(16, height - y0)
+        mixed = False
+        for lv in range(n_levels):
+            mixed |= n_slots[lv] > 1
+        tuple_of_pixel = np.empty(256, np.int64)
+        tuple_slot = np.empty((256, n_levels), np.int64)
+        tuple_span = np.empty((256, 2), np.int64)
+        tuple_size = np.empty(256, np.int64)
+        n_tup = 0
+        rest = -1  # the largest tuple: total - the others' sums
+        if mixed:
+            n_tup = tile_tuples(
+                n_levels, n_slots, slot_of_pixel, n_x, n_y, tuple_of_pixel, tuple_slot, tuple_span, tuple_size
+            )
+            rest = np.argmax(tuple_size[:n_tup])
+        masks = np.zeros((max(n_tup, 1), 256), F32)
+        if mixed:
+            for p in range(256):
+                if tuple_of_pixel[p] >= 0:
+                    masks[tuple_of_pixel[p], p] = ONE
+        # The tile's records per entry, level after level: column plan_col[r], weight the sum of
+        # the tuple sums plan_src[plan_ptr[r] : plan_ptr[r + 1]] (in tuple order), or the total
+        # where that range is empty (a uniform level); left-out slots have none.
+        total_slots = n_slots.sum()
+        plan_col = np.empty(total_slots, np.int64)
+        plan_ptr = np.empty(total_slots + 1, np.int64)
+        plan_src = np.empty(max(n_tup, 1) * n_levels, np.int64)
+        n_plan, n_src = 0, 0
+        plan_ptr[0] = 0
+        for lv in range(n_levels):
+            for s in range(n_slots[lv]):
+                if C._is_left_out(lv, slot_label[lv, s], zero_from):
+                    continue
+                plan_col[n_plan] = level_offsets[lv] + slot_label[lv, s]
+                if n_slots[lv] > 1:
+                    for k in range(n_tup):
+                        if tuple_slot[k, lv] == s:
+                            plan_src[n_src] = k
+                            n_src += 1
+                n_plan += 1
+                plan_ptr[n_plan] = n_src
+        tup_sum = np.empty(max(n_tup, 1), F32)
+        _, _, n_live = C._init_tile(t, grid_x, width, height, px, py, T)
+        out, end, overflow = rec_start[t], rec_end[t], False
+        for j in range(tile_start[t], tile_start[t + 1]):
+            if (n_live == 0) | overflow:
+                break
+            g, p0, p1 = C._entry_alphas(j, ids, rows, packed, opacities, px, py, e, params, exact)
+            n_live -= C._weights_span(p0, p1, T, w, e, params)
+            total = C._span_sum(w, p0, p1)
+            if total == ZERO:
+                continue
+            if mixed:
+                others = ZERO
+                for k in range(n_tup):
+                    if k == rest:
+                        continue
+                    q0, q1 = max(p0, tuple_span[k, 0]), min(p1, tuple_span[k, 1])
+                    acc = C._span_masked_sum(masks, k, w, q0, q1) if q1 > q0 else ZERO
+                    tup_sum[k] = acc
+                    others += acc
+                acc = total - others
+                if acc < total * C.REST_MIN_FRACTION:
+                    q0, q1 = max(p0, tuple_span[rest, 0]), min(p1, tuple_span[rest, 1])
+                    acc = C._span_masked_sum(masks, rest, w, q0, q1) if q1 > q0 else ZERO
+                tup_sum[rest] = acc
+            for r in range(n_plan):
+                acc = total
+                i0, i1 = plan_ptr[r], plan_ptr[r + 1]
+                if i1 > i0:
+                    acc = tup_sum[plan_src[i0]]
+                    for i in range(i0 + 1, i1):
+                        acc += tup_sum[plan_src[i]]
+                if acc > ZERO:
+                    if out == end:
+                        overflow = True
+                        break
+                    rec_rank[out] = g
+                    rec_col[out] = plan_col[r]
                     rec_weight[out] = acc
                     out += 1
         rec_count[t] = -1 if overflow else out - rec_start[t]
@@ -357,6 +511,31 @@ def merged(records, bins, n, level_offsets):
     return w, total
 
 
+def weight_difference(wo, to, wn, tn):
+    """(same sparsity, number of weights, max |new - old|, max |new - old| / |old| over the weights
+    both hold, the same over those above 1e-3 of their Gaussian's total, number of weights that
+    differ, number held by one only, max relative difference of the totals) of two merged weight
+    matrices (CSR, float32) and their totals."""
+    same = (wo.indptr.tobytes() == wn.indptr.tobytes()) & (wo.indices.tobytes() == wn.indices.tobytes())
+    u = wo if same else (abs(wo) + abs(wn)).tocsr()  # the union of the two sparsities
+    u.sort_indices()
+    rows = np.repeat(np.arange(u.shape[0]), np.diff(u.indptr))
+    if same:
+        a, b = wo.data.astype(np.float64), wn.data.astype(np.float64)
+    else:
+        a = np.asarray(wo[rows, u.indices], np.float64).ravel()
+        b = np.asarray(wn[rows, u.indices], np.float64).ravel()
+    both = (a != 0) & (b != 0)
+    diff = np.abs(b - a)
+    rel = diff[both] / np.abs(a[both])
+    big = np.abs(a[both]) > 1e-3 * np.asarray(to, np.float64)[rows[both]]
+    t_rel = np.abs(tn.astype(np.float64) - to) / np.maximum(np.abs(to), 1e-38)
+    return (
+        bool(same), int(a.size), float(diff.max(initial=0)), float(rel.max(initial=0)),
+        float(rel[big].max(initial=0)), int((diff > 0).sum()), int((~both).sum()), float(t_rel.max(initial=0)),
+    )  # fmt: skip
+
+
 def guitar_workload(n_views: int):
     g = xs.load_ply(DATA / "splats" / "guitar.ply")
     lo, hi = np.percentile(g.means, [1, 99], axis=0)
@@ -406,6 +585,15 @@ def measure_view(g, cam, labels, repeats, counts_only, out):
     same = (wo.indptr.tobytes() == wn.indptr.tobytes()) & (wo.indices.tobytes() == wn.indices.tobytes())
     same &= (wo.data.tobytes() == wn.data.tobytes()) & (to.tobytes() == tn.tobytes())
     print(f"  {cam.name}: the column cut gives today's weights bit for bit: {bool(same)}")
+    wj, tj = merged(tile_records(joint_kernel, bins, cam, lab, off, zf), bins, len(g), off)
+    out["joint_diff"].append(weight_difference(wo, to, wj, tj))
+    d = out["joint_diff"][-1]
+    print(
+        f"  {cam.name}: joint tuples against today: same sparsity {d[0]}, {d[1]:,} weights, max abs "
+        f"diff {d[2]:.3g}, max rel diff {d[3]:.3g}, max rel diff of weights > 1e-3 of the Gaussian's "
+        f"total {d[4]:.3g}, {d[5]:,} weights differ, {d[6]:,} held by one only; totals max rel diff "
+        f"{d[7]:.3g}"
+    )
     c = np.zeros((bins.tile_start.shape[0] - 1, 6), np.int64)
     srt = bins.sorted
     count_masked_sums(bins.tile_start, bins.entries, bins.rows, srt.packed, bins.grid[0], cam.width, cam.height, lab, c)
@@ -420,6 +608,17 @@ def measure_view(g, cam, labels, repeats, counts_only, out):
         return lambda: xs.contributions(g, cam, lab_images)
 
     out["kernel"] += pairs(kernel(C._contrib_kernel), kernel(colcut_kernel), repeats)
+    out["joint"] += pairs(kernel(C._contrib_kernel), kernel(joint_kernel), repeats)
+    # the per-tile preparation alone (slots, masks; tuples): the kernels over empty tile lists
+    import copy
+
+    empty = copy.copy(bins)
+    empty.tile_start = np.zeros_like(bins.tile_start)
+
+    def prep(k):
+        return lambda: tile_records(k, empty, cam, lab, off, zf)
+
+    out["joint_prep"] += pairs(prep(C._contrib_kernel), prep(joint_kernel), repeats)
     out["ratio"] += pairs(lambda: xs.render(g, cam), call(labels), repeats)
     # floors: the same call where every tile is uniform at every level (label 1 everywhere: no
     # masked sum, one record per entry and level), and with one such level (one record per entry)
@@ -459,6 +658,7 @@ def main(argv=None) -> int:
         name, g, cams, labels = room_workload(args.views, args.room_gaussians)
     print(f"{name}, {len(cams)} views, {args.repeats} repeats, {args.threads} threads")
     out = dict(counts=np.zeros(6, np.int64), kernel=[], ratio=[], uniform3=[], uniform1=[], stages=[])
+    out.update(joint=[], joint_prep=[], joint_diff=[])
     for i, cam in enumerate(cams):
         measure_view(g, cam, labels[i], args.repeats, args.counts_only, out)
     n, counts = len(cams), out["counts"] / len(cams) / 1e6
@@ -466,6 +666,13 @@ def main(argv=None) -> int:
         f"masked-sum lanes per view, M (every entry, as if no tile stopped early; the compositing "
         f"evaluates {counts[0]:.2f}): today {counts[1]:.2f}, row runs {counts[2]:.2f}, joint tuples "
         f"{counts[3]:.2f}, both {counts[4]:.2f}, column cut {counts[5]:.2f}"
+    )
+    d = np.array(out["joint_diff"])
+    print(
+        f"joint tuples against today, merged weights over {n} views: max abs diff {d[:, 2].max():.3g}, "
+        f"max rel diff {d[:, 3].max():.3g} (of weights > 1e-3 of their Gaussian's total "
+        f"{d[:, 4].max():.3g}), {d[:, 5].sum() / d[:, 1].sum():.2%} of the weights differ; "
+        f"{d[:, 6].sum():.0f} held by one only; totals max rel diff {d[:, 7].max():.3g}"
     )
     if args.counts_only:
         return 0
@@ -479,6 +686,8 @@ def main(argv=None) -> int:
     summary("floor: 3 levels, every tile uniform / render", out["uniform3"])
     summary("floor: 1 level, every tile uniform / render", out["uniform1"])
     summary("records kernel: column cut / today", out["kernel"])
+    summary("records kernel: joint tuples / today", out["joint"])
+    summary("  its per-tile preparation (no entries) / today's", out["joint_prep"])
     print(f"peak memory {peak_rss_mb():.0f} MB over {n} views")
     return 0
 
