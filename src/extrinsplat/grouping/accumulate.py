@@ -21,6 +21,7 @@ new blocks (prefix sums, then a parallel copy), add the rest (parallel, those Ga
 from __future__ import annotations
 
 import ctypes
+import functools
 import sys
 
 import numba
@@ -389,6 +390,18 @@ class _ViewTotals:
         _trim_heap()
 
 
+@functools.cache
+def _glibc():
+    """glibc, through ctypes, or None where the process does not run on it (its malloc calls)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        return libc if hasattr(libc, "malloc_trim") and hasattr(libc, "mallopt") else None
+    except OSError:  # not glibc
+        return None
+
+
 def _trim_heap() -> None:
     """Give freed heap memory back to the system (glibc's malloc_trim; nothing elsewhere).
 
@@ -396,9 +409,6 @@ def _trim_heap() -> None:
     mmap threshold, and freeing them leaves the pages resident: handing them back lowers the peak
     memory of the passes that follow.
     """
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):  # not glibc
-        pass
+    libc = _glibc()
+    if libc is not None:
+        libc.malloc_trim(0)

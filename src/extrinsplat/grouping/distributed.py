@@ -40,10 +40,8 @@ such a worker (`_untune_malloc`); the clusters of build.cluster are spawned with
 
 from __future__ import annotations
 
-import ctypes
 import functools
 import os
-import sys
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -52,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from extrinsplat.grouping.accumulate import _Accumulator, _trim_heap, _ViewTotals
+from extrinsplat.grouping.accumulate import _Accumulator, _glibc, _trim_heap, _ViewTotals
 from extrinsplat.grouping.group import (
     _assemble_groups,
     _check_thresholds,
@@ -487,16 +485,12 @@ def _untune_malloc() -> bool:
     tuned = any(name in os.environ for name in MALLOC_TUNABLES) or any(
         f"glibc.malloc.{name}" in tunables for name in ("trim_threshold", "mmap_threshold", "top_pad", "mmap_max")
     )
-    if not tuned or not sys.platform.startswith("linux"):
+    libc = _glibc()
+    if not tuned or libc is None:
         return False
-    try:
-        libc = ctypes.CDLL("libc.so.6")
-        return bool(
-            libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX)
-            and libc.mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX)
-        )
-    except (OSError, AttributeError):  # not glibc
-        return False
+    return bool(
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_MAX) and libc.mallopt(M_TRIM_THRESHOLD, 2 * MMAP_THRESHOLD_MAX)
+    )
 
 
 def _map_task(g, cams, masks, chunk_views, ranges, settings, backend, compact=False):
