@@ -330,6 +330,31 @@ def relative_constants(encoder) -> RelativeRule:
     return replace(base, eta=float(encoder.default_threshold))
 
 
+def sibling_bar(scores: np.ndarray, constants: RelativeRule) -> np.float32 | None:
+    """The score below which an object passing eta is a sibling of the best one (sibling suppression).
+
+    Parameters
+    ----------
+    scores : (O,) float32
+        Each object's score (NaN: no nouns).
+    constants : RelativeRule
+        Its `eta` and `sibling_tie`.
+
+    Returns
+    -------
+    numpy.float32 or None
+        The best passing object's score less `sibling_tie`; None when fewer than two objects
+        pass eta (nothing to suppress).
+    """
+    scores = np.asarray(scores, np.float32)
+    valid = np.isfinite(scores)
+    passing = np.zeros(scores.shape, bool)
+    passing[valid] = scores[valid] - constants.eta > 0
+    if passing.sum() < 2:
+        return None
+    return scores[passing].max() - constants.sibling_tie  # in float32, as the scores
+
+
 def decide(
     rule: str,
     scores: np.ndarray,
@@ -399,9 +424,9 @@ def decide(
     c = constants
     margins[valid] = scores[valid] - c.eta
     passing = valid & (margins > 0)
-    if passing.sum() > 1:
+    bar = sibling_bar(scores, c)
+    if bar is not None:
         # sibling suppression: a near-word of the best passing noun is not that noun
-        bar = scores[passing].max() - c.sibling_tie
         siblings = passing if nested is None else passing & ~np.asarray(nested, bool)
         margins[siblings] = np.minimum(margins[siblings], scores[siblings] - bar)
         passing = valid & (margins > 0)

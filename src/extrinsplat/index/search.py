@@ -318,11 +318,13 @@ def _nested(index: ExtrinsicIndex, scores: np.ndarray, constants) -> np.ndarray 
     two groups lies in the other (a part and its whole, from two granularities of one build). Only
     the objects below the sibling bar are checked; None when there are none.
     """
-    passing = np.flatnonzero(np.isfinite(scores) & (scores > constants.eta))
-    if len(passing) < 2:
+    bar = rules.sibling_bar(scores, constants)
+    if bar is None:
         return None
+    valid = np.isfinite(scores)
+    passing = np.flatnonzero(valid)[scores[valid] - constants.eta > 0]
     best = passing[np.argmax(scores[passing])]
-    below = passing[scores[passing] < scores[best] - constants.sibling_tie]
+    below = passing[scores[passing] < bar]
     if not len(below):
         return None
     nested = np.zeros(len(scores), bool)
