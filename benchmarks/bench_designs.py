@@ -26,6 +26,10 @@ as bench_raster.py, or the synthetic room with its true levels):
                 slots, each level's sums added from its tuples' (joint_kernel), against today's,
                 on the same tile lists; and the two kernels' per-tile preparation alone (slots,
                 masks, tuples: the kernels over empty tile lists)
+  joint image   design 1b: one label image of the pixels' tuples (label at every level), one
+                level's records and merge, each level's columns then summed from its tuples'
+                (joint_contributions); its weights against today's, and the whole call paired
+                against today's contributions call and against the render
 
     python benchmarks/bench_designs.py --workload guitar --views 8 --repeats 5
     python benchmarks/bench_designs.py --workload biker --views 6
@@ -45,7 +49,7 @@ import numpy as np
 import extrinsplat as xs
 from bench_raster import DATA, biker_workload, cluster_labels, orbit, room_workload
 from extrinsplat.raster import composite as C
-from extrinsplat.raster.api import RECORDS_PER_LEVEL, RESERVE_FRACTION, rasterize_setup
+from extrinsplat.raster.api import RECORDS_PER_LEVEL, RESERVE_FRACTION, contributions_prepared, rasterize_setup
 from extrinsplat.raster.labels import centre_labels, prepare_labels
 from extrinsplat.raster.projection import CONIC_A, CONIC_B, CONIC_C, ELLIPSE, MEAN_U
 from extrinsplat.raster.records import merge_records
@@ -435,6 +439,121 @@ def count_masked_sums(tile_start, ids, rows, packed, grid_x, width, height, labe
         out[t, :] = counts
 
 
+@numba.njit(cache=True)
+def joint_image(labels, table_size):
+    """(H, W) int32 tuple ids 0..T-1 of the pixels' (label at level 0, ..., level L-1), numbered
+    as they first occur, and the (T, L) int32 labels of each tuple: the label image of design 1b.
+    An open-addressing table of table_size (a power of two) int64 keys; T = -1 (no image) where
+    the tuples fill half of it."""
+    n_levels, h, w = labels.shape
+    keys = np.full(table_size, -1, np.int64)
+    slot_id = np.empty(table_size, np.int32)
+    out = np.empty((h, w), np.int32)
+    tuples = np.empty((table_size, n_levels), np.int32)
+    n_tup, mask = 0, table_size - 1
+    prev_key, prev_id = np.int64(-1), 0
+    for y in range(h):
+        for x in range(w):
+            key = np.int64(0)
+            for lv in range(n_levels):  # labels < 2^21 at three levels
+                key = (key << np.int64(21)) | np.int64(labels[lv, y, x])
+            if key != prev_key:
+                i = (key * np.int64(0x9E3779B97F4A7C15)) & mask
+                while keys[i] != -1 and keys[i] != key:
+                    i = (i + 1) & mask
+                if keys[i] == -1:
+                    if 2 * (n_tup + 1) > table_size:
+                        return out, tuples[:0]
+                    keys[i], slot_id[i] = key, n_tup
+                    for lv in range(n_levels):
+                        tuples[n_tup, lv] = labels[lv, y, x]
+                    n_tup += 1
+                prev_key, prev_id = key, slot_id[i]
+            out[y, x] = prev_id
+    return out, tuples[:n_tup]
+
+
+@numba.njit(parallel=True, cache=True)
+def derive_levels(indptr, indices, data, tuples, level_offsets, zero_from, n_chunks, out_indptr, out_indices, out_data):
+    """Each Gaussian's per-tuple weights (a CSR over tuple ids) summed into its per-(level, label)
+    columns: column level_offsets[l] + tuples[t, l], label 0 left out from level zero_from on,
+    columns sorted; out_* sized for L entries per stored weight, out_indptr[g + 1] the row's
+    length (the caller compacts). Equal columns are summed in the rows' tuple order."""
+    n, n_levels = indptr.shape[0] - 1, tuples.shape[1]
+    n_cols = level_offsets[-1]
+    for c in numba.prange(n_chunks):
+        position = np.full(n_cols, -1, np.int32)
+        for g in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            a, b = indptr[g], indptr[g + 1]
+            base, u = n_levels * a, 0
+            for lv in range(n_levels):
+                for i in range(a, b):
+                    label = tuples[indices[i], lv]
+                    if label == 0 and lv >= zero_from:
+                        continue
+                    col = level_offsets[lv] + label
+                    p = position[col]
+                    if p < 0:
+                        position[col] = u
+                        out_indices[base + u], out_data[base + u] = col, data[i]
+                        u += 1
+                    else:
+                        out_data[base + p] += data[i]
+            for k in range(base, base + u):
+                position[out_indices[k]] = -1
+            # columns ascend by level; within a level, insertion sort of the row's few labels
+            for i in range(base + 1, base + u):
+                col, wgt = out_indices[i], out_data[i]
+                j = i - 1
+                while j >= base and out_indices[j] > col:
+                    out_indices[j + 1], out_data[j + 1] = out_indices[j], out_data[j]
+                    j -= 1
+                out_indices[j + 1], out_data[j + 1] = col, wgt
+            out_indptr[g + 1] = u
+
+
+@numba.njit(parallel=True, cache=True)
+def compact_rows(starts, indptr, src_indices, src_data, indices, data):
+    """Row g's indptr[g + 1] - indptr[g] entries moved from starts[g] to indptr[g]."""
+    for g in numba.prange(starts.shape[0]):
+        a, n = starts[g], indptr[g + 1] - indptr[g]
+        for i in range(n):
+            indices[indptr[g] + i], data[indptr[g] + i] = src_indices[a + i], src_data[a + i]
+
+
+def joint_contributions(g, cam, lab, off, zero_from):
+    """Design 1b: the view's contributions through one label image of tuple ids (one record per
+    entry and tuple, a 1-level merge), each level's columns then summed from the tuples'
+    (derive_levels). Returns the (N, n_columns) CSR and the totals, as today's merge gives them."""
+    import scipy.sparse as sp
+
+    n_levels, h, w = lab.shape
+    table = 1 << 14
+    joint, tuples = joint_image(lab, table)
+    while tuples.shape[0] == 0:
+        table *= 4
+        joint, tuples = joint_image(lab, table)
+    one = np.zeros(2, np.int64)
+    one[1] = tuples.shape[0]
+    _, bins = rasterize_setup(g, cam, INRIA, colours=False)
+    rec = tile_records(C._contrib_kernel, bins, cam, joint[None], one, 1)
+    wj, total, _ = merge_records(*rec, bins.order, len(g), int(one[-1]), int(one[1]), False)
+    nnz = wj.indptr[-1]
+    out_indptr = np.zeros(len(g) + 1, np.int64)
+    out_indices, out_data = np.empty(n_levels * nnz, np.int32), np.empty(n_levels * nnz, np.float32)
+    derive_levels(
+        wj.indptr, wj.indices, wj.data, tuples, off, zero_from, 8 * numba.get_num_threads(),
+        out_indptr, out_indices, out_data,
+    )  # fmt: skip
+    lengths = out_indptr[1:].copy()
+    np.cumsum(lengths, out=out_indptr[1:])
+    indices, data = np.empty(out_indptr[-1], np.int32), np.empty(out_indptr[-1], np.float32)
+    compact_rows(n_levels * wj.indptr[:-1], out_indptr, out_indices, out_data, indices, data)
+    csr = sp.csr_matrix((data, indices, out_indptr), shape=(len(g), int(off[-1])))
+    csr.has_sorted_indices = True
+    return csr, total
+
+
 def tile_records(kernel, bins, cam, labels, level_offsets, zero_from, settings=INRIA):
     """api._tile_records with the kernel as an argument (same room, same rerun of full tiles)."""
     srt, (grid_x, grid_y) = bins.sorted, bins.grid
@@ -594,6 +713,13 @@ def measure_view(g, cam, labels, repeats, counts_only, out):
         f"total {d[4]:.3g}, {d[5]:,} weights differ, {d[6]:,} held by one only; totals max rel diff "
         f"{d[7]:.3g}"
     )
+    wb, tb = joint_contributions(g, cam, lab, off, zf)
+    out["image_diff"].append(weight_difference(wo, to, wb, tb))
+    d = out["image_diff"][-1]
+    print(
+        f"  {cam.name}: joint label image (design 1b) against today: same sparsity {d[0]}, max rel diff "
+        f"{d[3]:.3g}, {d[5]:,} of {d[1]:,} weights differ; totals max rel diff {d[7]:.3g}"
+    )
     c = np.zeros((bins.tile_start.shape[0] - 1, 6), np.int64)
     srt = bins.sorted
     count_masked_sums(bins.tile_start, bins.entries, bins.rows, srt.packed, bins.grid[0], cam.width, cam.height, lab, c)
@@ -620,6 +746,11 @@ def measure_view(g, cam, labels, repeats, counts_only, out):
 
     out["joint_prep"] += pairs(prep(C._contrib_kernel), prep(joint_kernel), repeats)
     out["ratio"] += pairs(lambda: xs.render(g, cam), call(labels), repeats)
+    out["image"] += pairs(call(labels), lambda: joint_contributions(g, cam, lab, off, zf), repeats)
+    joint, tuples = joint_image(lab, 1 << 20)
+    one = np.array([0, tuples.shape[0]], np.int64)
+    out["image_one"] += pairs(call(labels), lambda: contributions_prepared(g, cam, joint[None], one), repeats)
+    out["image_ratio"] += pairs(lambda: xs.render(g, cam), lambda: joint_contributions(g, cam, lab, off, zf), repeats)
     # floors: the same call where every tile is uniform at every level (label 1 everywhere: no
     # masked sum, one record per entry and level), and with one such level (one record per entry)
     ones = np.ones_like(labels)
@@ -658,7 +789,7 @@ def main(argv=None) -> int:
         name, g, cams, labels = room_workload(args.views, args.room_gaussians)
     print(f"{name}, {len(cams)} views, {args.repeats} repeats, {args.threads} threads")
     out = dict(counts=np.zeros(6, np.int64), kernel=[], ratio=[], uniform3=[], uniform1=[], stages=[])
-    out.update(joint=[], joint_prep=[], joint_diff=[])
+    out.update(joint=[], joint_prep=[], joint_diff=[], image=[], image_one=[], image_ratio=[], image_diff=[])
     for i, cam in enumerate(cams):
         measure_view(g, cam, labels[i], args.repeats, args.counts_only, out)
     n, counts = len(cams), out["counts"] / len(cams) / 1e6
@@ -674,6 +805,12 @@ def main(argv=None) -> int:
         f"{d[:, 4].max():.3g}), {d[:, 5].sum() / d[:, 1].sum():.2%} of the weights differ; "
         f"{d[:, 6].sum():.0f} held by one only; totals max rel diff {d[:, 7].max():.3g}"
     )
+    d = np.array(out["image_diff"])
+    print(
+        f"joint label image (design 1b) against today, merged weights over {n} views: same sparsity "
+        f"{bool(d[:, 0].all())}, max rel diff {d[:, 3].max():.3g}, {d[:, 5].sum() / d[:, 1].sum():.2%} of the "
+        f"weights differ; totals max rel diff {d[:, 7].max():.3g}"
+    )
     if args.counts_only:
         return 0
     s = 1e3 * np.median(np.array(out["stages"]), axis=0)
@@ -688,6 +825,9 @@ def main(argv=None) -> int:
     summary("records kernel: column cut / today", out["kernel"])
     summary("records kernel: joint tuples / today", out["joint"])
     summary("  its per-tile preparation (no entries) / today's", out["joint_prep"])
+    summary("joint label image (design 1b) / today's call", out["image"])
+    summary("joint label image (design 1b) / render", out["image_ratio"])
+    summary("  its one-level part alone (no derivation) / today's call", out["image_one"])
     print(f"peak memory {peak_rss_mb():.0f} MB over {n} views")
     return 0
 
