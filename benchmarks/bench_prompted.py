@@ -4,8 +4,8 @@ From one box in one training photo (never a held-out one), `select_by_prompt` se
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
 the paper's rule and for the "clean" rule (masks.prompted.RULES; "clean_box": the same without its
-growth band; "clean_all_masks": without its mask check), on the "tune" and "holdout" splits
-separately, with the wall and CPU time of each selection.
+growth band; "clean_all_masks": without its mask check; "clean_visible": with min_visible 0.5), on
+the "tune" and "holdout" splits separately, with the wall and CPU time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -40,6 +40,9 @@ RULES = {
     "clean_box": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "mask_check": 0.8},
     # the clean rule with every propagated mask kept (no mask check)
     "clean_all_masks": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0},
+    # the clean rule propagating only into views that see half as many of the selection's centres
+    # as the prompt view (min_visible)
+    "clean_visible": {"rule": "clean", "min_visible": 0.5},
 }
 
 
@@ -47,7 +50,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
     p.add_argument(
-        "--rules", default="paper,clean", help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks"
+        "--rules",
+        default="paper,clean",
+        help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks, clean_visible",
     )
     p.add_argument(
         "--propagate-every",
@@ -58,6 +63,7 @@ def main(argv=None) -> int:
     p.add_argument("--objects", default="doll,door,bed")
     p.add_argument("--rounds", type=int, default=3, help="propagation rounds (default 3)")
     p.add_argument("--band", type=float, help="GrabCut's growth band past the silhouette's box (select_by_prompt)")
+    p.add_argument("--min-visible", type=float, help="select_by_prompt's min_visible for every rule")
     p.add_argument("--min-jaccard", type=float, default=0.98, help="stop once a round changes less (default 0.98)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
@@ -79,6 +85,8 @@ def main(argv=None) -> int:
         masks = load_view_masks(MASKS, obj)
         for rule in args.rules.split(","):
             options = dict(RULES[rule]) if args.band is None else {**RULES[rule], "band": args.band}
+            if args.min_visible is not None:
+                options["min_visible"] = args.min_visible
             t0, c0 = time.perf_counter(), time.process_time()
             sel = select_by_prompt(
                 g,

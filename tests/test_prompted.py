@@ -448,3 +448,29 @@ def test_mask_check_leaves_out_one_corrupted_propagated_mask():
     assert jaccard(checked) > 0.9 and jaccard(checked) > jaccard(plain) + 0.05  # measured 0.919, 0.842
     with pytest.raises(ValueError, match="mask_check must be"):
         select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, mask_check=0.0)
+
+
+def test_min_visible_skips_the_views_that_hide_the_object():
+    from extrinsplat.masks.propagation import visible_centres
+
+    scene = _scene()
+    cams, g = scene.cameras, scene.gaussians
+    truth0 = sy.render_label_images(scene, cams[0])[0]
+    k = 3
+    rows, cols = np.nonzero(truth0 == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    first = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=0)
+    seen = np.array([visible_centres(g, c, first.gaussians, xs.render(g, c).depth) for c in cams])
+    assert seen[0] > 0 and seen.min() < seen.max()
+    # a centre behind the rendered surface is not seen: the same count against a depth map 10x nearer
+    assert visible_centres(g, cams[0], first.gaussians, xs.render(g, cams[0]).depth / 10) < seen[0]
+    plain = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1)
+    f = float(np.median(seen[1:]) / seen[0])
+    gated = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1, min_visible=f)
+    kept = {v for v in plain.masks if v != 0 and seen[v] >= f * seen[0]}
+    assert set(gated.masks) - {0} == kept
+    assert 0 < len(kept) < len(plain.masks) - 1  # some views left out, some kept
+    with pytest.raises(ValueError, match="min_visible must be"):
+        select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, min_visible=0.0)

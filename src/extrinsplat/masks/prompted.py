@@ -54,6 +54,7 @@ from extrinsplat.masks.propagation import (
     fill_small_holes,
     object_depth_range,
     silhouette_ious,
+    visible_centres,
 )
 from extrinsplat.raster import INRIA, RasterSettings, render
 
@@ -543,6 +544,7 @@ def select_by_prompt(
     depth_tol: float | None = None,
     band: float | None = None,
     mask_check: float | None = None,
+    min_visible: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -614,6 +616,12 @@ def select_by_prompt(
         disagrees with the consensus of the others: `disagreeing_views`); the masks left are
         lifted again. A view left out is segmented afresh in the next round. None: every mask
         is kept (0.8 under "clean").
+    min_visible : float, optional
+        Beyond the paper, > 0: a view is propagated into only where it sees at least this
+        fraction as many of the selection's centres as the prompt view does
+        (`visible_centres`): where the object is hidden, the few members seen are strays, and
+        their silhouette grows into whatever surrounds them. None (both rules): every view where
+        the selection's silhouette is not empty.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -637,6 +645,7 @@ def select_by_prompt(
     depth_tol = preset.get("depth_tol") if depth_tol is None else depth_tol
     band = preset.get("band") if band is None else band
     mask_check = preset.get("mask_check") if mask_check is None else mask_check
+    min_visible = preset.get("min_visible") if min_visible is None else min_visible
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
@@ -645,6 +654,8 @@ def select_by_prompt(
         raise ValueError(f"band must be > 0, got {band}")
     if mask_check is not None and not 0 < mask_check <= 1:
         raise ValueError(f"mask_check must be in (0, 1], got {mask_check}")
+    if min_visible is not None and not min_visible > 0:
+        raise ValueError(f"min_visible must be > 0, got {min_visible}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -670,6 +681,12 @@ def select_by_prompt(
     if not masks[view].any():
         raise ValueError(f"the prompt gives an empty mask in view {view} ({cam.name!r})")
     depths: dict[int, np.ndarray] = {}
+
+    def scene_depth(v):
+        if v not in depths:
+            depths[v] = render(g, cams[v], settings=settings).depth
+        return depths[v]
+
     rules = dict(margin=margin, visibility_tol=visibility_tol, depths=depths)
     ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
     if len(ids) == 0:
@@ -683,7 +700,10 @@ def select_by_prompt(
             break
         start = time.perf_counter()
         masks = {view: masks[view]}
+        seen = None if min_visible is None else visible_centres(g, cam, ids, scene_depth(view))
         for v in others:
+            if seen is not None and visible_centres(g, cams[v], ids, scene_depth(v)) < min_visible * seen:
+                continue  # the object is hidden here: what it sees of the selection are strays
             alpha = selection_alpha(g, cams[v], ids, settings)
             if not (alpha >= 0.5).any():
                 continue  # the object is not visible in this view
@@ -698,9 +718,7 @@ def select_by_prompt(
             if fill_holes is not None:
                 mask = fill_small_holes(mask, fill_holes)
             if depth_tol is not None and mask.any():
-                if v not in depths:
-                    depths[v] = render(g, cams[v], settings=settings).depth
-                span = object_depth_range(g, cams[v], ids, depths[v])
+                span = object_depth_range(g, cams[v], ids, scene_depth(v))
                 if span is not None:
                     mask = depth_clip(mask, depths[v], *span, depth_tol)
             if mask.any():

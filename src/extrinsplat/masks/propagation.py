@@ -20,6 +20,7 @@ __all__ = [
     "fill_small_holes",
     "object_depth_range",
     "silhouette_ious",
+    "visible_centres",
 ]
 
 
@@ -104,6 +105,16 @@ def depth_clip(mask: np.ndarray, depth: np.ndarray, lo: float, hi: float, tol: f
     return np.asarray(mask, bool) & ~(out & (depth > 0))
 
 
+def _seen_depths(g, cam, ids, depth: np.ndarray, rel_tol: float) -> np.ndarray:
+    """View depths of the members' centres that one view sees (see object_depth_range)."""
+    uv, z = cam.project(np.asarray(g.means, np.float64)[np.asarray(ids, np.int64)])
+    with np.errstate(invalid="ignore"):
+        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+        ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+    return z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
+
+
 def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q: float = 0.02):
     """The depth range of a selection in one view, from its visible centres.
 
@@ -128,15 +139,40 @@ def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q:
     tuple of float or None
         (lo, hi) in scene units, or None when fewer than 10 centres are visible.
     """
-    uv, z = cam.project(np.asarray(g.means, np.float64)[np.asarray(ids, np.int64)])
-    with np.errstate(invalid="ignore"):
-        x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
-        ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
-    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
-    zs = z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
+    zs = _seen_depths(g, cam, ids, depth, rel_tol)
     if zs.size < 10:
         return None
     return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+
+
+def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05) -> int:
+    """How many of a selection's centres one view sees.
+
+    A centre is seen where it projects into the image, in front of the camera, no deeper than
+    the rendered depth there by rel_tol of it (as in object_depth_range). Against the prompt
+    view's count it says whether a view shows the object at all: where the object is hidden,
+    the few members it sees are mostly strays, whose silhouette a segmenter would grow into
+    whatever surrounds them.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene.
+    cam : Camera
+        The view.
+    ids : array_like
+        (n,) int ids of the selected Gaussians.
+    depth : numpy.ndarray
+        (H, W) float rendered expected depth of the whole scene (0 where nothing is drawn).
+    rel_tol : float, optional
+        Relative depth tolerance.
+
+    Returns
+    -------
+    int
+        The number of members seen.
+    """
+    return int(_seen_depths(g, cam, ids, depth, rel_tol).size)
 
 
 def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
