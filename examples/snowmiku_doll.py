@@ -17,8 +17,10 @@ that resolution this script
 5. renders the selection in the held-out photos, measures, in five of them, how much of the
    selection's rendered weight falls inside a box drawn around the doll by eye, and scores it
    against the hand-checked masks of all 13 (benchmarks/data/snowmiku_masks);
-6. writes the scene with the doll and its remnants removed (OUT/snowmiku_no_doll.ply) and the
-   doll alone (OUT/snowmiku_doll.ply), and renders the removal.
+6. writes the scene with the doll and its remnants removed (OUT/snowmiku_no_doll.ply), the same
+   with the hole filled (edit.fill_hole, reference views from the training photos only;
+   OUT/snowmiku_filled.ply) and the doll alone (OUT/snowmiku_doll.ply), renders the removal and
+   measures its ghost in the held-out photos against the hand-checked masks.
 
     python examples/snowmiku_doll.py                                     # into out/snowmiku_doll
     python examples/snowmiku_doll.py --nouns "plush toy,stuffed doll,doll" --out out/doll2
@@ -26,7 +28,8 @@ that resolution this script
     python examples/snowmiku_doll.py --figures docs/images --overwrite   # redraw the docs' pictures
 
 Pictures (OUT/snowmiku_doll_*.png, and in --figures when given): prompt, keyviews, heldout,
-removed. OUT/summary.json holds every figure printed. About a minute on 2 CPU cores; see
+removed (before, the selection removed, with its remnants, the hole filled). OUT/summary.json
+holds every figure printed. About a minute and a half on 2 CPU cores; see
 docs/snowmiku_doll.md for the pictures and the measured numbers.
 """
 
@@ -38,6 +41,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import scipy.sparse as sp
 from PIL import Image, ImageDraw
@@ -79,6 +83,7 @@ CHECK_BOXES = {
 REMOVED_VIEWS = ("20240212_003919", "20240212_004121")  # held-out views of the removal picture
 DEFAULT_NOUNS = "plush doll,snow miku,doll,toy,figure"
 FIGURES = ("prompt", "keyviews", "heldout", "removed")
+GHOST_KEYS = ("outside_max", "outside_mean", "outside_psnr", "contour_jump", "hole_contrast")
 YELLOW, RED = (255, 230, 0), np.array([1.0, 0.0, 0.3])
 
 
@@ -190,6 +195,39 @@ def with_box(image: np.ndarray, box, label: str | None = None) -> np.ndarray:
     if label:
         draw.text((3, 2), label, fill=(255, 255, 255))
     return np.asarray(im).astype(np.float32) / 255
+
+
+def ghost_scores(render: np.ndarray, reference: np.ndarray, mask: np.ndarray, margin: int = 3) -> dict:
+    """How much a removal shows in one view, against the object's mask (H, W) bool.
+
+    outside_*: the render (H, W, 3) against the reference render (the scene without the object)
+    outside the mask dilated by `margin` px (max and mean absolute difference, PSNR);
+    contour_jump: the mean absolute colour difference over the pixel pairs 2 px apart (along
+    the rows and columns) that straddle the mask's contour; hole_contrast: the mean absolute
+    difference between the mean colours inside the mask and in a ring 3-6 px outside it.
+    """
+    u8 = mask.astype(np.uint8)
+    outside = ~cv2.dilate(u8, np.ones((2 * margin + 1,) * 2, np.uint8)).astype(bool)
+    diff = np.abs(render - reference)[outside]
+    mse = float((diff**2).mean())
+    h, w = mask.shape
+    ys, xs = np.nonzero(mask)
+    jumps = []
+    for dy, dx in ((2, 0), (-2, 0), (0, 2), (0, -2)):
+        qy, qx = ys + dy, xs + dx
+        ok = (qy >= 0) & (qy < h) & (qx >= 0) & (qx < w)
+        ok[ok] = ~mask[qy[ok], qx[ok]]
+        jumps.append(np.abs(render[ys[ok], xs[ok]] - render[qy[ok], qx[ok]]).mean(axis=1))
+    ring = cv2.dilate(u8, np.ones((13, 13), np.uint8)).astype(bool) & ~cv2.dilate(u8, np.ones((5, 5), np.uint8)).astype(
+        bool
+    )
+    return {
+        "outside_max": round(float(diff.max()), 4),
+        "outside_mean": round(float(diff.mean()), 5),
+        "outside_psnr": round(float(10 * np.log10(1 / mse)), 2) if mse > 0 else None,
+        "contour_jump": round(float(np.concatenate(jumps).mean()), 4),
+        "hole_contrast": round(float(np.abs(render[mask].mean(axis=0) - render[ring].mean(axis=0)).mean()), 4),
+    }
 
 
 def ask_nouns(vlm, groups, images, labels, out: Path) -> list[str]:
@@ -392,23 +430,33 @@ def main(argv=None) -> int:
         ]
     )
 
-    # 6. the doll removed (with the remnants next to it that lie mostly inside its masks), and the doll alone
+    # 6. the doll removed (with the remnants next to it that lie mostly inside its masks), its hole
+    # filled from training photos only, and the doll alone
     extra = remnants(g, cams, sel.masks, ids)
-    no_doll = edit.remove(g, np.union1d(ids, extra))
+    gone = np.union1d(ids, extra)
+    no_doll = edit.remove(g, gone)
     xs.save_ply(out / "snowmiku_no_doll.ply", no_doll, overwrite=True)
     xs.save_ply(out / "snowmiku_doll.ply", edit.keep(g, ids), overwrite=True)
+    t0 = time.perf_counter()
+    fill = edit.fill_hole(g, gone, [cams[v] for v in training])
+    seconds_fill = time.perf_counter() - t0
+    xs.save_ply(out / "snowmiku_filled.ply", fill.gaussians, overwrite=True)
     again = xs.load_ply(out / "snowmiku_no_doll.ply")
+    filled = xs.load_ply(out / "snowmiku_filled.ply")
+    fill_views = [names[training[v]] for v in fill.views]
     rows = []
     for name in REMOVED_VIEWS:
         cam = cams[names.index(name)]
         bare = edit.before_after_render(g, edit.remove(g, ids), cam)
         full = edit.before_after_render(g, again, cam)
+        hole = edit.before_after_render(g, filled, cam)
         rows.append(
             side_by_side(
                 [
                     with_box(np.clip(bare.before, 0, 1), None, f"{name} before"),
                     with_box(np.clip(bare.after, 0, 1), None, "selection removed"),
                     with_box(np.clip(full.after, 0, 1), None, "and its remnants"),
+                    with_box(np.clip(hole.after, 0, 1), None, "filled"),
                 ]
             )
         )
@@ -417,7 +465,40 @@ def main(argv=None) -> int:
         f"{out / 'snowmiku_no_doll.ply'}: {len(again):,} Gaussians ({len(ids):,} selected and {len(extra):,} "
         f"remnants removed); the doll alone in {out / 'snowmiku_doll.ply'}"
     )
-    summary.update(no_doll_gaussians=len(again), remnants_removed=len(extra))
+    print(
+        f"{out / 'snowmiku_filled.ply'}: {len(filled):,} Gaussians ({fill.n_added:,} added, {len(fill.dropped):,} "
+        f"dropped as smear; reference views {', '.join(fill_views)}), {seconds_fill:.1f} s"
+    )
+    summary.update(
+        no_doll_gaussians=len(again),
+        remnants_removed=len(extra),
+        filled_gaussians=len(filled),
+        fill_added=fill.n_added,
+        fill_dropped=len(fill.dropped),
+        fill_views=fill_views,
+        fill_seconds=round(seconds_fill, 1),
+    )
+    if MASKS.is_dir():  # the ghost in the held-out photos, against the hand-checked masks
+        ghost = {}
+        for name, (mask, _) in load_view_masks(MASKS, "doll", [names[v] for v in rendered]).items():
+            cam = cams[names.index(name)]
+            reference = np.clip(xs.render(again, cam).rgb, 0, 1)
+            ghost[name] = {
+                what: ghost_scores(np.clip(xs.render(scene, cam).rgb, 0, 1), reference, mask)
+                for what, scene in (("selection", edit.remove(g, ids)), ("remnants", again), ("filled", filled))
+            }
+        mean = {what: {} for what in ("selection", "remnants", "filled")}
+        for what, m in mean.items():
+            for k in GHOST_KEYS:  # a PSNR is None where nothing changed
+                values = [v[what][k] for v in ghost.values() if v[what][k] is not None]
+                m[k] = round(float(np.mean(values)), 5) if values else None
+        for what, m in mean.items():
+            print(
+                f"ghost, {what:9s} ({len(ghost)} held-out views): contour jump {m['contour_jump']:.4f}, "
+                f"hole contrast {m['hole_contrast']:.4f}; outside the mask (+3 px) against the removal: "
+                f"max {m['outside_max']:.3f}, mean {m['outside_mean']:.4f}"
+            )
+        summary.update(ghost=ghost, ghost_mean=mean)
 
     for name, picture in pictures.items():
         save_png(out / f"snowmiku_doll_{name}.png", picture, overwrite=True)

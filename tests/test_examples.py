@@ -178,6 +178,11 @@ def test_snowmiku_doll_on_the_real_scene(shared_data, tmp_path):
     assert s["weight_inside_mean"] > 0.7, s["box_checks"]
     removed = s["group_size"] + s["remnants_removed"]
     assert s["no_doll_gaussians"] == len(xs.load_ply(out / "snowmiku_no_doll.ply")) == 105_308 - removed
+    filled = len(xs.load_ply(out / "snowmiku_filled.ply"))
+    assert filled == s["filled_gaussians"] == s["no_doll_gaussians"] - s["fill_dropped"] + s["fill_added"]
+    assert s["fill_added"] > 0 and s["fill_views"] and not set(s["fill_views"]) & set(s["box_checks"])
+    assert set(s["ghost"]) == set(s["box_checks"])  # measured in the held-out photos rendered
+    assert s["ghost_mean"]["filled"]["hole_contrast"] < s["ghost_mean"]["remnants"]["hole_contrast"]
     assert all((figures / f"snowmiku_doll_{n}.png").is_file() for n in snowmiku_doll.FIGURES)
     # the pictures are not replaced without --overwrite
     assert snowmiku_doll.main([*small, "--out", str(tmp_path / "out2")]) == 2

@@ -298,6 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--tint", type=_floats(3, "an RGB colour in [0, 1]"), metavar="R,G,B", help="blend the colour towards R,G,B"
     )
     e.add_argument(
+        "--fill",
+        action="store_true",
+        help="with --remove: fill the hole it leaves with new Gaussians, from the scene's cameras (edit.fill_hole)",
+    )
+    e.add_argument(
         "--keep-view-dependent", action="store_true", help="with --recolor: keep the view-dependent SH terms"
     )
     e.add_argument("--strength", type=float, default=0.5, help="with --tint: blend strength in [0, 1] (default 0.5)")

@@ -171,6 +171,8 @@ def cmd_edit(args) -> int:
         raise FileExistsError(f"{out}: file exists; pass --overwrite to replace it")
     if (args.text is None) == (args.ids is None):
         raise ValueError("give a query text or --ids FILE (one of them)")
+    if args.fill and not args.remove:
+        raise ValueError("--fill goes with --remove: it fills the hole the removed selection leaves")
     built = open_built(args.out_dir)
     g = built.scene.gaussians
     if args.ids:
@@ -182,7 +184,14 @@ def cmd_edit(args) -> int:
         ids = sel.gaussians
     if not len(ids):
         raise ValueError("the selection is empty: nothing to edit (try a lower --threshold or another text)")
-    if args.remove:
+    if args.remove and args.fill:
+        fill = edit.fill_hole(g, ids, built.scene.cameras)
+        edited = fill.gaussians
+        what = (
+            f"removed and the hole filled from {len(fill.views)} of the {len(built.scene.cameras)} cameras "
+            f"({fill.n_added:,} Gaussians added, {len(fill.dropped):,} dropped as smear)"
+        )
+    elif args.remove:
         edited, what = edit.remove(g, ids), "removed"
     elif args.keep:
         edited, what = edit.keep(g, ids), "kept alone"

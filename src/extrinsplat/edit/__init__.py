@@ -8,11 +8,13 @@ length N). Cleaning up a selection (`grow`, `shrink`, `drop_outliers`, `largest_
 `crop_box`; module `extrinsplat.edit.selection`) returns new ids; the edits (`remove`, `keep`,
 `translate`, `rotate`, `scale`, `recolor`, `tint`; module `extrinsplat.edit.transforms`) return
 new Gaussians; `highlight_render` and `before_after_render` (module `extrinsplat.edit.render`)
-draw them. Inputs stay unchanged; write the result with `extrinsplat.save_ply`, which writes the
-INRIA PLY layout that common 3DGS viewers open. See `extrinsplat.edit.transforms` for the
-geometry and colour conventions.
+draw them. `fill_hole` (module `extrinsplat.edit.fill`) removes an object and fills the hole it
+leaves with new Gaussians on the surface behind it, without training. Inputs stay unchanged;
+write the result with `extrinsplat.save_ply`, which writes the INRIA PLY layout that common
+3DGS viewers open. See `extrinsplat.edit.transforms` for the geometry and colour conventions.
 """
 
+from extrinsplat.edit.fill import HoleFill, fill_hole, hole_mask
 from extrinsplat.edit.render import BeforeAfter, HighlightRender, before_after_render, highlight_render
 from extrinsplat.edit.selection import (
     crop_box,
@@ -60,4 +62,7 @@ __all__ = [
     "highlight_render",
     "BeforeAfter",
     "before_after_render",
+    "HoleFill",
+    "fill_hole",
+    "hole_mask",
 ]

@@ -1,0 +1,233 @@
+"""edit.fill_hole: a removed object's hole filled with new Gaussians on the surface behind it.
+
+The synthetic scene is a textured wall with a sphere in front of it, "trained" as a capture is:
+the patch of wall that no camera sees behind the sphere is missing, and a few dark Gaussians
+(the smear) sit between the sphere and the wall there. Removing the sphere leaves a dark hole;
+the fill must bring back the wall there, seen from a view none of the fill's cameras is.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from extrinsplat import edit
+from extrinsplat.io.cameras import Camera
+from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
+from extrinsplat.io.ply import load_ply
+from extrinsplat.raster import render
+
+WALL_Y, RADIUS, GAP = 2.0, 0.7, 0.35  # the wall plane y = 2, the sphere at the origin, the unseen patch
+
+
+def _wall_colour(x, z):
+    """A smooth texture on the wall: RGB in [0.2, 0.8], affine in x and z."""
+    return np.stack([0.5 + 0.1 * x, 0.45 + 0.12 * z, 0.5 - 0.05 * x + 0.05 * z], axis=1)
+
+
+def _splats(means, colours, scale, opacity=0.95) -> Gaussians:
+    n = len(means)
+    sh = ((np.asarray(colours) - 0.5) / SH_C0)[:, None, :]
+    return Gaussians(means, np.tile([1.0, 0, 0, 0], (n, 1)), np.full((n, 3), scale), np.full(n, opacity), sh)
+
+
+def _wall(gap: bool) -> Gaussians:
+    x, z = np.meshgrid(np.arange(-3.0, 3.0, 0.04), np.arange(-2.0, 2.0, 0.04))
+    x, z = x.ravel(), z.ravel()
+    if gap:
+        keep = np.hypot(x, z) > GAP
+        x, z = x[keep], z[keep]
+    means = np.stack([x, np.full_like(x, WALL_Y), z], axis=1)
+    return _splats(means, _wall_colour(x, z), 0.03, 0.99)
+
+
+def _scene():
+    """(scene, sphere ids, smear ids, the complete wall): the wall with its unseen patch missing,
+    the smear in that patch, the sphere in front."""
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(1500, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    sphere = _splats(RADIUS * d, np.tile([0.9, 0.1, 0.1], (1500, 1)), 0.06)
+    r, t = GAP * np.sqrt(rng.uniform(size=60)), rng.uniform(0, 2 * np.pi, 60)
+    smear_means = np.stack([r * np.cos(t), np.full(60, WALL_Y - 0.3), r * np.sin(t)], axis=1)
+    smear = _splats(smear_means, np.full((60, 3), 0.1), 0.05, 0.6)
+    wall = _wall(gap=True)
+    g = concatenate([wall, smear, sphere])
+    smear_ids = np.arange(len(wall), len(wall) + 60)
+    return g, np.arange(len(wall) + 60, len(g)), smear_ids, _wall(gap=False)
+
+
+def _cams(width=64, height=48):
+    eyes = [(x, -5.0, z) for x in (-1.2, 0.0, 1.2) for z in (-0.4, 0.4)]
+    return [
+        Camera.look_at(e, (0, WALL_Y, 0), width=width, height=height, fov_x_deg=50, name=f"c{i}")
+        for i, e in enumerate(eyes)
+    ]
+
+
+NEW_VIEW = Camera.look_at((0.7, -4.6, 0.25), (0, WALL_Y, 0), width=64, height=48, fov_x_deg=50, name="new")
+
+
+@pytest.fixture(scope="module")
+def filled():
+    g, sphere, smear, complete = _scene()
+    return g, sphere, smear, complete, edit.fill_hole(g, sphere, _cams())
+
+
+def test_the_hole_is_the_sphere_in_a_view():
+    g, sphere, _, _ = _scene()
+    hole = edit.hole_mask(g, sphere, NEW_VIEW, dilate=0)
+    alone = render(g.subset(sphere), NEW_VIEW).alpha
+    assert hole.dtype == bool and hole.shape == (48, 64)
+    assert hole[alone > 0.9].all() and not hole[alone < 0.01].any()
+    assert edit.hole_mask(g, sphere, NEW_VIEW, dilate=2).sum() > hole.sum()
+
+
+@pytest.mark.parametrize("color, tolerance", [("telea", 0.08), ("harmonic", 0.02)])
+def test_the_filled_wall_matches_the_complete_wall_from_a_new_view(filled, color, tolerance):
+    g, sphere, smear, complete, fill = filled
+    if color != "telea":  # the fixture's fill is the default's
+        fill = edit.fill_hole(g, sphere, _cams(), color=color)
+    hole = edit.hole_mask(g, sphere, NEW_VIEW, dilate=0)
+    truth = render(complete, NEW_VIEW).rgb
+    removed = render(edit.remove(g, sphere), NEW_VIEW).rgb
+    out = render(fill.gaussians, NEW_VIEW).rgb
+    gap = np.abs(removed - truth).mean(axis=2)
+    patch = hole & (gap > 0.05)  # the unseen patch of wall: the removal alone shows dark smear and black there
+    err = np.abs(out - truth).mean(axis=2)
+    assert patch.sum() > 30 and gap[patch].mean() > 0.2
+    assert err[patch].mean() < tolerance, err[patch].mean()
+    assert err[hole].mean() < tolerance / 2, err[hole].mean()
+    # outside the hole (and a 2 px margin) the scene without the sphere is unchanged
+    margin = edit.hole_mask(g, sphere, NEW_VIEW, dilate=2)
+    assert np.abs(out - removed)[~margin].max() < 2e-3
+
+
+def test_what_was_added_and_dropped(filled):
+    g, sphere, smear, _, fill = filled
+    assert fill.n_added > 0 and len(fill.views) >= 1 and (fill.filled_pixels > 0).all()
+    assert set(smear) <= set(fill.dropped.tolist())  # seen only where the sphere stood
+    assert not set(fill.dropped.tolist()) & set(sphere.tolist())
+    assert len(fill.gaussians) == len(g) - len(sphere) - len(fill.dropped) + fill.n_added
+    kept = np.setdiff1d(np.arange(len(g)), np.union1d(sphere, fill.dropped))
+    np.testing.assert_array_equal(fill.gaussians.means[: len(kept)], g.means[kept])  # in the original order
+    new = fill.gaussians.subset(np.arange(len(kept), len(fill.gaussians)))
+    assert (new.sh[:, 1:] == 0).all() and np.allclose(new.opacities, 0.95)
+    assert new.means[:, 1].min() > WALL_Y - 0.05  # on the wall or behind it, never in front
+
+
+def test_a_plane_behind_is_continued_exactly():
+    # inverse depth of a plane is affine in the pixel coordinates, so the harmonic fill is exact
+    g, sphere, _, _ = _scene()
+    fill = edit.fill_hole(g, sphere, _cams(), views=[2], carve_margin=None, smear_ratio=None)
+    new = fill.gaussians.means[len(fill.gaussians) - fill.n_added :]
+    assert fill.n_added == fill.filled_pixels[0] > 50
+    # one plane, parallel to the wall (the ring's expected depth is pulled a little towards the smear kept here)
+    centred = new - new.mean(axis=0)
+    normal = np.linalg.svd(centred)[2][2]
+    assert np.abs(centred @ normal).max() < 2e-4 and abs(normal[1]) > 1 - 1e-6
+    np.testing.assert_allclose(new[:, 1], WALL_Y, atol=0.01)
+
+
+def test_later_views_fill_only_what_is_not_covered():
+    g, sphere, _, _ = _scene()
+    one = edit.fill_hole(g, sphere, _cams(), views=[2])
+    two = edit.fill_hole(g, sphere, _cams(), views=[2, 3])
+    assert two.filled_pixels[0] == one.filled_pixels[0]
+    assert two.filled_pixels[1] < 0.5 * two.filled_pixels[0]
+    blocks = edit.fill_hole(g, sphere, _cams(), views=[2], block=2, size=1.5)
+    assert blocks.n_added < 0.4 * one.n_added
+
+
+def test_reference_views_see_the_object_whole():
+    g, sphere, _, _ = _scene()
+    cams = _cams()
+    # a close camera sees the sphere cut by the border: never a reference view
+    close = Camera.look_at((0, -1.2, 0), (0, WALL_Y, 0), width=64, height=48, fov_x_deg=50, name="close")
+    assert edit.hole_mask(g, sphere, close)[0].any()
+    fill = edit.fill_hole(g, sphere, [close, *cams], n_views=3)
+    assert 0 not in fill.views.tolist() and len(fill.views) == 3
+    with pytest.raises(ValueError, match="no camera sees the object whole"):
+        edit.fill_hole(g, sphere, [close])
+
+
+def test_bad_input_is_refused():
+    g, sphere, _, _ = _scene()
+    cams = _cams()
+    away = Camera.look_at((0, 5.0, 0), (0, 10.0, 0), width=32, height=24, name="away")
+    cases = [
+        (dict(ids=[len(g)]), ValueError, "range|0\\.\\."),
+        (dict(ids=[]), ValueError, "empty"),
+        (dict(cams=[]), ValueError, "at least one camera"),
+        (dict(cams=[away]), ValueError, "no camera sees the object whole"),
+        (dict(views=[len(cams)]), ValueError, "camera indices"),
+        (dict(views=[0.5]), ValueError, "camera indices"),
+        (dict(n_views=0), ValueError, "n_views"),
+        (dict(block=0), ValueError, "block"),
+        (dict(size=-1.0), ValueError, "size"),
+        (dict(thickness=0.0), ValueError, "thickness"),
+        (dict(opacity=1.5), ValueError, "opacity"),
+        (dict(color="mean"), ValueError, "color"),
+        (dict(smear_ratio=-0.1), ValueError, "smear_ratio"),
+        (dict(carve_margin=float("nan")), ValueError, "carve_margin"),
+        (dict(share=0.0), ValueError, "share"),
+        (dict(cams=["c0"]), TypeError, "Camera"),
+    ]
+    for change, error, match in cases:
+        kw = dict(ids=sphere, cams=cams)
+        kw.update(change)
+        with pytest.raises(error, match=match):
+            edit.fill_hole(g, kw.pop("ids"), kw.pop("cams"), **kw)
+    with pytest.raises(ValueError, match="holds no pixel"):
+        edit.fill_hole(g, sphere, [*cams, away], views=[len(cams)])
+
+
+@pytest.mark.realdata
+def test_the_doll_of_the_real_scene_leaves_a_fainter_ghost(shared_data):
+    """The Snow Miku doll, selected from its box in the prompt photo alone, removed and filled
+    from every 4th training photo: in the held-out front view the colour jump across the
+    hand-checked mask's contour falls, and outside the mask the scene stays as it was."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+    import snowmiku_doll as sd
+
+    from extrinsplat.evaluation.views import load_view_masks
+    from extrinsplat.masks.prompted import select_by_prompt
+
+    data = shared_data("snowmiku")
+    shared_data("snowmiku", "trained", "point_cloud.ply")
+    g, cams = sd.load_scene(data)
+    names = [c.name for c in cams]
+    training = [v for v in range(len(cams)) if v % sd.HOLDOUT_EVERY]
+    prompt = names.index(sd.PROMPT_VIEW)
+    sel = select_by_prompt(g, cams, None, prompt, box=sd.PROMPT_BOX, views=[prompt], rounds=0)
+    fill = edit.fill_hole(g, sel.gaussians, [cams[v] for v in training[::4]])
+    assert fill.n_added > 5_000 and not set(fill.views.tolist()) - set(range(len(training[::4])))
+    ((mask, _),) = load_view_masks(sd.MASKS, "doll", ["20240212_003919"]).values()
+    cam = cams[names.index("20240212_003919")]
+    removed = np.clip(render(edit.remove(g, sel.gaussians), cam).rgb, 0, 1)
+    out = np.clip(render(fill.gaussians, cam).rgb, 0, 1)
+    before, after = sd.ghost_scores(removed, removed, mask), sd.ghost_scores(out, removed, mask)
+    assert after["contour_jump"] < 0.7 * before["contour_jump"], (before, after)
+    assert after["hole_contrast"] < 0.7 * before["hole_contrast"], (before, after)
+    assert after["outside_mean"] < 0.01, after
+
+
+def test_the_command_line_fills_after_removing(tmp_path, capsys):
+    from helpers import run_cli
+
+    out = tmp_path / "demo"
+    assert run_cli("demo", "--views", "4", "--gaussians-per-object", "200", "--size", "64x48", "--out", out) == 0
+    capsys.readouterr()
+    assert run_cli("edit", out, "mug", "--remove", "--out", tmp_path / "removed.ply") == 0
+    assert run_cli("edit", out, "mug", "--remove", "--fill", "--out", tmp_path / "filled.ply") == 0
+    printed = capsys.readouterr().out
+    assert "the hole filled from" in printed and "Gaussians added" in printed
+    removed, filled = load_ply(tmp_path / "removed.ply"), load_ply(tmp_path / "filled.ply")
+    assert len(filled) != len(removed)
+    assert run_cli("edit", out, "mug", "--tint", "0,0,1", "--fill", "--out", tmp_path / "x.ply") == 2
+    assert "--fill goes with --remove" in capsys.readouterr().err
+    assert not (tmp_path / "x.ply").exists()
