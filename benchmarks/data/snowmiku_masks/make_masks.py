@@ -108,7 +108,9 @@ DOOR = {
     "20240212_003936": dict(polygon=[(168, 0), (248, 0), (248, 186), (168, 186)]),
     # the strip of wood above the doll's head (x 144-176: left of it the plain wall, right the blinds)
     "20240212_004107": dict(polygon=[(144, 0), (176, 0), (176, 115), (144, 115)]),
-    "20240212_004121": dict(polygon=[(184, 0), (248, 0), (248, 186), (182, 186)]),
+    # the wood from x 176-174 (the wall left of it above the doll's hood), lower down in the doll's
+    # shadow to its left edge at x 162
+    "20240212_004121": dict(polygon=[(176, 0), (248, 0), (248, 186), (162, 186), (162, 100), (172, 58), (174, 30)]),
     # the lower edge: where the duvet in front of the door meets its wood, from under the sleeve
     "20240212_004138": dict(polygon=[(133, 0), (242, 0), (241, 176), (213, 177), (166, 145), (133, 145)]),
 }
