@@ -43,6 +43,8 @@ RULES = {
     # the clean rule propagating only into views that see half as many of the selection's centres
     # as the prompt view (min_visible)
     "clean_visible": {"rule": "clean", "min_visible": 0.5},
+    # the clean rule with the vote against members behind the object (behind_tol)
+    "clean_behind": {"rule": "clean", "behind_tol": 0.1},
 }
 
 
@@ -52,7 +54,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--rules",
         default="paper,clean",
-        help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks, clean_visible",
+        help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks, clean_visible, clean_behind",
     )
     p.add_argument(
         "--propagate-every",

@@ -474,3 +474,37 @@ def test_min_visible_skips_the_views_that_hide_the_object():
     assert 0 < len(kept) < len(plain.masks) - 1  # some views left out, some kept
     with pytest.raises(ValueError, match="min_visible must be"):
         select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, min_visible=0.0)
+
+
+def test_behind_votes_count_the_members_the_object_hides():
+    from extrinsplat.masks.propagation import behind_votes
+
+    scene = _scene()
+    cams, g = scene.cameras, scene.gaussians
+    truth0 = sy.render_label_images(scene, cams[0])[0]
+    k = 3
+    rows, cols = np.nonzero(truth0 == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    sel = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1)
+    ids = sel.gaussians
+    depths = {v: xs.render(g, cams[v]).depth for v in sel.masks}
+    inside, behind = behind_votes(g, cams, sel.masks, ids, depths, 0.1)
+    assert inside.shape == behind.shape == (len(ids),) and (behind <= inside).all()
+    assert (inside > 0).mean() > 0.9 and (2 * behind < inside).mean() > 0.9  # the object itself stays
+    # copies of the members pushed along view 0's rays to 3x their distance: behind the object there
+    viewmat = np.asarray(cams[0].viewmat, np.float64)
+    eye = -viewmat[:3, :3].T @ viewmat[:3, 3]
+    both = g.subset(np.concatenate([np.arange(len(g)), ids]))
+    means = np.asarray(both.means, np.float64)
+    means[len(g) :] = eye + 3.0 * (means[len(g) :] - eye)
+    both = both.replace(means=means.astype(both.means.dtype))
+    copies = np.arange(len(g), len(both))
+    inside2, behind2 = behind_votes(both, cams, {0: sel.masks[0]}, np.concatenate([ids, copies]), {0: depths[0]}, 0.1)
+    held = inside2[len(ids) :] > 0
+    assert held.mean() > 0.9 and (behind2[len(ids) :][held] == 1).all()
+    voted = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1, behind_tol=0.1)
+    assert set(voted.gaussians) <= set(ids) and len(voted.gaussians) > 0.9 * len(ids)
+    with pytest.raises(ValueError, match="behind_tol must be"):
+        select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, behind_tol=-1.0)

@@ -49,6 +49,7 @@ from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.io.views import resolve_views
 from extrinsplat.masks.propagation import (
     band_region,
+    behind_votes,
     depth_clip,
     disagreeing_views,
     fill_small_holes,
@@ -545,6 +546,7 @@ def select_by_prompt(
     band: float | None = None,
     mask_check: float | None = None,
     min_visible: float | None = None,
+    behind_tol: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -622,6 +624,11 @@ def select_by_prompt(
         (`visible_centres`): where the object is hidden, the few members seen are strays, and
         their silhouette grows into whatever surrounds them. None (both rules): every view where
         the selection's silhouette is not empty.
+    behind_tol : float, optional
+        Beyond the paper, > 0: after the last round, drop the members whose centre, in at least
+        half of the views whose masks hold it, lies deeper than the object's far end there (the
+        depth range of its visible centres) by more than this fraction: what the object hides
+        (`behind_votes`). None: no such vote.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -646,6 +653,7 @@ def select_by_prompt(
     band = preset.get("band") if band is None else band
     mask_check = preset.get("mask_check") if mask_check is None else mask_check
     min_visible = preset.get("min_visible") if min_visible is None else min_visible
+    behind_tol = preset.get("behind_tol") if behind_tol is None else behind_tol
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
@@ -656,6 +664,8 @@ def select_by_prompt(
         raise ValueError(f"mask_check must be in (0, 1], got {mask_check}")
     if min_visible is not None and not min_visible > 0:
         raise ValueError(f"min_visible must be > 0, got {min_visible}")
+    if behind_tol is not None and not behind_tol > 0:
+        raise ValueError(f"behind_tol must be > 0, got {behind_tol}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -736,6 +746,9 @@ def select_by_prompt(
         history.append(PromptRound(r, len(ids), jac, areas, time.perf_counter() - start))
         if jac >= min_jaccard:
             break
+    if behind_tol is not None and len(ids):  # a vote over the last round's views
+        inside, behind = behind_votes(g, cams, masks, ids, {v: scene_depth(v) for v in masks}, behind_tol)
+        ids = ids[(inside == 0) | (2 * behind < inside)]
     used = np.array([view] + [v for v in others if v in masks], np.int64)
     return PromptedSelection(ids, view, used, masks, tuple(history), _LabelImages(cams, masks))
 

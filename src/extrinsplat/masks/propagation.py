@@ -15,6 +15,7 @@ from scipy import ndimage
 
 __all__ = [
     "band_region",
+    "behind_votes",
     "depth_clip",
     "disagreeing_views",
     "fill_small_holes",
@@ -143,6 +144,55 @@ def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q:
     if zs.size < 10:
         return None
     return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+
+
+def behind_votes(g, cams, masks: dict, ids, depths: dict, rel_tol: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """Per member, the mask views that hold its centre, and those of them where it lies behind the object.
+
+    Behind means deeper than the far end of the object's depth range in that view (the range
+    of its visible centres, object_depth_range) by more than rel_tol of it: what a view's mask
+    holds at such a depth is something the object hides, not the object. W1 > W0 (ExtrinSplat
+    (CVPR 2026), Sec. 3.3, Eq. (3)) keeps a Gaussian hidden behind the object in every view that
+    sees the object, since all its (small) weight falls inside the masks, and the visibility
+    vote cannot see it there either.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene.
+    cams : sequence of Camera
+        All cameras (indexed by the keys of masks).
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool mask of the object}.
+    ids : array_like
+        (n,) int member ids.
+    depths : dict of int to numpy.ndarray
+        {view index: (H, W) rendered expected depth of the whole scene} for the views of masks.
+    rel_tol : float, optional
+        Relative depth margin past the object's far end.
+
+    Returns
+    -------
+    inside, behind : numpy.ndarray
+        (n,) int64 counts over ids, in their order; behind <= inside.
+    """
+    ids = np.asarray(ids, np.int64)
+    pts = np.asarray(g.means, np.float64)[ids]
+    inside, behind = np.zeros(len(ids), np.int64), np.zeros(len(ids), np.int64)
+    for v, mask in masks.items():
+        cam = cams[v]
+        span = object_depth_range(g, cam, ids, depths[v])
+        if span is None:
+            continue
+        uv, z = cam.project(pts)
+        with np.errstate(invalid="ignore"):
+            x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+            ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
+        held = np.zeros(len(ids), bool)
+        held[ok] = mask[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+        inside += held
+        behind += held & (z > span[1] * (1 + rel_tol))
+    return inside, behind
 
 
 def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05) -> int:
