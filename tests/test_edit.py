@@ -345,14 +345,11 @@ def test_before_after_render_shows_where_the_edit_is(scene):
 
 
 def test_edit_package_keeps_every_name():
-    from extrinsplat.edit import render, selection, transforms
+    from extrinsplat.edit import fill, render, selection, transforms
 
+    rooms = (selection, transforms, render, fill)
     for name in edit.__all__:
-        assert (
-            getattr(edit, name) is getattr(selection, name, None)
-            or getattr(edit, name) is getattr(transforms, name, None)
-            or getattr(edit, name) is getattr(render, name, None)
-        )
+        assert any(getattr(edit, name) is getattr(room, name, None) for room in rooms), name
     for old in (
         "selection_ids",
         "grow",

@@ -106,15 +106,19 @@ def _oracle(scene, cam_of_image):
     return segment
 
 
+def _oracle_prompt(scene, k=3):
+    """(k, box around object k in view 0, blank images, the oracle segmenter over them)."""
+    cams = scene.cameras
+    rows, cols = np.nonzero(sy.render_label_images(scene, cams[0])[0] == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    return k, box, images, _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+
+
 def test_select_by_prompt_with_an_oracle_segmenter():
     scene = _scene()
     cams = scene.cameras
-    truth0 = sy.render_label_images(scene, cams[0])[0]
-    k = 3
-    rows, cols = np.nonzero(truth0 == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    k, box, images, seg = _oracle_prompt(scene)
     sel = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=3)
     assert isinstance(sel, PromptedSelection) and sel.view == 0 and sel.views[0] == 0
     true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
@@ -292,12 +296,7 @@ if __name__ == "__main__":
 def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
     scene = _scene()
     cams = scene.cameras
-    truth0 = sy.render_label_images(scene, cams[0])[0]
-    k = 3
-    rows, cols = np.nonzero(truth0 == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    k, box, images, seg = _oracle_prompt(scene)
     true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
     paper = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2)
     ruled = select_by_prompt(
@@ -414,12 +413,7 @@ def test_disagreeing_views_is_relative_to_the_median():
 def test_mask_check_leaves_out_one_corrupted_propagated_mask():
     scene = _scene()
     cams = scene.cameras
-    truth0 = sy.render_label_images(scene, cams[0])[0]
-    k = 3
-    rows, cols = np.nonzero(truth0 == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    oracle = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    k, box, images, oracle = _oracle_prompt(scene)
     # the propagated view where another object shows largest against the object: its mask spills
     # onto that object (20 times the object's own area in view 3)
     truths = [sy.render_label_images(scene, c)[0] for c in cams]
@@ -455,12 +449,7 @@ def test_min_visible_skips_the_views_that_hide_the_object():
 
     scene = _scene()
     cams, g = scene.cameras, scene.gaussians
-    truth0 = sy.render_label_images(scene, cams[0])[0]
-    k = 3
-    rows, cols = np.nonzero(truth0 == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    k, box, images, seg = _oracle_prompt(scene)
     first = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=0)
     seen = np.array([visible_centres(g, c, first.gaussians, xs.render(g, c).depth) for c in cams])
     assert seen[0] > 0 and seen.min() < seen.max()
@@ -481,12 +470,7 @@ def test_behind_votes_count_the_members_the_object_hides():
 
     scene = _scene()
     cams, g = scene.cameras, scene.gaussians
-    truth0 = sy.render_label_images(scene, cams[0])[0]
-    k = 3
-    rows, cols = np.nonzero(truth0 == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    seg = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    k, box, images, seg = _oracle_prompt(scene)
     sel = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1)
     ids = sel.gaussians
     depths = {v: xs.render(g, cams[v]).depth for v in sel.masks}
