@@ -318,6 +318,11 @@ def test_cli_select_starts_an_index_folder(demo_dir, tmp_path, capsys):
     built = open_built(out)
     assert built.index.object_ids == ("L0_1",) and len(built.scene.gaussians) == len(state.gaussians)
     assert xs.query(built.index, "thermos", built.encoder).object_ids == ("L0_1",)
+    other = ["--out", str(tmp_path / "other"), "--rounds", "1", "--rule", "clean"]
+    assert main([*args[:-2], *other, "--min-visible", "0.5", "--behind-tol", "0.1"]) == 0
+    assert open_built(tmp_path / "other").index.object_ids == ("L0_1",)
+    with pytest.raises(SystemExit):
+        main([*args, "--behind-tol", "-1"])
     assert (
         main(["select", str(demo_dir / "scene"), "--view", "nope", "--box", box, "--nouns", "x", "--out", str(out)])
         == 2

@@ -40,6 +40,16 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a number above 0, got {text!r}")
+    return value
+
+
 def _positive_int(text: str) -> int:
     value = int(text)
     if value < 1:
@@ -351,6 +361,18 @@ def build_parser() -> argparse.ArgumentParser:
             "paper: W1 > W0 alone (default); clean: also the visibility vote, holes, depth, GrabCut's growth "
             "band and the propagated masks' check (docs/snowmiku_doll.md)"
         ),
+    )
+    sl.add_argument(
+        "--min-visible",
+        type=_positive_float,
+        help="propagate only into photos that see at least this fraction as many of the selection's centres "
+        "as the prompt photo (e.g. 0.5; select_by_prompt's min_visible)",
+    )
+    sl.add_argument(
+        "--behind-tol",
+        type=_positive_float,
+        help="after the last round, drop the members that lie behind the object by this fraction of its depth "
+        "in most of the photos (e.g. 0.1; select_by_prompt's behind_tol)",
     )
     sl.add_argument("--ply", help="the trained PLY, when the folder keeps it elsewhere")
     sl.add_argument("--images", help="the photos' folder, when the folder does not say")

@@ -67,7 +67,8 @@ def cmd_select(args) -> int:
     points = None if args.points is None else np.asarray(args.points, np.float64).reshape(-1, 2) * [sx, sy]
     state = ViewerState(scene.gaussians, scene.cameras, index, encoder, out, scene.image)
     t0 = time.perf_counter()
-    result = state.prompt(v, box=box, points=points, rounds=args.rounds, rule=args.rule)
+    options = {k: getattr(args, k) for k in ("min_visible", "behind_tol") if getattr(args, k, None) is not None}
+    result = state.prompt(v, box=box, points=points, rounds=args.rounds, rule=args.rule, **options)
     oid = state.add_pending(nouns)
     print(
         f"{oid}: {result.gaussians.size:,} Gaussians from view {args.view!r} ({len(result.views)} views, "
