@@ -29,7 +29,7 @@ that resolution this script
 
 Pictures (OUT/snowmiku_doll_*.png, and in --figures when given): prompt, keyviews, heldout,
 removed (before, the selection removed, with its remnants, the hole filled). OUT/summary.json
-holds every figure printed. About a minute and a half on 2 CPU cores; see
+holds every figure printed. About half a minute on 2 idle CPU cores; see
 docs/snowmiku_doll.md for the pictures and the measured numbers.
 """
 
@@ -83,7 +83,15 @@ CHECK_BOXES = {
 REMOVED_VIEWS = ("20240212_003919", "20240212_004121")  # held-out views of the removal picture
 DEFAULT_NOUNS = "plush doll,snow miku,doll,toy,figure"
 FIGURES = ("prompt", "keyviews", "heldout", "removed")
-GHOST_KEYS = ("outside_max", "outside_mean", "outside_psnr", "contour_jump", "hole_contrast")
+GHOST_KEYS = (
+    "outside_max",
+    "outside_mean",
+    "outside_psnr",
+    "outside_changed",
+    "contour_jump",
+    "hole_contrast",
+    "hole_texture",
+)
 YELLOW, RED = (255, 230, 0), np.array([1.0, 0.0, 0.3])
 
 
@@ -204,7 +212,12 @@ def ghost_scores(render: np.ndarray, reference: np.ndarray, mask: np.ndarray, ma
     outside the mask dilated by `margin` px (max and mean absolute difference, PSNR);
     contour_jump: the mean absolute colour difference over the pixel pairs 2 px apart (along
     the rows and columns) that straddle the mask's contour; hole_contrast: the mean absolute
-    difference between the mean colours inside the mask and in a ring 3-6 px outside it.
+    difference between the mean colours inside the mask and in a ring 3-6 px outside it;
+    outside_changed: the share of the pixels outside the dilated mask whose colour (mean over RGB)
+    changed by more than 0.05; hole_texture: the texture inside the mask (eroded by 3 px) against
+    that in a ring 4-12 px outside it, as the ratio of the median absolute band-pass (grey, Gaussian
+    blur sigma 1 px minus sigma 3 px) of the two: about 1 where the hole has its surroundings'
+    grain, well below 1 for a smooth patch.
     """
     u8 = mask.astype(np.uint8)
     outside = ~cv2.dilate(u8, np.ones((2 * margin + 1,) * 2, np.uint8)).astype(bool)
@@ -221,12 +234,21 @@ def ghost_scores(render: np.ndarray, reference: np.ndarray, mask: np.ndarray, ma
     ring = cv2.dilate(u8, np.ones((13, 13), np.uint8)).astype(bool) & ~cv2.dilate(u8, np.ones((5, 5), np.uint8)).astype(
         bool
     )
+    grey = render.mean(axis=2)
+    band = np.abs(cv2.GaussianBlur(grey, (0, 0), 1.0) - cv2.GaussianBlur(grey, (0, 0), 3.0))
+    inner = cv2.erode(u8, np.ones((7, 7), np.uint8)).astype(bool)
+    around = cv2.dilate(u8, np.ones((25, 25), np.uint8)).astype(bool) & ~cv2.dilate(
+        u8, np.ones((7, 7), np.uint8)
+    ).astype(bool)
+    texture = float(np.median(band[inner]) / max(np.median(band[around]), 1e-9)) if inner.any() else None
     return {
         "outside_max": round(float(diff.max()), 4),
         "outside_mean": round(float(diff.mean()), 5),
         "outside_psnr": round(float(10 * np.log10(1 / mse)), 2) if mse > 0 else None,
+        "outside_changed": round(float((diff.mean(axis=1) > 0.05).mean()), 5),
         "contour_jump": round(float(np.concatenate(jumps).mean()), 4),
         "hole_contrast": round(float(np.abs(render[mask].mean(axis=0) - render[ring].mean(axis=0)).mean()), 4),
+        "hole_texture": None if texture is None else round(texture, 3),
     }
 
 
@@ -495,8 +517,9 @@ def main(argv=None) -> int:
         for what, m in mean.items():
             print(
                 f"ghost, {what:9s} ({len(ghost)} held-out views): contour jump {m['contour_jump']:.4f}, "
-                f"hole contrast {m['hole_contrast']:.4f}; outside the mask (+3 px) against the removal: "
-                f"max {m['outside_max']:.3f}, mean {m['outside_mean']:.4f}"
+                f"hole contrast {m['hole_contrast']:.4f}, texture {m['hole_texture']:.3f}; outside the mask (+3 px) "
+                f"against the removal: max {m['outside_max']:.3f}, mean {m['outside_mean']:.4f}, "
+                f"{m['outside_changed']:.2%} changed by > 0.05"
             )
         summary.update(ghost=ghost, ghost_mean=mean)
 

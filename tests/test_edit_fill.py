@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from extrinsplat import edit
+from extrinsplat.edit.fill import COLOR_FILLS, exemplar_fill
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
 from extrinsplat.io.ply import load_ply
@@ -85,10 +86,10 @@ def test_the_hole_is_the_sphere_in_a_view():
     assert edit.hole_mask(g, sphere, NEW_VIEW, dilate=2).sum() > hole.sum()
 
 
-@pytest.mark.parametrize("color, tolerance", [("telea", 0.08), ("harmonic", 0.02)])
+@pytest.mark.parametrize("color, tolerance", [("exemplar", 0.08), ("telea", 0.08), ("harmonic", 0.02)])
 def test_the_filled_wall_matches_the_complete_wall_from_a_new_view(filled, color, tolerance):
     g, sphere, smear, complete, fill = filled
-    if color != "telea":  # the fixture's fill is the default's
+    if color != "exemplar":  # the fixture's fill is the default's
         fill = edit.fill_hole(g, sphere, _cams(), color=color)
     hole = edit.hole_mask(g, sphere, NEW_VIEW, dilate=0)
     truth = render(complete, NEW_VIEW).rgb
@@ -103,6 +104,107 @@ def test_the_filled_wall_matches_the_complete_wall_from_a_new_view(filled, color
     # outside the hole (and a 2 px margin) the scene without the sphere is unchanged
     margin = edit.hole_mask(g, sphere, NEW_VIEW, dilate=2)
     assert np.abs(out - removed)[~margin].max() < 2e-3
+
+
+def _striped(h=96, w=128, seed=0):
+    """An image of slanted stripes (period 6 px) with a little noise, and an elliptic hole in it."""
+    y, x = np.mgrid[0:h, 0:w]
+    phase = 2 * np.pi * (x + 0.3 * y) / 6
+    image = np.stack([0.5 + 0.25 * np.sin(phase), 0.4 + 0.15 * np.sin(phase), 0.45 + 0.0 * x], axis=-1)
+    image += np.random.default_rng(seed).normal(0, 0.02, image.shape)
+    hole = ((x - w / 2) / (w / 5)) ** 2 + ((y - h / 2) / (h / 4)) ** 2 < 1
+    return image, hole
+
+
+def _high_pass_std(image, mask):
+    """Standard deviation over the mask of the image (grey) minus its 3 x 3 box mean."""
+    grey = image.mean(axis=2) if image.ndim == 3 else image
+    padded = np.pad(grey, 1, mode="edge")
+    mean = sum(
+        padded[1 + a : 1 + a + grey.shape[0], 1 + b : 1 + b + grey.shape[1]] for a in (-1, 0, 1) for b in (-1, 0, 1)
+    )
+    return float((grey - mean / 9)[mask].std())
+
+
+def test_the_exemplar_fill_carries_the_texture_into_the_hole():
+    import cv2
+
+    image, hole = _striped()
+    out = exemplar_fill(image, hole)
+    assert out.shape == image.shape and np.isfinite(out).all()
+    np.testing.assert_array_equal(out[~hole], image[~hole])  # the known pixels stay
+    np.testing.assert_array_equal(out, exemplar_fill(image, hole))  # deterministic
+    inner = cv2.erode(hole.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    ring = cv2.dilate(hole.astype(np.uint8), np.ones((21, 21), np.uint8)).astype(bool) & ~hole
+    wall = _high_pass_std(image, ring)
+    assert 0.7 * wall < _high_pass_std(out, inner) < 1.3 * wall
+    # the stripes continue: the error is that of the noise and a few misplaced patches,
+    # where a smooth fill (Telea) loses the stripes' amplitude
+    telea = cv2.inpaint((np.clip(image, 0, 1) * 255).astype(np.uint8), hole.astype(np.uint8), 3, cv2.INPAINT_TELEA)
+    assert _high_pass_std(telea / 255.0, inner) < 0.4 * wall
+    assert np.abs(out - image)[inner].mean() < 0.6 * np.abs(telea / 255.0 - image)[inner].mean()
+    # a grey image and a source mask: patches come only from the source
+    grey = exemplar_fill(image[:, :, 0], hole)
+    assert grey.shape == hole.shape and np.isfinite(grey).all()
+    left = np.zeros_like(hole)
+    left[:, :40] = True
+    only_left = exemplar_fill(np.where(left[..., None], image, 0.0), hole, source=left)
+    assert np.isfinite(only_left).all() and only_left[hole].min() >= image[left].min() - 1e-12
+    # no whole source patch: the hole stays NaN
+    assert np.isnan(exemplar_fill(image, hole, source=np.zeros_like(hole))[hole]).all()
+
+
+def test_the_exemplar_fill_follows_its_guide():
+    image, hole = _striped()
+    flipped = image.copy()
+    flipped[:, :, 0] = 1.0 - image[:, :, 0]  # a guide that wants the red stripes' phase reversed
+    free = exemplar_fill(image, hole)
+    guided = exemplar_fill(image, hole, guide=image, guide_weight=4.0)
+    err_free, err_guided = (np.abs(a - image)[hole].mean() for a in (free, guided))
+    assert err_guided < err_free
+    with pytest.raises(ValueError, match="guide"):
+        exemplar_fill(image, hole, guide=image[:10])
+    with pytest.raises(ValueError, match="guide_weight"):
+        exemplar_fill(image, hole, guide=flipped, guide_weight=-1.0)
+    with pytest.raises(ValueError, match="patch"):
+        exemplar_fill(image, hole, patch=0)
+    with pytest.raises(ValueError, match="shape|\\(H, W"):
+        exemplar_fill(image, hole[:10])
+
+
+def _striped_wall_scene():
+    """The test scene with a wall of vertical stripes (period 0.4) behind the sphere."""
+    g, sphere, smear, complete = _scene()
+
+    def striped(w):
+        x = w.means[:, 0]
+        rgb = np.stack([0.5 + 0.3 * np.sin(2 * np.pi * x / 0.4)] * 2 + [np.full_like(x, 0.5)], axis=1)
+        return w.replace(sh=((rgb - 0.5) / SH_C0)[:, None, :].astype(np.float32))
+
+    n_wall = sphere[0] - 60
+    wall = striped(g.subset(np.arange(n_wall)))
+    return concatenate([wall, g.subset(np.arange(n_wall, len(g)))]), sphere, striped(complete)
+
+
+def test_the_exemplar_fill_keeps_a_striped_wall_striped_in_a_new_view():
+    g, sphere, complete = _striped_wall_scene()
+    cams = _cams(128, 96)
+    view = NEW_VIEW.scaled(128, 96)
+    hole = edit.hole_mask(g, sphere, view, dilate=0)
+    truth = render(complete, view).rgb
+    removed = render(edit.remove(g, sphere), view).rgb
+    patch = hole & (np.abs(removed - truth).mean(axis=2) > 0.05)  # the wall no camera saw
+    energy, error = {}, {}
+    for color in COLOR_FILLS:
+        out = render(edit.fill_hole(g, sphere, cams, color=color).gaussians, view).rgb
+        energy[color] = _high_pass_std(out, patch) / _high_pass_std(truth, patch)
+        error[color] = float(np.abs(out - truth)[patch].mean())
+    assert patch.sum() > 100, patch.sum()
+    # the stripes' high-pass energy is kept, and in phase: the error is well below a smooth fill's
+    # (the stripes' period is 8 px here, so Telea's colours below 2 px take a part of their amplitude)
+    assert 0.6 < energy["exemplar"] < 1.4, energy
+    assert energy["telea"] < 0.3 and energy["harmonic"] < 0.3, energy
+    assert error["exemplar"] < 0.7 * min(error["telea"], error["harmonic"]), error
 
 
 def test_what_was_added_and_dropped(filled):

@@ -20,6 +20,11 @@ principle it stays within the range of the ring's values (no overshoot, no spike
 depth is interpolated rather than depth because the inverse depth of a plane is an affine
 function of the pixel coordinates, and affine functions are harmonic (the discrete Laplacian of
 one is exactly 0), so a flat wall or floor behind the object is continued exactly.
+
+Texture. Interpolated colours are smooth, and a smooth patch shows where the object stood
+among the folds of a bed or the grain of a wall. The default colour fill (color="exemplar")
+copies the ring's texture inwards in patches (`exemplar_fill`, after Criminisi et al.), keeping
+of them only the detail finer than 2 px and of Telea's inpainting the rest.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
@@ -36,10 +42,17 @@ from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
 from extrinsplat.raster import INRIA, RasterSettings, contributions, render
 
-__all__ = ["HoleFill", "fill_hole", "hole_mask"]
+__all__ = ["COLOR_FILLS", "HoleFill", "exemplar_fill", "fill_hole", "hole_mask"]
 
 _MIN_ALPHA = 0.5  # a ring pixel's render must be at least this opaque for its depth to count
 _CARVE_STEPS = 9  # the carving tries the depths d * 1.05^k, k < _CARVE_STEPS (up to 1.48 d)
+COLOR_FILLS = ("exemplar", "telea", "harmonic")  # fill_hole's colour fills
+_PATCH = 2  # the exemplar fill's patches are (2 * _PATCH + 1) pixels square
+_SEARCH = 24  # ... taken from the hole's bounding box widened by this many pixels
+_STRIDE = 2  # ... every _STRIDE-th pixel along rows and columns a source patch centre
+_DEPTH_WEIGHT = 1.0  # the ring's inverse depth range counts as this colour difference in the match
+_DETAIL_SIGMA = 2.0  # the exemplar fill keeps Telea's colours below this scale (px), its own detail above
+_GUIDE_WEIGHT = 0.3  # weight of the guide's (Telea's) colours against the known pixels' in the match
 
 
 @dataclass
@@ -103,19 +116,31 @@ def hole_mask(
         For an invalid selection, share or dilate.
     """
     ids = selection_ids(g, ids)
+    _check_hole(share, dilate)
+    return _dilated(_hole(_weight_scene(g, ids), cam, share, settings), int(dilate))
+
+
+def _check_hole(share, dilate) -> None:
     if not 0.0 < share <= 1.0:
         raise ValueError(f"share must be in (0, 1], got {share}")
     if int(dilate) != dilate or dilate < 0:
         raise ValueError(f"dilate must be a whole number >= 0, got {dilate}")
+
+
+def _weight_scene(g: Gaussians, ids: np.ndarray) -> Gaussians:
+    """`g` with colours that render the selection's and every Gaussian's sum of T * alpha."""
     inside = np.zeros(len(g), np.float32)
     inside[ids] = 1.0
     sh = np.zeros((len(g), 1, 3), np.float32)
     sh[:, 0, 0] = (inside - 0.5) / SH_C0  # red: 1 on the selection, so red = its sum of T * alpha
     sh[:, 0, 1] = 0.5 / SH_C0  # green: 1 everywhere, so green = the pixel's sum of T * alpha
-    rgb = render(g.replace(sh=sh), cam, settings=settings).rgb
-    hole = rgb[:, :, 0] >= share * np.maximum(rgb[:, :, 1], 1e-6)
-    hole &= rgb[:, :, 1] > 1e-3
-    return _dilated(hole, int(dilate))
+    return g.replace(sh=sh)
+
+
+def _hole(weighted: Gaussians, cam: Camera, share: float, settings) -> np.ndarray:
+    """(H, W) bool: the undilated hole in one view of `_weight_scene`'s scene."""
+    rgb = render(weighted, cam, settings=settings).rgb
+    return (rgb[:, :, 0] >= share * np.maximum(rgb[:, :, 1], 1e-6)) & (rgb[:, :, 1] > 1e-3)
 
 
 def fill_hole(
@@ -131,7 +156,7 @@ def fill_hole(
     size: float = 0.75,
     thickness: float = 0.1,
     opacity: float = 0.95,
-    color: str = "telea",
+    color: str = "exemplar",
     smear_ratio: float | None = 0.1,
     carve_margin: float | None = 0.1,
     settings: RasterSettings = INRIA,
@@ -145,7 +170,8 @@ def fill_hole(
     the surface behind the object is interpolated from the ring of pixels around the part of
     the hole that the Gaussians added so far do not cover (their alpha < 0.5), in the render of
     the current scene: the inverse expected depth harmonic inside the hole (see the module
-    docstring), the colour by OpenCV's Telea inpainting or harmonic too. Every pixel (or block
+    docstring), the colour by patches copied from around the hole over OpenCV's Telea inpainting
+    (exemplar), Telea's alone, or harmonic too. Every pixel (or block
     of block x block pixels) of that part gets one new Gaussian on the surface: a disk along it
     (its normal from the interpolated points), of standard deviation `size` times the block's
     footprint at that depth, with the interpolated colour as SH DC and the higher SH terms
@@ -181,10 +207,13 @@ def fill_hole(
         Standard deviation along the surface normal as a fraction of the in-plane one, in (0, 1].
     opacity : float, optional
         Opacity of the new Gaussians, in (0, 1].
-    color : {"harmonic", "telea"}, optional
-        How the colour inside the hole is carried in from its ring: OpenCV's Telea inpainting of
-        the render of the current scene (it keeps the ring's edges, e.g. where a wall meets a
-        bed), or harmonic like the depth (smoother).
+    color : {"exemplar", "telea", "harmonic"}, optional
+        How the colour inside the hole is carried in from its ring, in the render of the current
+        scene: "exemplar" copies the ring's texture (patches chosen by colour and by the
+        interpolated depth, `exemplar_fill`) over Telea's colours, keeping Telea's below 2 px and
+        the patches' finer grain; "telea" OpenCV's Telea inpainting alone (it keeps the ring's
+        edges, e.g. where a wall meets a bed, but is smooth inside); "harmonic" like the depth
+        (smoother still).
     smear_ratio : float or None, optional
         A Gaussian is dropped as smear where its weight outside the holes is below this
         fraction of its weight inside them, >= 0; None keeps them all.
@@ -217,7 +246,9 @@ def fill_hole(
     if not all(isinstance(c, Camera) for c in cams):
         raise TypeError("cams must be Camera objects")
     _check_options(n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin)
-    holes = [hole_mask(g, ids, cam, share, dilate, settings) for cam in cams]
+    _check_hole(share, dilate)
+    weighted = _weight_scene(g, ids)
+    holes = [_dilated(_hole(weighted, cam, share, settings), int(dilate)) for cam in cams]
     if views is None:
         views = _reference_views(g, ids, cams, holes, n_views)
     else:
@@ -270,8 +301,8 @@ def _check_options(n_views, block, size, thickness, opacity, color, smear_ratio,
         raise ValueError(f"thickness must be in (0, 1], got {thickness}")
     if not 0.0 < opacity <= 1.0:
         raise ValueError(f"opacity must be in (0, 1], got {opacity}")
-    if color not in ("harmonic", "telea"):
-        raise ValueError(f"color must be 'harmonic' or 'telea', got {color!r}")
+    if color not in COLOR_FILLS:
+        raise ValueError(f"color must be one of {', '.join(map(repr, COLOR_FILLS))}, got {color!r}")
     for name, value in (("smear_ratio", smear_ratio), ("carve_margin", carve_margin)):
         if value is not None and not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be >= 0 or None, got {value}")
@@ -441,6 +472,8 @@ def _fill_view(shot, cam, todo, block, size, thickness, opacity, color, n_sh) ->
     else:
         image = (rgb * 255 + 0.5).astype(np.uint8)
         colour = cv2.inpaint(image, todo.astype(np.uint8), 3, cv2.INPAINT_TELEA).astype(np.float64) / 255
+        if color == "exemplar":
+            colour = _exemplar_colour(rgb, inv, todo, known, colour)
     points = _backproject(cam, np.where(inv > 0, 1.0 / np.where(inv > 0, inv, 1.0), np.nan))
     normals = _normals(points, cam)
     yy, xx = np.nonzero(todo)
@@ -505,3 +538,227 @@ def _quats_z_to(n: np.ndarray) -> np.ndarray:
     n = np.where(n[:, 2:3] < 0, -n, n)
     q = np.stack([1.0 + n[:, 2], -n[:, 1], n[:, 0], np.zeros(len(n))], axis=1)
     return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _exemplar_colour(rgb, inv, todo, known, guide) -> np.ndarray:
+    """The colour of `todo`: Telea's `guide` below _DETAIL_SIGMA px, exemplar_fill's detail above.
+
+    The exemplar fill matches on colour and on inverse depth: the inverse depth, scaled to the
+    spread of its known values around the hole, is a fourth channel, and inside the hole it is
+    the harmonic surface, so a patch of the wall is taken where the wall continues and one of the
+    bed where the bed does; Telea's colours guide the match inside the hole too. A copied patch
+    can still be of the wrong surface (the bed's folds rising into the wall), a mistake in its
+    low frequencies: they are replaced by Telea's (a Gaussian blur of sigma _DETAIL_SIGMA splits
+    the two), which keeps the layout of the ring's edges, so only the grain is copied.
+    """
+    ring = known & _dilated(todo, 2 * _PATCH) & ~todo
+    lo, hi = np.percentile(inv[ring], [5, 95]) if ring.any() else (0.0, 1.0)
+    depth = _DEPTH_WEIGHT * (np.nan_to_num(inv) - lo) / max(hi - lo, 1e-12)
+    image = np.concatenate([rgb, depth[..., None]], axis=2)
+    guide = np.concatenate([guide, depth[..., None]], axis=2)
+    weights = np.array([_GUIDE_WEIGHT] * 3 + [1.0])
+    source = known & np.isfinite(inv)
+    out = exemplar_fill(image, todo, source, guide=guide, guide_weight=weights, patch=_PATCH)[:, :, :3]
+    telea = guide[:, :, :3]
+    ok = np.isfinite(out).all(axis=2, keepdims=True)  # where no source patch fits, Telea's colour
+    out = np.where(ok, out, telea).astype(np.float32)
+    if _DETAIL_SIGMA:
+        low = cv2.GaussianBlur(telea.astype(np.float32), (0, 0), _DETAIL_SIGMA)
+        out = out - cv2.GaussianBlur(out, (0, 0), _DETAIL_SIGMA) + low
+    return np.where(ok, out, telea)
+
+
+def exemplar_fill(
+    image: np.ndarray,
+    hole: np.ndarray,
+    source=None,
+    guide=None,
+    guide_weight=_GUIDE_WEIGHT,
+    patch: int = _PATCH,
+    search: int = _SEARCH,
+    stride: int = _STRIDE,
+) -> np.ndarray:
+    """Fill a hole in an image with patches copied from around it (exemplar-based inpainting).
+
+    Criminisi, Perez and Toyama's order (Region filling and object removal by exemplar-based
+    image inpainting, IEEE TIP 2004) with its confidence term: the hole is filled from its border
+    inwards, each time at the border pixel whose patch is most known (the mean confidence of its
+    pixels, 1 for the known ones and that of the patch they were copied into for the filled
+    ones). Its unknown pixels are copied from the source patch, all of whose pixels are `source`
+    pixels, with the least sum of squared differences over its known pixels, plus, with a
+    `guide`, `guide_weight` times that against the guide over its unknown ones (e.g. a smooth
+    inpainting, so that the copied patches follow its layout). Sources are searched in the
+    hole's bounding box widened by `search` pixels, every `stride`-th row and column, so that a
+    patch comes from the surface around the hole, and the copied texture keeps the ring's grain
+    where smooth interpolations have none. Deterministic: ties go to the first pixel in row order.
+
+    Parameters
+    ----------
+    image : numpy.ndarray
+        (H, W, C) float, e.g. RGB in [0, 1]; the hole's values are ignored.
+    hole : numpy.ndarray
+        (H, W) bool, the pixels to fill.
+    source : numpy.ndarray, optional
+        (H, W) bool, the pixels patches may be copied from (outside the hole); default: all
+        pixels outside the hole.
+    guide : numpy.ndarray, optional
+        (H, W, C) float, finite in the hole: what the hole should look like, compared with a
+        source patch where the target patch is unknown; None compares the known pixels only.
+    guide_weight : float or array_like, optional
+        The guide's weight against the known pixels' (1), >= 0; (C,) for one a channel.
+    patch : int, optional
+        Half the side of the square patches, >= 1 (patches of 2 * patch + 1 pixels).
+    search : int, optional
+        How far around the hole's bounding box sources are looked for, in pixels, >= 0.
+    stride : int, optional
+        Source patch centres every `stride` pixels along rows and columns, >= 1.
+
+    Returns
+    -------
+    numpy.ndarray
+        (H, W, C) float64, the image with the hole filled; the input is left as it was. A hole
+        pixel stays NaN where no patch fits (no whole source patch in the search window).
+
+    Raises
+    ------
+    ValueError
+        For masks or a guide of another shape than the image's, a guide not finite in the hole,
+        or a guide_weight, patch, search or stride out of range.
+    """
+    image = np.asarray(image, np.float64)
+    if image.ndim == 2:
+        guide = None if guide is None else np.asarray(guide)[:, :, None]
+        return exemplar_fill(image[:, :, None], hole, source, guide, guide_weight, patch, search, stride)[:, :, 0]
+    hole = np.asarray(hole, bool)
+    source = ~hole if source is None else np.asarray(source, bool) & ~hole
+    if image.ndim != 3 or hole.shape != image.shape[:2] or source.shape != hole.shape:
+        raise ValueError(f"image must be (H, W, C) with (H, W) masks, got {image.shape}, {hole.shape}, {source.shape}")
+    if int(patch) != patch or patch < 1 or int(search) != search or search < 0 or int(stride) != stride or stride < 1:
+        raise ValueError(f"patch and stride must be whole numbers >= 1, search >= 0, got {patch}, {stride}, {search}")
+    if guide is not None:
+        guide = np.asarray(guide, np.float64)
+        if guide.shape != image.shape or not np.isfinite(guide[hole]).all():
+            raise ValueError(
+                f"guide must be finite in the hole and shaped as the image {image.shape}, got {guide.shape}"
+            )
+    weights = np.broadcast_to(np.asarray(guide_weight, np.float64), image.shape[2:]).copy()
+    if not (np.isfinite(weights).all() and (weights >= 0).all()):
+        raise ValueError(f"guide_weight must be >= 0, got {guide_weight}")
+    out = image.copy()
+    out[hole] = np.nan
+    if not hole.any():
+        return out
+    ys, xs = np.nonzero(hole)
+    h, w = hole.shape
+    y0, y1 = max(0, ys.min() - search - patch), min(h, ys.max() + search + patch + 1)
+    x0, x1 = max(0, xs.min() - search - patch), min(w, xs.max() + search + patch + 1)
+    window = np.ascontiguousarray(out[y0:y1, x0:x1])
+    if guide is None:
+        weights[:] = 0.0
+    guide_window = np.zeros_like(window) if guide is None else np.ascontiguousarray(guide[y0:y1, x0:x1])
+    hole_window, source_window = hole[y0:y1, x0:x1].copy(), source[y0:y1, x0:x1].copy()
+    _exemplar_kernel(window, hole_window, source_window, guide_window, weights, int(patch), int(stride))
+    out[y0:y1, x0:x1] = window
+    return out
+
+
+@numba.njit(cache=True)
+def _exemplar_kernel(img, hole, source, guide, guide_weight, r, stride):
+    """Fill img's hole pixels in place (see exemplar_fill); hole pixels left unfilled stay NaN."""
+    h, w, nc = img.shape
+    # source patch centres: patches inside the window made only of source pixels
+    ok = np.zeros((h, w), np.bool_)
+    n_src = 0
+    for i in range(r, h - r, stride):
+        for j in range(r, w - r, stride):
+            good = True
+            for a in range(-r, r + 1):
+                for b in range(-r, r + 1):
+                    if not source[i + a, j + b]:
+                        good = False
+                        break
+                if not good:
+                    break
+            ok[i, j] = good
+            n_src += good
+    src_i = np.empty(n_src, np.int64)
+    src_j = np.empty(n_src, np.int64)
+    k = 0
+    for i in range(h):
+        for j in range(w):
+            if ok[i, j]:
+                src_i[k], src_j[k] = i, j
+                k += 1
+    conf = np.zeros((h, w))
+    todo = 0
+    for i in range(h):
+        for j in range(w):
+            if hole[i, j]:
+                todo += 1
+            else:
+                conf[i, j] = 1.0
+    if n_src == 0:
+        return
+    while todo > 0:
+        # the border pixel whose patch is most known
+        bi, bj, best = -1, -1, -1.0
+        for i in range(h):
+            for j in range(w):
+                if not hole[i, j]:
+                    continue
+                border = (
+                    (i > 0 and not hole[i - 1, j])
+                    or (i < h - 1 and not hole[i + 1, j])
+                    or (j > 0 and not hole[i, j - 1])
+                    or (j < w - 1 and not hole[i, j + 1])
+                )
+                if not border:
+                    continue
+                c = 0.0
+                for a in range(max(0, i - r), min(h, i + r + 1)):
+                    for b in range(max(0, j - r), min(w, j + r + 1)):
+                        c += conf[a, b]
+                if c > best:
+                    bi, bj, best = i, j, c
+        if bi < 0:  # the rest of the hole touches no filled pixel (cannot happen: it has a border)
+            break
+        c_new = best / (2 * r + 1) ** 2
+        # the source patch most like the known part of the target's
+        bq, best_d = 0, np.inf
+        for q in range(n_src):
+            qi, qj = src_i[q], src_j[q]
+            d = 0.0
+            for a in range(-r, r + 1):
+                ti = bi + a
+                if ti < 0 or ti >= h:
+                    continue
+                for b in range(-r, r + 1):
+                    tj = bj + b
+                    if tj < 0 or tj >= w:
+                        continue
+                    if hole[ti, tj]:
+                        for ch in range(nc):
+                            e = guide[ti, tj, ch] - img[qi + a, qj + b, ch]
+                            d += guide_weight[ch] * e * e
+                        continue
+                    for ch in range(nc):
+                        e = img[ti, tj, ch] - img[qi + a, qj + b, ch]
+                        d += e * e
+                if d >= best_d:
+                    break
+            if d < best_d:
+                bq, best_d = q, d
+        qi, qj = src_i[bq], src_j[bq]
+        for a in range(-r, r + 1):
+            ti = bi + a
+            if ti < 0 or ti >= h:
+                continue
+            for b in range(-r, r + 1):
+                tj = bj + b
+                if tj < 0 or tj >= w or not hole[ti, tj]:
+                    continue
+                for ch in range(nc):
+                    img[ti, tj, ch] = img[qi + a, qj + b, ch]
+                hole[ti, tj] = False
+                conf[ti, tj] = c_new
+                todo -= 1
