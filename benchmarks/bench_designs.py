@@ -49,6 +49,7 @@ import numpy as np
 import extrinsplat as xs
 from bench_raster import DATA, biker_workload, cluster_labels, orbit, room_workload
 from extrinsplat.raster import composite as C
+from extrinsplat.raster import records as R
 from extrinsplat.raster.api import RECORDS_PER_LEVEL, RESERVE_FRACTION, contributions_prepared, rasterize_setup
 from extrinsplat.raster.labels import centre_labels, prepare_labels
 from extrinsplat.raster.projection import CONIC_A, CONIC_B, CONIC_C, ELLIPSE, MEAN_U
@@ -501,14 +502,7 @@ def derive_levels(indptr, indices, data, tuples, level_offsets, zero_from, n_chu
                         out_data[base + p] += data[i]
             for k in range(base, base + u):
                 position[out_indices[k]] = -1
-            # columns ascend by level; within a level, insertion sort of the row's few labels
-            for i in range(base + 1, base + u):
-                col, wgt = out_indices[i], out_data[i]
-                j = i - 1
-                while j >= base and out_indices[j] > col:
-                    out_indices[j + 1], out_data[j + 1] = out_indices[j], out_data[j]
-                    j -= 1
-                out_indices[j + 1], out_data[j + 1] = col, wgt
+            R._sort_by_column(out_indices, out_data, base, base + u)
             out_indptr[g + 1] = u
 
 
@@ -521,20 +515,25 @@ def compact_rows(starts, indptr, src_indices, src_data, indices, data):
             indices[indptr[g] + i], data[indptr[g] + i] = src_indices[a + i], src_data[a + i]
 
 
+def joint_labels(lab):
+    """joint_image of (L, H, W) labels with a table grown until the tuples fit: the (H, W) tuple
+    ids, the (T, L) tuples, and the one level's column offsets [0, T]."""
+    table = 1 << 14
+    joint, tuples = joint_image(lab, table)
+    while tuples.shape[0] == 0:
+        table *= 4
+        joint, tuples = joint_image(lab, table)
+    return joint, tuples, np.array([0, tuples.shape[0]], np.int64)
+
+
 def joint_contributions(g, cam, lab, off, zero_from):
     """Design 1b: the view's contributions through one label image of tuple ids (one record per
     entry and tuple, a 1-level merge), each level's columns then summed from the tuples'
     (derive_levels). Returns the (N, n_columns) CSR and the totals, as today's merge gives them."""
     import scipy.sparse as sp
 
-    n_levels, h, w = lab.shape
-    table = 1 << 14
-    joint, tuples = joint_image(lab, table)
-    while tuples.shape[0] == 0:
-        table *= 4
-        joint, tuples = joint_image(lab, table)
-    one = np.zeros(2, np.int64)
-    one[1] = tuples.shape[0]
+    n_levels = lab.shape[0]
+    joint, tuples, one = joint_labels(lab)
     _, bins = rasterize_setup(g, cam, INRIA, colours=False)
     rec = tile_records(C._contrib_kernel, bins, cam, joint[None], one, 1)
     wj, total, _ = merge_records(*rec, bins.order, len(g), int(one[-1]), int(one[1]), False)
@@ -603,8 +602,6 @@ def merge_split(rec_start, rec_count, rec_rank, rec_col, rec_weight, order, n, n
     """records.merge_records timed in its two halves (s): the rank-ordered rows with their
     duplicates summed, and the CSR over Gaussian ids made from them (the part design 2, feeding
     the grouping's pool from the records, would skip; the first half it would have to replace)."""
-    from extrinsplat.raster import records as R
-
     t0 = time.perf_counter()
     n_chunks = max(1, numba.get_num_threads())
     m_ranks, m = order.shape[0], int(rec_count.sum())
@@ -747,8 +744,7 @@ def measure_view(g, cam, labels, repeats, counts_only, out):
     out["joint_prep"] += pairs(prep(C._contrib_kernel), prep(joint_kernel), repeats)
     out["ratio"] += pairs(lambda: xs.render(g, cam), call(labels), repeats)
     out["image"] += pairs(call(labels), lambda: joint_contributions(g, cam, lab, off, zf), repeats)
-    joint, tuples = joint_image(lab, 1 << 20)
-    one = np.array([0, tuples.shape[0]], np.int64)
+    joint, _, one = joint_labels(lab)
     out["image_one"] += pairs(call(labels), lambda: contributions_prepared(g, cam, joint[None], one), repeats)
     out["image_ratio"] += pairs(lambda: xs.render(g, cam), lambda: joint_contributions(g, cam, lab, off, zf), repeats)
     # floors: the same call where every tile is uniform at every level (label 1 everywhere: no

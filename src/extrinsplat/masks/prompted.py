@@ -488,6 +488,13 @@ def _jaccard(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else np.intersect1d(a, b, assume_unique=True).size / union
 
 
+def _scene_depth(g, cams, v: int, depths: dict, settings) -> np.ndarray:
+    """View v's rendered scene depth, rendered once and kept in `depths`."""
+    if v not in depths:
+        depths[v] = render(g, cams[v], settings=settings).depth
+    return depths[v]
+
+
 def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings, margin=None, visibility_tol=None, depths=None):
     """Sorted ids of the Gaussians of one object given its masks {view: (H, W) bool}.
 
@@ -515,8 +522,7 @@ def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings, margin=None
         ids = refine_group(g, ids, margins=margins, margin=margin)
     if visibility_tol is not None and len(ids):
         for v in masks:
-            if v not in depths:
-                depths[v] = render(g, cams[v], settings=settings).depth
+            _scene_depth(g, cams, v, depths, settings)
         inside, outside = visibility_votes(g, cams, masks, ids, depths, visibility_tol)
         ids = ids[outside <= inside]
     return ids
@@ -693,9 +699,7 @@ def select_by_prompt(
     depths: dict[int, np.ndarray] = {}
 
     def scene_depth(v):
-        if v not in depths:
-            depths[v] = render(g, cams[v], settings=settings).depth
-        return depths[v]
+        return _scene_depth(g, cams, v, depths, settings)
 
     rules = dict(margin=margin, visibility_tol=visibility_tol, depths=depths)
     ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)

@@ -106,17 +106,43 @@ def depth_clip(mask: np.ndarray, depth: np.ndarray, lo: float, hi: float, tol: f
     return np.asarray(mask, bool) & ~(out & (depth > 0))
 
 
-def _seen_depths(g, cam, ids, depth: np.ndarray, rel_tol: float) -> np.ndarray:
-    """View depths of the members' centres that one view sees (see object_depth_range)."""
-    uv, z = cam.project(np.asarray(g.means, np.float64)[np.asarray(ids, np.int64)])
+# A centre is seen where it lies no deeper than the rendered depth by this fraction; an object's
+# depth range spans these quantiles of its seen centres' depths (object_depth_range's defaults).
+SEEN_TOL, SPAN_QUANTILE = 0.05, 0.02
+
+
+def _pixels(cam, pts: np.ndarray):
+    """Where points (n, 3) land in one view: column, row, view depth and whether they land.
+
+    Column and row are int64 pixel indices (0 where they do not land); `ok` is in front of the
+    camera and inside the image.
+    """
+    uv, z = cam.project(pts)
     with np.errstate(invalid="ignore"):
         x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
         ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
-    d = depth[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+    return np.where(ok, x, 0).astype(np.int64), np.where(ok, y, 0).astype(np.int64), z, ok
+
+
+def _seen_depths(cam, pts: np.ndarray, depth: np.ndarray, rel_tol: float) -> np.ndarray:
+    """View depths of the centres pts (n, 3) that one view sees (see object_depth_range)."""
+    x, y, z, ok = _pixels(cam, pts)
+    d = depth[y[ok], x[ok]]
     return z[ok][(d > 0) & (z[ok] <= d * (1 + rel_tol))]
 
 
-def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q: float = 0.02):
+def _depth_span(zs: np.ndarray, q: float):
+    """[quantile q, quantile 1 - q] of seen centres' depths, or None for fewer than 10."""
+    if zs.size < 10:
+        return None
+    return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+
+
+def _centres(g, ids) -> np.ndarray:
+    return np.asarray(g.means, np.float64)[np.asarray(ids, np.int64)]
+
+
+def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = SEEN_TOL, q: float = SPAN_QUANTILE):
     """The depth range of a selection in one view, from its visible centres.
 
     Parameters
@@ -140,10 +166,7 @@ def object_depth_range(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05, q:
     tuple of float or None
         (lo, hi) in scene units, or None when fewer than 10 centres are visible.
     """
-    zs = _seen_depths(g, cam, ids, depth, rel_tol)
-    if zs.size < 10:
-        return None
-    return float(np.quantile(zs, q)), float(np.quantile(zs, 1 - q))
+    return _depth_span(_seen_depths(cam, _centres(g, ids), depth, rel_tol), q)
 
 
 def behind_votes(g, cams, masks: dict, ids, depths: dict, rel_tol: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
@@ -176,26 +199,21 @@ def behind_votes(g, cams, masks: dict, ids, depths: dict, rel_tol: float = 0.1) 
     inside, behind : numpy.ndarray
         (n,) int64 counts over ids, in their order; behind <= inside.
     """
-    ids = np.asarray(ids, np.int64)
-    pts = np.asarray(g.means, np.float64)[ids]
-    inside, behind = np.zeros(len(ids), np.int64), np.zeros(len(ids), np.int64)
+    pts = _centres(g, ids)
+    inside, behind = np.zeros(len(pts), np.int64), np.zeros(len(pts), np.int64)
     for v, mask in masks.items():
-        cam = cams[v]
-        span = object_depth_range(g, cam, ids, depths[v])
+        x, y, z, ok = _pixels(cams[v], pts)
+        d = depths[v][y, x]
+        span = _depth_span(z[ok & (d > 0) & (z <= d * (1 + SEEN_TOL))], SPAN_QUANTILE)  # object_depth_range
         if span is None:
             continue
-        uv, z = cam.project(pts)
-        with np.errstate(invalid="ignore"):
-            x, y = np.floor(uv[:, 0]), np.floor(uv[:, 1])
-            ok = (z > 0) & (x >= 0) & (x < cam.width) & (y >= 0) & (y < cam.height)
-        held = np.zeros(len(ids), bool)
-        held[ok] = mask[y[ok].astype(np.int64), x[ok].astype(np.int64)]
+        held = ok & mask[y, x]
         inside += held
         behind += held & (z > span[1] * (1 + rel_tol))
     return inside, behind
 
 
-def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05) -> int:
+def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = SEEN_TOL) -> int:
     """How many of a selection's centres one view sees.
 
     A centre is seen where it projects into the image, in front of the camera, no deeper than
@@ -222,7 +240,7 @@ def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = 0.05) -> in
     int
         The number of members seen.
     """
-    return int(_seen_depths(g, cam, ids, depth, rel_tol).size)
+    return int(_seen_depths(cam, _centres(g, ids), depth, rel_tol).size)
 
 
 def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
