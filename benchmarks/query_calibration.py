@@ -1,6 +1,6 @@
 """Measure the query rules on the query set of benchmarks/data/queries.
 
-Each half (calibration.json, calibration2.json, test.json, holdout.json, holdout2.json) holds scenes of objects,
+Each half (calibration.json, calibration2.json, test.json, holdout*.json) holds scenes of objects,
 each object with the five nouns a VLM gives for it (the paper's prompt) and its queries: the
 LERF-OVS / ScanNet category name ("category"), a descriptive phrase ("descriptive": colour,
 material, use) and a short sentence ("sentence": position, use, often without the object's noun);
@@ -16,11 +16,11 @@ Reported per half, rule and query kind: recall (answers holding the target / que
 (right matched objects / matched objects), wrong-object rate (wrong answers / non-empty answers),
 and for absent things the share answered with nothing. The relative rule's constants are chosen
 on the calibration material only, calibration.json and calibration2.json together (`--grid`
-prints that search); test.json, holdout.json and holdout2.json are frozen and never tuned on (the
+prints that search); test.json and the four holdout halves are frozen and never tuned on (the
 README there says what each has seen). A half kept outside the project, in the same format, is measured with
 `--extra-half PATH` (printed, never written to the docs).
 
-    python benchmarks/query_calibration.py                     # the five halves, MiniLM, both rules
+    python benchmarks/query_calibration.py                     # the seven halves, MiniLM, both rules
     python benchmarks/query_calibration.py --extra-half F.json # and a half kept elsewhere
     python benchmarks/query_calibration.py --clip model.onnx   # and a CLIP text tower
     python benchmarks/query_calibration.py --misses            # the queries each rule got wrong
@@ -48,7 +48,7 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
-HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2")
+HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4")
 CALIBRATION = ("calibration", "calibration2")  # the material the constants are chosen on
 
 
@@ -163,12 +163,12 @@ def table(results: dict) -> list[str]:
 # The grid, in stages that each search the constants one kind of query depends on, the others
 # held at the previous stage's choice (coordinate ascent from the constants in `rules.CALIBRATED`):
 # the noun-level ones (sibling suppression, the bare-noun floor), the use queries' bars, the
-# phrase path's bars, then the first two again. A point qualifies when single nouns are found
-# >= MIN_CATEGORY (today's figure: no worse) with <= MAX_WRONG wrong answers, descriptive
-# phrases and sentences together have <= MAX_WRONG wrong answers (the pooled rate of the aim)
-# and absent things are rejected >= MIN_ABSENT; the qualifying point with the best descriptive +
-# sentence recall (then absent rejection, then fewer wrong answers) wins, the first in grid order
-# on ties.
+# phrase path's bars, then the first two again, then the glosses' weight with the use bars. A
+# point qualifies when single nouns are found >= MIN_CATEGORY (today's figure: no worse) with
+# <= MAX_WRONG wrong answers, descriptive phrases and sentences together have <= MAX_WRONG
+# wrong answers (the pooled rate of the aim) and absent things are rejected >= MIN_ABSENT; the
+# qualifying point with the best descriptive + sentence recall (then absent rejection, then
+# fewer wrong answers) wins, the first in grid order on ties.
 NOUN_STAGE = dict(sibling_tie=(0.05, 0.1, 0.15, 0.2, 2.0), noun_floor=(-1.0, 0.6, 0.65, 0.68, 0.7, 0.72, 0.75, 0.78))
 USE_STAGE = dict(
     use_floor=(0.2, 0.25, 0.3, 0.35, 0.4),
@@ -183,7 +183,13 @@ PHRASE_STAGE = dict(
     canonical_margin=(0.1, 0.15, 0.2, 0.25, 0.3),
     spread_factor=(0.0, 1.0, 1.5, 2.0),
 )
-GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, NOUN_STAGE, USE_STAGE)
+# the glosses' weight in use queries (`RelativeRule.gloss_weight`), with the use bars it trades against
+GLOSS_STAGE = dict(
+    gloss_weight=(0.0, 0.5, 1.0, 1.2, 1.5, 1.8, 2.0),
+    use_spread_factor=(0.8, 1.0, 1.2),
+    use_canonical_margin=(0.0, 0.05, 0.1),
+)
+GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE)
 MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.04, 0.93, 1.0
 
 

@@ -205,6 +205,9 @@ def _same(a, b):
     np.testing.assert_array_equal(a.levels, b.levels)
     np.testing.assert_array_equal(a.labels, b.labels)
     np.testing.assert_array_equal(a.embeddings, b.embeddings)
+    assert a.glosses == b.glosses
+    np.testing.assert_array_equal(a.gloss_embeddings, b.gloss_embeddings)
+    np.testing.assert_array_equal(a.gloss_offsets, b.gloss_offsets)
     assert (a.encoder_name, a.dim, a.n_gaussians, a.means_sha256) == (
         b.encoder_name,
         b.dim,
@@ -297,6 +300,11 @@ def test_corrupt_files_refused(tmp_path, index):
         (lambda a: a.update(embeddings=a["embeddings"][:-1]), "embeddings have shape"),
         (lambda a: a.update(noun_offsets=a["noun_offsets"][::-1].copy()), "nouns offsets"),
         (lambda a: a.update(group_parents_plus_one=np.full_like(a["group_parents_plus_one"], 6)), "invalid parent"),
+        (lambda a: a.pop("gloss_embeddings"), r"holds \['glosses', 'gloss_offsets'\] but not all"),
+        (lambda a: a.update(gloss_embeddings=a["gloss_embeddings"][:-1]), "gloss embeddings have shape"),
+        (lambda a: a.update(gloss_offsets=a["gloss_offsets"][::-1].copy()), "gloss offsets"),
+        (lambda a: a.update(glosses=np.arange(len(a["glosses"]))), "glosses are stored as int64"),
+        (lambda a: a.update(gloss_embeddings=np.full_like(a["gloss_embeddings"], np.inf)), "gloss embeddings hold"),
     ],
 )
 def test_inconsistent_files_refused(tmp_path, index, change, message):

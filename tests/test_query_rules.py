@@ -268,11 +268,16 @@ def test_many_queries_equal_single_queries_relative():
         np.testing.assert_allclose(one.margins, sel.margins, atol=1e-5)
 
 
-def test_holdout_half_is_its_own():
-    """The holdout half: other scenes, at least 25 objects with five nouns and three queries each."""
-    hold = json.loads((QUERIES / "holdout.json").read_text())["scenes"]
-    others = {h: json.loads((QUERIES / f"{h}.json").read_text())["scenes"] for h in ("calibration", "test")}
-    assert len(hold) >= 3 and not set(hold) & set(others["calibration"])
+HALVES_IN_ORDER = ("calibration", "test", "holdout", "calibration2", "holdout2", "holdout3", "holdout4")
+
+
+@pytest.mark.parametrize("name", ["holdout", "holdout2", "holdout3", "holdout4"])
+def test_holdout_half_is_its_own(name):
+    """A holdout half: scenes no earlier half has, at least 25 objects with five nouns and three queries each."""
+    hold = json.loads((QUERIES / f"{name}.json").read_text())["scenes"]
+    earlier = HALVES_IN_ORDER[: HALVES_IN_ORDER.index(name)]
+    others = {h: json.loads((QUERIES / f"{h}.json").read_text())["scenes"] for h in earlier}
+    assert len(hold) >= 3 and not any(set(hold) & set(o) for o in others.values())
     seen = {
         t for half in others.values() for sc in half.values() for o in sc["objects"].values() for _, t in o["queries"]
     }

@@ -16,6 +16,7 @@ import numpy as np
 
 from extrinsplat.index.codec import encode_groups
 from extrinsplat.index.format import ExtrinsicIndex, SceneMismatchError, _means_of, scene_hash
+from extrinsplat.semantics.lexicon import choose_glosses
 
 
 def _clean_nouns(object_id: str, nouns) -> tuple[str, ...]:
@@ -40,6 +41,7 @@ def build_index(
     masks=None,
     n_nouns: int = 5,
     vlm_cache=None,
+    glosses: bool = True,
 ) -> ExtrinsicIndex:
     """Index the object groups with their nouns (ExtrinSplat, CVPR 2026, Sec. 3.5).
 
@@ -72,6 +74,10 @@ def build_index(
         Nouns asked of the VLM per object.
     vlm_cache : str or os.PathLike, optional
         A directory keeping the VLM's answers, so that a rerun asks nothing twice.
+    glosses : bool, default True
+        Also keep each noun's dictionary definition and its embedding
+        (`extrinsplat.semantics.lexicon.choose_glosses`), which the relative query rule reads for
+        use queries ("something to cut bread with"); the paper's rule never reads them.
 
     Returns
     -------
@@ -116,6 +122,14 @@ def build_index(
             f"encoder {encoder.name} returned shape {vectors.shape} (or non-finite values), "
             f"expected ({len(flat)}, {encoder.dim})"
         )
+    offsets = np.concatenate([[0], np.cumsum([len(ns) for ns in nouns])]).astype(np.int64)
+    gloss_fields = {}
+    if glosses:
+        per_object = [vectors[offsets[o] : offsets[o + 1]] for o in range(len(nouns))]
+        texts, gloss_vectors, gloss_offsets = choose_glosses(nouns, per_object, encoder)
+        gloss_fields = dict(
+            glosses=texts, gloss_embeddings=gloss_vectors.astype(np.float16), gloss_offsets=gloss_offsets
+        )
     n = int(groups.n_gaussians)
     means_sha256 = ""
     if gaussians is not None:
@@ -132,12 +146,13 @@ def build_index(
         nouns=nouns,
         key_views=key_views,
         embeddings=vectors.astype(np.float16),
-        noun_offsets=np.concatenate([[0], np.cumsum([len(ns) for ns in nouns])]).astype(np.int64),
+        noun_offsets=offsets,
         encoder_name=str(encoder.name),
         dim=int(encoder.dim),
         n_gaussians=n,
         means_sha256=means_sha256,
         groups=encode_groups(groups.members),
+        **gloss_fields,
     )
 
 

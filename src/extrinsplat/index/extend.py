@@ -11,6 +11,7 @@ import scipy.sparse as sp
 
 from extrinsplat.index.codec import encode_groups
 from extrinsplat.index.format import ExtrinsicIndex
+from extrinsplat.semantics.lexicon import choose_glosses
 
 __all__ = ["add_object"]
 
@@ -92,6 +93,8 @@ def add_object(
     else:
         members, old = sp.vstack([index.members(), row], format="csr"), index
     offsets = np.asarray(old.noun_offsets if old else np.zeros(1), np.int64)
+    glosses, gloss_vectors, _ = choose_glosses([nouns], [vectors], encoder)
+    gloss_offsets = np.asarray(old.gloss_offsets if old else np.zeros(1), np.int64)
     out = ExtrinsicIndex(
         object_ids=(*(old.object_ids if old else ()), object_id),
         levels=np.append(old.levels if old else np.zeros(0, np.int32), level).astype(np.int32),
@@ -107,5 +110,10 @@ def add_object(
         n_gaussians=int(n_gaussians),
         means_sha256=old.means_sha256 if old else means_sha256,
         groups=encode_groups(members),
+        glosses=(*(old.glosses if old else ()), glosses[0]),
+        gloss_embeddings=np.concatenate(
+            [old.gloss_embeddings if old else np.zeros((0, encoder.dim), np.float16), gloss_vectors.astype(np.float16)]
+        ),
+        gloss_offsets=np.append(gloss_offsets, gloss_offsets[-1] + len(glosses[0])).astype(np.int64),
     )
     return out, object_id

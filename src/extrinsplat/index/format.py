@@ -101,6 +101,14 @@ class ExtrinsicIndex:
         `scene_hash` of the scene's means, or "" when built without the scene.
     groups : GroupTable
         The coded G_i.
+    glosses : tuple of tuple of str
+        Per object the dictionary definitions of its nouns (`extrinsplat.semantics.lexicon`),
+        which the relative rule reads for use queries; empty tuples for an index built without
+        them (or read from a file written before they existed).
+    gloss_embeddings : (M_g, dim) float16
+        Their embeddings by the same encoder, object o's rows ``gloss_offsets[o]:gloss_offsets[o + 1]``.
+    gloss_offsets : (O + 1,) int64
+        Start of each object's glosses, and their end.
     """
 
     object_ids: tuple[str, ...]
@@ -115,7 +123,24 @@ class ExtrinsicIndex:
     n_gaussians: int
     means_sha256: str
     groups: GroupTable
+    glosses: tuple[tuple[str, ...], ...] = ()
+    gloss_embeddings: np.ndarray | None = None
+    gloss_offsets: np.ndarray | None = None
     _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        n_objects = len(self.object_ids)
+        if not self.glosses:
+            self.glosses = ((),) * n_objects
+            self.gloss_embeddings = np.zeros((0, self.dim), np.float16)
+            self.gloss_offsets = np.zeros(n_objects + 1, np.int64)
+        if len(self.glosses) != n_objects or self.gloss_offsets.shape != (n_objects + 1,):
+            raise ValueError(f"glosses are given for {len(self.glosses)} objects, the index has {n_objects}")
+        if self.gloss_embeddings.shape != (int(self.gloss_offsets[-1]), self.dim):
+            raise ValueError(
+                f"gloss embeddings have shape {self.gloss_embeddings.shape}, "
+                f"expected ({int(self.gloss_offsets[-1])}, {self.dim})"
+            )
 
     def __len__(self) -> int:
         return len(self.object_ids)
@@ -226,13 +251,15 @@ class ExtrinsicIndex:
         -------
         dict of str to int
             "group_payload" (the coded ids), "group_table" (the per-object fields),
-            "embeddings" and "text" (object ids and nouns, UTF-8).
+            "embeddings" (of the nouns and the glosses) and "text" (object ids, nouns and glosses,
+            UTF-8).
         """
-        text = sum(len(s.encode()) for s in self.object_ids) + sum(len(n.encode()) for ns in self.nouns for n in ns)
+        words = (n for ns in (*self.nouns, *self.glosses) for n in ns)
+        text = sum(len(s.encode()) for s in self.object_ids) + sum(len(n.encode()) for n in words)
         return {
             "group_payload": int(self.groups.payload.nbytes),
             "group_table": int(self.groups.nbytes - self.groups.payload.nbytes),
-            "embeddings": int(self.embeddings.nbytes),
+            "embeddings": int(self.embeddings.nbytes + self.gloss_embeddings.nbytes),
             "text": text,
         }
 
@@ -292,6 +319,9 @@ _INDEX_MEMBERS = frozenset(
         "key_views",
         "key_view_offsets",
         "embeddings",
+        "glosses",
+        "gloss_offsets",
+        "gloss_embeddings",
         "group_codecs",
         "group_parents_plus_one",
         "group_lows",
@@ -301,7 +331,8 @@ _INDEX_MEMBERS = frozenset(
         "group_payload",
     )
 )
-"""The members of an index file that load_index reads (the arrays _to_arrays writes)."""
+"""The members of an index file that load_index reads (the arrays _to_arrays writes); the three
+gloss members are optional (files written before them have none)."""
 
 
 def _to_arrays(idx: ExtrinsicIndex) -> dict[str, np.ndarray]:
@@ -313,6 +344,7 @@ def _to_arrays(idx: ExtrinsicIndex) -> dict[str, np.ndarray]:
     }
     nouns, noun_offsets = _flat(idx.nouns)
     views, view_offsets = _flat(idx.key_views)
+    glosses, gloss_offsets = _flat(idx.glosses)
     g = idx.groups
     return {
         "format": np.array(FORMAT),
@@ -326,6 +358,9 @@ def _to_arrays(idx: ExtrinsicIndex) -> dict[str, np.ndarray]:
         "key_views": views,
         "key_view_offsets": view_offsets,
         "embeddings": idx.embeddings.astype(np.float16),
+        "glosses": glosses,
+        "gloss_offsets": gloss_offsets,
+        "gloss_embeddings": idx.gloss_embeddings.astype(np.float16),
         "group_codecs": g.codecs,
         "group_parents_plus_one": _compact(g.parents.astype(np.int64) + 1),
         "group_lows": _compact(g.lows),
@@ -410,6 +445,7 @@ def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
         )
     if not np.isfinite(embeddings).all():
         raise IndexFileError("embeddings hold NaN or infinite values")
+    glosses, gloss_embeddings, gloss_offsets = _glosses(a, n_objects, dim)
     table = GroupTable(
         a["group_codecs"].astype(np.uint8),
         a["group_parents_plus_one"].astype(np.int64).astype(np.int32) - 1,
@@ -439,7 +475,33 @@ def _from_arrays(a: dict[str, np.ndarray]) -> ExtrinsicIndex:
         n_gaussians=n,
         means_sha256=str(meta["means_sha256"]),
         groups=table,
+        glosses=glosses,
+        gloss_embeddings=gloss_embeddings,
+        gloss_offsets=gloss_offsets,
     )
+
+
+def _glosses(a: dict[str, np.ndarray], n_objects: int, dim: int):
+    """The optional gloss members of a file: (glosses, embeddings, offsets), or ((), None, None)."""
+    names = ("glosses", "gloss_offsets", "gloss_embeddings")
+    present = [n in a for n in names]
+    if not any(present):
+        return (), None, None
+    if not all(present):
+        raise IndexFileError(f"it holds {[n for n, p in zip(names, present) if p]} but not all of {list(names)}")
+    if a["glosses"].dtype.kind != "U" or a["glosses"].ndim != 1:
+        raise IndexFileError(f"glosses are stored as {a['glosses'].dtype} of shape {a['glosses'].shape}, expected text")
+    if a["gloss_offsets"].dtype.kind not in "iu":
+        raise IndexFileError(f"gloss_offsets are stored as {a['gloss_offsets'].dtype}, expected integers")
+    offsets = a["gloss_offsets"].astype(np.int64)
+    glosses = _unflat(a["glosses"], offsets, n_objects, "gloss")
+    vectors = a["gloss_embeddings"]
+    if vectors.dtype != np.float16 or vectors.shape != (len(a["glosses"]), dim):
+        expected = f"({len(a['glosses'])}, {dim}) float16"
+        raise IndexFileError(f"gloss embeddings have shape {vectors.shape} {vectors.dtype}, expected {expected}")
+    if not np.isfinite(vectors).all():
+        raise IndexFileError("gloss embeddings hold NaN or infinite values")
+    return glosses, vectors, offsets
 
 
 def _unflat(flat: np.ndarray, offsets: np.ndarray, n_objects: int, what: str) -> tuple[tuple[str, ...], ...]:

@@ -245,6 +245,12 @@ class RelativeRule:
     use_floor, use_margin, use_canonical_margin, use_spread_factor : float or None
         The floor, runner-up margin, canonical margin and spread factor of a use query (None:
         the phrase ones).
+    gloss_weight : float, default 0
+        v in a use query's standing-out score t_i + v max(g_i - t_i, 0), t_i the blend above and
+        g_i the text's best cosine with object i's glosses, the dictionary definitions of its
+        nouns: a definition that fits the text better than the nouns do lifts the object, one
+        that fits worse does not lower it (an object without glosses keeps t_i; 0: the glosses
+        are not read).
     """
 
     eta: float
@@ -260,6 +266,7 @@ class RelativeRule:
     use_margin: float | None = None
     use_canonical_margin: float | None = None
     use_spread_factor: float | None = None
+    gloss_weight: float = 0.0
 
     def bars(self, kind: str) -> tuple[float, float, float, float]:
         """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
@@ -289,7 +296,9 @@ class RelativeRule:
 # 0.05); use_spread_factor 1.0 is one step above the grid's 0.8, which scores the same there but
 # is next to 0.6, where the use queries' wrong answers double. noun_floor 0.68 is the highest
 # that keeps every calibration category name found. modifier_tie is not tuned (0.05, that
-# paraphrase spread).
+# paraphrase spread). gloss_weight 1.2 comes from the last stage (the glosses): one step below
+# the grid's 1.5, which finds two more use queries but sits next to 1.8, where wrong answers
+# pass the grid's bound; the use bars kept their values there.
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
@@ -305,6 +314,7 @@ CALIBRATED = {
         use_margin=0.04,
         use_canonical_margin=0.1,
         use_spread_factor=1.0,
+        gloss_weight=1.2,
     )
 }
 
@@ -366,6 +376,7 @@ def decide(
     landmark: np.ndarray | None = None,
     kind: str = "phrase",
     nested: np.ndarray | None = None,
+    gloss: np.ndarray | None = None,
 ):
     """The matched objects of one text and each object's margin to the rule's bar.
 
@@ -396,6 +407,9 @@ def decide(
         Objects that share most of their Gaussians with the best-scoring object passing eta (a
         part of it, or the whole it is a part of: "mug handle" names the handle, and the mug
         holding it too): exempt from sibling suppression, as they are no siblings.
+    gloss : (O,) float32, optional
+        The text's best cosine with each object's glosses (-inf: none), blended into the
+        standing-out score of a use query by `gloss_weight`.
 
     Returns
     -------
@@ -442,6 +456,12 @@ def decide(
     standing = scores
     if centroid is not None and c.centroid_weight:
         standing = (1.0 - c.centroid_weight) * scores + c.centroid_weight * np.asarray(centroid, np.float32)
+    if gloss is not None and kind == "use" and c.gloss_weight:
+        # a use query says what the thing is for, which a dictionary definition says too
+        gloss = np.asarray(gloss, np.float32)
+        w = c.gloss_weight
+        lift = np.where(np.isfinite(gloss), np.maximum(gloss - standing, 0.0), 0.0)
+        standing = standing + w * lift
     compete = valid.copy()
     if landmark is not None:
         compete &= ~(np.asarray(landmark, np.float32) > scores)

@@ -126,6 +126,37 @@ def object_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> tuple[np.
     return scores, best
 
 
+def gloss_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> np.ndarray:
+    """Each object's best cosine between each query and its nouns' dictionary definitions.
+
+    Parameters
+    ----------
+    index : ExtrinsicIndex
+        The index; its gloss embeddings (`ExtrinsicIndex.gloss_embeddings`) are unit vectors.
+    query_vectors : (T, D) array
+        Unit embeddings of T query texts.
+
+    Returns
+    -------
+    (T, O) float32
+        The best cosine of each query with each object's glosses; -inf for an object without any.
+    """
+    cached = _GLOSSES32.get(index)
+    if cached is None or cached[0] is not index.gloss_embeddings:
+        cached = (index.gloss_embeddings, index.gloss_embeddings.astype(np.float32))
+        _GLOSSES32[index] = cached
+    sims = query_vectors.astype(np.float32) @ cached[1].T  # (T, M_g)
+    counts = np.diff(index.gloss_offsets)
+    has = counts > 0
+    scores = np.full((len(query_vectors), len(index)), -np.inf, np.float32)
+    if sims.shape[1]:
+        scores[:, has] = np.maximum.reduceat(sims, index.gloss_offsets[:-1][has], axis=1)
+    return scores
+
+
+_GLOSSES32: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def query(
     index: ExtrinsicIndex,
     text: str | Sequence[str],
@@ -220,8 +251,8 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
 
     Returns (scores, best, canonical, extras): each object's better score of the text and its
     head phrase (T, O) with that noun's row, the texts' best canonical cosine (T,), and per text
-    the (full, centroid, landmark, kind) inputs of `rules.decide` (landmark None without
-    landmarks, kind `rules.query_kind`).
+    the (full, centroid, landmark, kind, gloss) inputs of `rules.decide` (landmark None without
+    landmarks, kind `rules.query_kind`, gloss the text's `gloss_scores`).
     """
     if not texts:
         z = np.zeros((0, len(index)), np.float32)
@@ -239,6 +270,7 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
     all_scores, all_best = object_scores(index, vectors)
     canonical = (vectors @ canonical_vectors(encoder).T).max(axis=1)  # (len(batch),)
     centroids = vectors[: len(texts)] @ noun_centroids(index).T  # (T, O)
+    glossed = gloss_scores(index, vectors[: len(texts)])  # (T, O)
     scores, best = all_scores[: len(texts)].copy(), all_best[: len(texts)].copy()
     canon = canonical[: len(texts)].copy()
     extras = []
@@ -251,7 +283,7 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
             best[i] = np.where(better, all_best[j], best[i])
             canon[i] = max(canon[i], canonical[j])
         landmark = all_scores[list(mark_rows[i])].max(axis=0) if len(mark_rows[i]) else None
-        extras.append((full, centroids[i], landmark, rules.query_kind(texts[i])))
+        extras.append((full, centroids[i], landmark, rules.query_kind(texts[i]), glossed[i]))
     return scores, best, canon, extras
 
 
@@ -343,15 +375,17 @@ def _select(
 ) -> Selection:
     """One text's Selection from its (O,) scores and best-noun rows: I_m (Eq. (6)), G_final (Eq. (7)).
 
-    `extra`: the relative rule's (full, centroid, landmark, kind) inputs of `rules.decide`, or None.
+    `extra`: the relative rule's (full, centroid, landmark, kind, gloss) inputs of `rules.decide`, or None.
     """
     valid = np.isfinite(scores)
     if eta is None:  # ranking mode: every object with nouns, best first
         passing, margins, rule = valid, np.where(valid, 0.0, -np.inf).astype(np.float32), "rank"
     else:
-        full, centroid, landmark, kind = extra if extra is not None else (None, None, None, "phrase")
+        full, centroid, landmark, kind, gloss = extra if extra is not None else (None, None, None, "phrase", None)
         nested = _nested(index, scores, constants) if rule == "relative" else None
-        passing, margins = rules.decide(rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested)
+        passing, margins = rules.decide(
+            rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss
+        )
     closest = -1
     if valid.any():
         closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties

@@ -1,0 +1,154 @@
+"""What an object's nouns mean: their dictionary definitions (glosses) from WordNet.
+
+Five nouns say what a thing is; people often ask by what it is for ("something to fasten sheets
+of paper together", "where I sleep at night"), which no noun says and a sentence encoder ties to
+a noun only weakly. A dictionary definition says it: WordNet defines a stapler as "a machine that
+inserts staples into sheets of paper in order to fasten them together" and a bed as "a piece of
+furniture that provides a place to sleep". The index keeps one definition per noun beside the
+nouns (`extrinsplat.index`), and the relative query rule scores use queries against them too
+(`extrinsplat.index.rules`). This is an addition to ExtrinSplat (CVPR 2026), Sec. 3.4, whose
+text features are the nouns alone; the paper's rule never reads the glosses.
+
+The table shipped in ``data/noun_glosses.tsv.xz`` (written by scripts/make_glosses.py from
+Princeton's WordNet 3.1; licence in data/NOTICE) holds the definitions of the nouns of physical
+things (animals, artefacts, body parts, food, natural objects, plants, substances).
+
+    glosses, vectors = choose_glosses([["stapler", "office supply"]], [noun_vectors], encoder)
+"""
+
+from __future__ import annotations
+
+import lzma
+import re
+from collections.abc import Sequence
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+GLOSS_TABLE = Path(__file__).parent / "data" / "noun_glosses.tsv.xz"
+MAX_SENSES = 6
+"""The senses of a noun considered, in WordNet's order (most frequent first)."""
+
+# WordNet's detachment rules for nouns (morphy), in its order: suffix -> replacement.
+_DETACH = (
+    ("ses", "s"),
+    ("xes", "x"),
+    ("zes", "z"),
+    ("ches", "ch"),
+    ("shes", "sh"),
+    ("men", "man"),
+    ("ies", "y"),
+    ("s", ""),
+)
+# and the regular plurals in -ves that WordNet lists among its exceptions ("knives", "shelves")
+_DETACH += (("ves", "fe"), ("ves", "f"))
+
+
+@lru_cache(maxsize=1)
+def _table() -> tuple[tuple[str, ...], dict[str, tuple[int, ...]]]:
+    """The shipped table: per synset its "lemma: definition" text, and per lemma its synsets."""
+    texts: dict[int, str] = {}
+    lemmas: dict[str, tuple[int, ...]] = {}
+    for line in lzma.decompress(GLOSS_TABLE.read_bytes()).decode().splitlines():
+        kind, key, *rest = line.split("\t")
+        if kind == "S":
+            texts[int(key)] = f"{rest[0]}: {rest[1]}"
+        else:
+            lemmas[key] = tuple(int(s) for s in rest[0].split(","))
+    return tuple(texts[i] for i in range(len(texts))), lemmas
+
+
+def _lookup(word: str, lemmas: dict) -> tuple[int, ...]:
+    if word in lemmas:
+        return lemmas[word]
+    for suffix, replacement in _DETACH:
+        if word.endswith(suffix) and len(word) > len(suffix) + 1:
+            base = word[: -len(suffix)] + replacement
+            if base in lemmas:
+                return lemmas[base]
+    return ()
+
+
+def noun_senses(noun: str, max_senses: int = MAX_SENSES) -> list[str]:
+    """The definitions of a noun's physical senses, most frequent first, as "lemma: definition".
+
+    The noun is looked up as written (lower case, spaces and hyphens as WordNet writes them),
+    then by WordNet's plural rules ("cushions" -> "cushion", "knives" -> "knife"), then by its
+    last word, the head of a compound ("plush doll" -> "doll").
+
+    Parameters
+    ----------
+    noun : str
+        One noun or noun phrase.
+    max_senses : int, default MAX_SENSES
+        At most this many senses.
+
+    Returns
+    -------
+    list of str
+        The senses' texts; empty for a noun WordNet does not hold as a physical thing (a proper
+        name, an abstraction).
+    """
+    texts, lemmas = _table()
+    word = " ".join(re.findall(r"[\w'-]+", noun.lower()))
+    found = ()
+    for candidate in dict.fromkeys((word, word.replace("-", " "), word.replace("-", ""))):
+        found = found or _lookup(candidate, lemmas)
+    if not found and " " in word:
+        found = _lookup(word.rsplit(" ", 1)[1], lemmas)
+    return [texts[s] for s in found[:max_senses]]
+
+
+def choose_glosses(
+    nouns: Sequence[Sequence[str]], noun_vectors: Sequence[np.ndarray], encoder
+) -> tuple[tuple[tuple[str, ...], ...], np.ndarray, np.ndarray]:
+    """One definition per noun of each object, the sense that fits the object's other nouns.
+
+    A noun with several senses ("mouse": the rodent, the computer device) takes the sense whose
+    text is closest (cosine) to the object's noun centroid, the unit mean of its noun vectors;
+    two nouns of one object that give the same sense give it once. All candidate texts are
+    encoded in one call.
+
+    Parameters
+    ----------
+    nouns : sequence of sequence of str
+        Per object its nouns.
+    noun_vectors : sequence of (n_i, D) arrays
+        Per object its nouns' unit embeddings by `encoder`, in the same order.
+    encoder : TextEncoder
+        The encoder of the nouns (``encode(list[str]) -> (n, D)``).
+
+    Returns
+    -------
+    glosses : tuple of tuple of str
+        Per object its chosen definitions (possibly none).
+    vectors : (M, D) float32
+        Their unit embeddings, object by object.
+    offsets : (O + 1,) int64
+        Object o's rows of `vectors` are ``offsets[o]:offsets[o + 1]``.
+
+    Raises
+    ------
+    ValueError
+        When the encoder returns the wrong shape or non-finite values.
+    """
+    senses = [[noun_senses(n) for n in ns] for ns in nouns]
+    candidates = list(dict.fromkeys(t for per in senses for ss in per for t in ss))
+    dim = int(encoder.dim)
+    vectors = np.asarray(encoder.encode(candidates), np.float32) if candidates else np.zeros((0, dim), np.float32)
+    if vectors.shape != (len(candidates), dim) or not np.all(np.isfinite(vectors)):
+        raise ValueError(f"encoder {encoder.name} returned shape {vectors.shape}, expected ({len(candidates)}, {dim})")
+    row = {t: i for i, t in enumerate(candidates)}
+    chosen, rows = [], []
+    for per, nv in zip(senses, noun_vectors):
+        centroid = np.asarray(nv, np.float32).sum(axis=0) if len(nv) else np.zeros(dim, np.float32)
+        picked: dict[str, None] = {}
+        for ss in per:
+            if ss:
+                fits = vectors[[row[t] for t in ss]] @ centroid
+                picked[ss[int(np.argmax(fits))]] = None
+        chosen.append(tuple(picked))
+        rows += [row[t] for t in picked]
+    offsets = np.concatenate([[0], np.cumsum([len(c) for c in chosen])]).astype(np.int64)
+    return tuple(chosen), vectors[rows].reshape(len(rows), dim), offsets
