@@ -4,8 +4,10 @@ From one box in one training photo (never a held-out one), `select_by_prompt` se
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
 the paper's rule and for the "clean" rule (masks.prompted.RULES; "clean_box": the same without its
-growth band; "clean_all_masks": without its mask check; "clean_visible": with min_visible 0.5), on
-the "tune" and "holdout" splits separately, with the wall and CPU time of each selection.
+growth band; "clean_all_masks": without its mask check; "clean_visible": with min_visible 0.5;
+"clean_coherent": with the members decided jointly by a graph cut over their 3D neighbours,
+coherence 0.3), on the "tune" and "holdout" splits separately, with the wall and CPU time of each
+selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -45,6 +47,8 @@ RULES = {
     "clean_visible": {"rule": "clean", "min_visible": 0.5},
     # the clean rule with the vote against members behind the object (behind_tol)
     "clean_behind": {"rule": "clean", "behind_tol": 0.1},
+    # the clean rule with the last round's members decided jointly by a graph cut (coherence)
+    "clean_coherent": {"rule": "clean", "coherence": 0.3},
 }
 
 
@@ -54,7 +58,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--rules",
         default="paper,clean",
-        help="comma-separated: paper, visibility, clean, clean_box, clean_all_masks, clean_visible, clean_behind",
+        help="comma-separated: " + ", ".join(RULES),
     )
     p.add_argument(
         "--propagate-every",

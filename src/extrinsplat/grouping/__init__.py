@@ -8,9 +8,19 @@ neutral points removed.
 
 Modules: groups (ObjectGroups and its file format), accumulate (the per-Gaussian slot pool that
 streams the views), decide (F = {W1 > W0}, neutral points, the members), group (group_objects), distributed
-(group_objects_dask: the same groups, bit for bit, over a Dask cluster; needs the `dask` extra).
+(group_objects_dask: the same groups, bit for bit, over a Dask cluster; needs the `dask` extra),
+refine (3D rules on a group's members), coherence (a selection's members decided jointly by a
+graph cut over their 3D neighbours).
 """
 
+from extrinsplat.grouping.coherence import (
+    coherent_selection,
+    mask_weights,
+    min_cut_labels,
+    neighbour_graph,
+    selection_evidence,
+    smooth_shares,
+)
 from extrinsplat.grouping.decide import NEUTRAL_MODES, binary_entropy, neutral_mask
 from extrinsplat.grouping.distributed import group_objects_dask
 from extrinsplat.grouping.group import group_objects, mask_areas
@@ -22,11 +32,17 @@ __all__ = [
     "GroupsFormatError",
     "ObjectGroups",
     "binary_entropy",
+    "coherent_selection",
     "group_objects",
     "group_objects_dask",
     "load_groups",
     "mask_areas",
+    "mask_weights",
+    "min_cut_labels",
+    "neighbour_graph",
     "neutral_mask",
     "refine_group",
+    "selection_evidence",
+    "smooth_shares",
     "visibility_votes",
 ]

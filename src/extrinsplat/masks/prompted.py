@@ -42,6 +42,7 @@ import numpy as np
 from PIL import Image
 from scipy import ndimage
 
+from extrinsplat.grouping.coherence import coherent_selection
 from extrinsplat.grouping.group import group_objects
 from extrinsplat.grouping.refine import refine_group, visibility_votes
 from extrinsplat.io.cameras import Camera
@@ -528,6 +529,17 @@ def _lift(g, cams, masks: dict, tau_h, tau_alpha, neutral, settings, margin=None
     return ids
 
 
+def _coherent_lift(g, cams, masks, lam, tau_h, tau_alpha, neutral, settings, margin, visibility_tol, depths):
+    """The masks' lift decided jointly (`grouping.coherent_selection`), the votes as evidence."""
+    ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, margin=margin)
+    inside = outside = None
+    if visibility_tol is not None and len(ids):
+        for v in masks:
+            _scene_depth(g, cams, v, depths, settings)
+        inside, outside = visibility_votes(g, cams, masks, ids, depths, visibility_tol)
+    return coherent_selection(g, cams, masks, ids, lam, inside=inside, outside=outside, settings=settings)
+
+
 def select_by_prompt(
     g: Gaussians,
     cams: Sequence[Camera],
@@ -553,6 +565,7 @@ def select_by_prompt(
     mask_check: float | None = None,
     min_visible: float | None = None,
     behind_tol: float | None = None,
+    coherence: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -635,6 +648,10 @@ def select_by_prompt(
         half of the views whose masks hold it, lies deeper than the object's far end there (the
         depth range of its visible centres) by more than this fraction: what the object hides
         (`behind_votes`). None: no such vote.
+    coherence : float, optional
+        Beyond the paper, >= 0: after the last round, the Gaussians are decided jointly by a
+        graph cut over their 3D neighbours (`grouping.coherent_selection`; the visibility vote
+        joins its evidence) with this pairwise weight. None: each Gaussian decided alone.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -660,6 +677,7 @@ def select_by_prompt(
     mask_check = preset.get("mask_check") if mask_check is None else mask_check
     min_visible = preset.get("min_visible") if min_visible is None else min_visible
     behind_tol = preset.get("behind_tol") if behind_tol is None else behind_tol
+    coherence = preset.get("coherence") if coherence is None else coherence
     cams = list(cams)
     view = _view_index(cams, view)
     if rounds < 0:
@@ -672,6 +690,8 @@ def select_by_prompt(
         raise ValueError(f"min_visible must be > 0, got {min_visible}")
     if behind_tol is not None and not behind_tol > 0:
         raise ValueError(f"behind_tol must be > 0, got {behind_tol}")
+    if coherence is not None and not coherence >= 0:
+        raise ValueError(f"coherence must be >= 0, got {coherence}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -750,6 +770,10 @@ def select_by_prompt(
         history.append(PromptRound(r, len(ids), jac, areas, time.perf_counter() - start))
         if jac >= min_jaccard:
             break
+    if coherence is not None and len(ids):  # the last round's lift again, decided jointly
+        ids = _coherent_lift(
+            g, cams, masks, coherence, tau_h, tau_alpha, neutral, settings, margin, visibility_tol, depths
+        )
     if behind_tol is not None and len(ids):  # a vote over the last round's views
         inside, behind = behind_votes(g, cams, masks, ids, {v: scene_depth(v) for v in masks}, behind_tol)
         ids = ids[(inside == 0) | (2 * behind < inside)]
