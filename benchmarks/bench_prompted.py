@@ -3,11 +3,11 @@
 From one box in one training photo (never a held-out one), `select_by_prompt` selects the doll,
 the wooden door and the bed; each selection is scored in the held-out photos that have a mask of
 it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/views.py), for
-the paper's rule and for the "clean" rule (masks.prompted.RULES; "clean_box": the same without its
-growth band; "clean_all_masks": without its mask check; "clean_visible": with min_visible 0.5;
-"clean_coherent": with the members decided jointly by a graph cut over their 3D neighbours,
-coherence 0.3), on the "tune" and "holdout" splits separately, with the wall and CPU time of each
-selection.
+the paper's rule and for the "clean" rule (masks.prompted.RULES), and variants of the clean rule
+without its graph cut over the Gaussians' 3D neighbours ("clean_no_cut"; "clean_box": also without
+its growth band; "clean_all_masks": also without its mask check; "clean_visible": with
+min_visible 0.5; "clean_behind": with behind_tol 0.1), on the "tune" and "holdout" splits
+separately, with the wall and CPU time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -34,21 +34,23 @@ PROMPTS = [
     ("door", "20240212_003937", (160, 0, 248, 186)),
     ("bed", "20240212_003920", (0, 112, 218, 186)),
 ]
+# the clean rule without its graph cut (coherence): the clean rule before the cut joined it, the
+# base of the variants measured then
+_NO_CUT = {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0, "mask_check": 0.8}
 RULES = {
     "paper": {"rule": "paper"},
     "visibility": {"visibility_tol": 0.1},
     "clean": {"rule": "clean"},
-    # the clean rule with GrabCut kept to the rendered silhouette's box (no growth band)
-    "clean_box": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "mask_check": 0.8},
-    # the clean rule with every propagated mask kept (no mask check)
-    "clean_all_masks": {"rule": "paper", "visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0},
-    # the clean rule propagating only into views that see half as many of the selection's centres
-    # as the prompt view (min_visible)
-    "clean_visible": {"rule": "clean", "min_visible": 0.5},
-    # the clean rule with the vote against members behind the object (behind_tol)
-    "clean_behind": {"rule": "clean", "behind_tol": 0.1},
-    # the clean rule with the last round's members decided jointly by a graph cut (coherence)
-    "clean_coherent": {"rule": "clean", "coherence": 0.3},
+    "clean_no_cut": _NO_CUT,
+    # without the cut and with GrabCut kept to the rendered silhouette's box (no growth band)
+    "clean_box": {k: v for k, v in _NO_CUT.items() if k != "band"},
+    # without the cut and with every propagated mask kept (no mask check)
+    "clean_all_masks": {k: v for k, v in _NO_CUT.items() if k != "mask_check"},
+    # without the cut, propagating only into views that see half as many of the selection's
+    # centres as the prompt view (min_visible)
+    "clean_visible": {**_NO_CUT, "min_visible": 0.5},
+    # without the cut, with the vote against members behind the object (behind_tol)
+    "clean_behind": {**_NO_CUT, "behind_tol": 0.1},
 }
 
 

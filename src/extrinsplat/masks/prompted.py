@@ -83,7 +83,7 @@ __all__ = [
 # compares them.
 RULES = {
     "paper": {},
-    "clean": {"visibility_tol": 0.1, "fill_holes": 0.05, "depth_tol": 0.1, "band": 1.0, "mask_check": 0.8},
+    "clean": dict(visibility_tol=0.1, fill_holes=0.05, depth_tol=0.1, band=1.0, mask_check=0.8, coherence=0.3),
 }
 
 
@@ -598,11 +598,12 @@ def select_by_prompt(
     min_jaccard : float, optional
         Stop early once a round changes the selection less than this (Jaccard index).
     rule : {"paper", "clean"}, optional
-        Defaults of margin, visibility_tol, fill_holes, depth_tol, band and mask_check: "paper"
-        (default) lifts every mask by the paper's rule alone (all None); "clean" is the set
-        measured best on the "tune" views of the real Snow Miku scene (``RULES["clean"]``:
-        visibility_tol 0.1, fill_holes 0.05, depth_tol 0.1, band 1.0, mask_check 0.8; see
-        docs/snowmiku_doll.md). An option given explicitly overrides its preset.
+        Defaults of margin, visibility_tol, fill_holes, depth_tol, band, mask_check and
+        coherence: "paper" (default) lifts every mask by the paper's rule alone (all None);
+        "clean" is the set measured best on the "tune" views of the real Snow Miku scene
+        (``RULES["clean"]``: visibility_tol 0.1, fill_holes 0.05, depth_tol 0.1, band 1.0,
+        mask_check 0.8, coherence 0.3; see docs/snowmiku_doll.md). An option given explicitly
+        overrides its preset.
     tau_h, tau_alpha : float, optional
         Entropy and opacity thresholds of neutral points, as in ``group_objects``.
     neutral : str, optional
