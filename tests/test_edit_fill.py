@@ -15,10 +15,12 @@ import pytest
 
 from extrinsplat import edit
 from extrinsplat.edit.fill import COLOR_FILLS, exemplar_fill
+from extrinsplat.edit.fill_colour import fit_fill_colours
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
 from extrinsplat.io.ply import load_ply
 from extrinsplat.raster import render
+from extrinsplat.raster.projection import SH_C1
 
 WALL_Y, RADIUS, GAP = 2.0, 0.7, 0.35  # the wall plane y = 2, the sphere at the origin, the unseen patch
 
@@ -207,6 +209,76 @@ def test_the_exemplar_fill_keeps_a_striped_wall_striped_in_a_new_view():
     assert error["exemplar"] < 0.7 * min(error["telea"], error["harmonic"]), error
 
 
+def _shiny_scene():
+    """`_scene` with SH of degree 1: the wall's red rises by 0.5 per unit of the view direction's x
+    (0.15 darker or lighter from the side cameras), the rest of the scene without view dependence."""
+    g, sphere, smear, complete = _scene()
+
+    def shiny(s: Gaussians, wall: np.ndarray) -> Gaussians:
+        sh = np.zeros((len(s), 4, 3), np.float32)
+        sh[:, 0] = s.sh[:, 0]
+        sh[wall, 3, 0] = -0.5 / SH_C1  # the INRIA basis' x term is -SH_C1 * dx
+        return s.replace(sh=sh)
+
+    on_wall = np.abs(g.means[:, 1] - WALL_Y) < 1e-9
+    return shiny(g, on_wall), sphere, smear, shiny(complete, np.ones(len(complete), bool))
+
+
+def test_the_colour_fit_changes_only_the_new_gaussians_colours():
+    """On a scene with view-dependent colour the fit gives the new Gaussians SH of degree 1 and
+    leaves everything else as it was: positions, the old Gaussians, the render outside the hole."""
+    g, sphere, _, _ = _shiny_scene()
+    fitted = edit.fill_hole(g, sphere, _cams())
+    flat = edit.fill_hole(g, sphere, _cams(), refit_every=None)
+    np.testing.assert_array_equal(fitted.gaussians.means, flat.gaussians.means)
+    n = len(fitted.gaussians) - fitted.n_added
+    np.testing.assert_array_equal(fitted.gaussians.sh[:n], flat.gaussians.sh[:n])
+    assert np.abs(fitted.gaussians.sh[n:, 1:]).max() > 0.01 and (flat.gaussians.sh[n:, 1:] == 0).all()
+    assert np.abs(fitted.gaussians.sh[n:, 0] - flat.gaussians.sh[n:, 0]).max() > 0.01
+    margin = edit.hole_mask(g, sphere, NEW_VIEW, dilate=2)
+    removed = render(edit.remove(g, sphere), NEW_VIEW).rgb
+    assert np.abs(render(fitted.gaussians, NEW_VIEW).rgb - removed)[~margin].max() < 2e-3
+
+
+def test_the_colour_fit_takes_the_colour_of_each_views_surroundings():
+    """New Gaussians given a wrong colour (dark red) take back the wall's colour from the views'
+    own surroundings of the hole: from a view not fitted, the patch matches the complete wall."""
+    g, sphere, _, complete = _scene()
+    fill = edit.fill_hole(g, sphere, _cams(), refit_every=None)
+    n = len(fill.gaussians) - fill.n_added
+    scene = fill.gaussians.subset(np.arange(n))
+    new = fill.gaussians.subset(np.arange(n, len(fill.gaussians)))
+    wrong = new.replace(sh=np.tile(((np.array([0.5, 0.1, 0.1]) - 0.5) / SH_C0)[None, None], (len(new), 1, 1)))
+    holes = [edit.hole_mask(g, sphere, c) for c in _cams()]
+    hole = edit.hole_mask(g, sphere, NEW_VIEW, dilate=0)
+    truth = render(complete, NEW_VIEW).rgb
+
+    def error(added):
+        return float(np.abs(render(concatenate([scene, added]), NEW_VIEW).rgb - truth)[hole].mean())
+
+    before = error(wrong)
+    after = error(fit_fill_colours(scene, wrong, _cams(), holes, degree=0, ridge=0.1))
+    loose = error(fit_fill_colours(scene, wrong, _cams(), holes, degree=0, ridge=10.0))
+    assert before > 0.15 and after < 0.25 * before, (before, after)
+    assert after < loose < before, (after, loose, before)  # a stronger pull keeps more of the old colour
+
+
+def test_the_colour_fit_refuses_bad_input():
+    g, sphere, _, _ = _scene()
+    cams = _cams()
+    holes = [edit.hole_mask(g, sphere, c) for c in cams]
+    scene, new = edit.remove(g, sphere), g.subset(sphere)
+    for kw, match in ((dict(degree=1), "degree"), (dict(degree=-1), "degree"), (dict(degree=0, ridge=0.0), "ridge")):
+        with pytest.raises(ValueError, match=match):
+            fit_fill_colours(scene, new, cams, holes, **kw)
+    with pytest.raises(ValueError, match="one \\(H, W\\) mask per camera"):
+        fit_fill_colours(scene, new, cams, holes[:-1], degree=0)
+    # degree 0 on a scene of SH DC only: the colours move, nothing else does
+    out = fit_fill_colours(scene, new, cams, holes, degree=0)
+    np.testing.assert_array_equal(out.means, new.means)
+    assert out.sh.shape == new.sh.shape and np.isfinite(out.sh).all()
+
+
 def test_what_was_added_and_dropped(filled):
     g, sphere, smear, _, fill = filled
     assert fill.n_added > 0 and len(fill.views) >= 1 and (fill.filled_pixels > 0).all()
@@ -275,6 +347,9 @@ def test_bad_input_is_refused():
         (dict(smear_ratio=-0.1), ValueError, "smear_ratio"),
         (dict(carve_margin=float("nan")), ValueError, "carve_margin"),
         (dict(share=0.0), ValueError, "share"),
+        (dict(refit_every=0), ValueError, "refit_every"),
+        (dict(refit_every=1.5), ValueError, "refit_every"),
+        (dict(refit_ridge=0.0), ValueError, "refit_ridge"),
         (dict(cams=["c0"]), TypeError, "Camera"),
     ]
     for change, error, match in cases:

@@ -24,7 +24,10 @@ one is exactly 0), so a flat wall or floor behind the object is continued exactl
 Texture. Interpolated colours are smooth, and a smooth patch shows where the object stood
 among the folds of a bed or the grain of a wall. The default colour fill (color="exemplar")
 copies the ring's texture inwards in patches (`exemplar_fill`, after Criminisi et al.), keeping
-of them only the detail finer than 2 px and of Telea's inpainting the rest.
+of them only the detail finer than 2 px and of Telea's inpainting the rest. Last, the new
+Gaussians' SH are fitted to many views, each against its own surroundings of the hole
+(`extrinsplat.edit.fill_colour`), so that the patch does not turn paler or darker than the
+surface around it where that surface's colour changes with the view.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from extrinsplat.edit.fill_colour import fit_fill_colours
 from extrinsplat.edit.selection import selection_ids
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
@@ -159,6 +163,8 @@ def fill_hole(
     color: str = "exemplar",
     smear_ratio: float | None = 0.1,
     carve_margin: float | None = 0.1,
+    refit_every: int | None = 3,
+    refit_ridge: float = 3.0,
     settings: RasterSettings = INRIA,
 ) -> HoleFill:
     """Remove an object and fill the hole it leaves with new Gaussians, without training.
@@ -179,7 +185,11 @@ def fill_hole(
     surface less than (1 + carve_margin) times as far as the Gaussian's centre contradicts it
     (it would show there, where nothing changed), so the Gaussian moves back along its
     reference ray (depth times 1.05^k, k = 0..8, its size with it, so that the reference view
-    sees it the same) to the nearest depth no camera contradicts, or is left out.
+    sees it the same) to the nearest depth no camera contradicts, or is left out. Then the new
+    Gaussians' colours are made view-dependent (`fit_fill_colours`, SH of degree 1 where the
+    scene has it): fitted by least squares to every `refit_every`-th camera, each against its
+    own render inpainted from the surroundings of its hole, so that from every side the patch
+    takes the colour that the surface around the hole has from there.
 
     Parameters
     ----------
@@ -220,6 +230,12 @@ def fill_hole(
     carve_margin : float or None, optional
         Relative depth margin of the carving, >= 0; None places the new Gaussians on the
         interpolated surface as they are.
+    refit_every : int or None, optional
+        The new Gaussians' SH are fitted to every `refit_every`-th camera (from the first), >= 1;
+        None keeps the colours of the reference views (SH DC only).
+    refit_ridge : float, optional
+        The fit's pull towards the reference views' colours, relative to the data, > 0 (see
+        `fit_fill_colours`).
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -246,6 +262,10 @@ def fill_hole(
     if not all(isinstance(c, Camera) for c in cams):
         raise TypeError("cams must be Camera objects")
     _check_options(n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin)
+    if refit_every is not None and (int(refit_every) != refit_every or refit_every < 1):
+        raise ValueError(f"refit_every must be a whole number >= 1 or None, got {refit_every}")
+    if not (np.isfinite(refit_ridge) and refit_ridge > 0):
+        raise ValueError(f"refit_ridge must be > 0, got {refit_ridge}")
     _check_hole(share, dilate)
     weighted = _weight_scene(g, ids)
     holes = [_dilated(_hole(weighted, cam, share, settings), int(dilate)) for cam in cams]
@@ -285,6 +305,12 @@ def fill_hole(
         filled.append(int(todo.sum()))
         if len(new):
             added.append(new)
+    if refit_every is not None and added:
+        every = slice(None, None, int(refit_every))
+        degree = 1 if g.sh.shape[1] >= 4 else 0
+        added = [
+            fit_fill_colours(scene, concatenate(added), cams[every], holes[every], degree=degree, ridge=refit_ridge)
+        ]
     out = concatenate([scene, *added])
     n_added = sum(len(a) for a in added)
     return HoleFill(out, n_added, dropped.astype(np.int64), np.asarray(views, np.int64), np.asarray(filled, np.int64))
