@@ -15,7 +15,6 @@ graph cut over their 3D neighbours).
 
 from extrinsplat.grouping.coherence import (
     coherent_selection,
-    mask_weights,
     min_cut_labels,
     neighbour_graph,
     selection_evidence,
@@ -25,7 +24,7 @@ from extrinsplat.grouping.decide import NEUTRAL_MODES, binary_entropy, neutral_m
 from extrinsplat.grouping.distributed import group_objects_dask
 from extrinsplat.grouping.group import group_objects, mask_areas
 from extrinsplat.grouping.groups import GroupsFormatError, ObjectGroups, load_groups
-from extrinsplat.grouping.refine import refine_group, visibility_votes
+from extrinsplat.grouping.refine import mask_weights, refine_group, visibility_votes
 
 __all__ = [
     "NEUTRAL_MODES",

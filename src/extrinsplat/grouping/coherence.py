@@ -29,12 +29,12 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, maximum_flow
 from scipy.spatial import cKDTree
 
+from extrinsplat.grouping.refine import mask_weights
 from extrinsplat.io.gaussians import SH_C0, Gaussians
-from extrinsplat.raster import INRIA, RasterSettings, contributions
+from extrinsplat.raster import INRIA, RasterSettings
 
 __all__ = [
     "coherent_selection",
-    "mask_weights",
     "min_cut_labels",
     "neighbour_graph",
     "selection_evidence",
@@ -52,37 +52,6 @@ def _ids(ids, n: int) -> np.ndarray:
             raise ValueError(f"a bool selection must have one entry per Gaussian ({n}), got {ids.shape}")
         return np.flatnonzero(ids).astype(np.int64)
     return np.unique(ids.astype(np.int64))
-
-
-def mask_weights(g: Gaussians, cams, masks: dict, settings: RasterSettings = INRIA) -> tuple[np.ndarray, np.ndarray]:
-    """Every Gaussian's forward weight inside and outside an object's masks, summed over the views.
-
-    W1 and W0 of ExtrinSplat (CVPR 2026), Sec. 3.3, Eq. (3), for all N Gaussians (one
-    contributions pass per view), not only for the members a lift keeps.
-
-    Parameters
-    ----------
-    g : Gaussians
-        The scene, N Gaussians.
-    cams : sequence of Camera
-        All cameras (indexed by the keys of masks).
-    masks : dict of int to numpy.ndarray
-        {view index: (H, W) bool mask of the object}.
-    settings : RasterSettings, optional
-        Rasterizer conventions.
-
-    Returns
-    -------
-    w1, w0 : numpy.ndarray
-        (N,) float64 sums of T * alpha over the pixels inside and outside the masks.
-    """
-    w1, total = np.zeros(len(g)), np.zeros(len(g))
-    for v, mask in masks.items():
-        c = contributions(g, cams[v], np.asarray(mask).astype(np.int32), settings)
-        total += np.asarray(c.total, np.float64)
-        if c.weights.shape[1] > 1:
-            w1 += np.asarray(c.weights.tocsc()[:, 1].todense(), np.float64).ravel()
-    return w1, np.maximum(total - w1, 0.0)
 
 
 def neighbour_graph(

@@ -306,6 +306,37 @@ def visibility_votes(
     return inside, outside
 
 
+def mask_weights(g: Gaussians, cams, masks: dict, settings: RasterSettings = INRIA) -> tuple[np.ndarray, np.ndarray]:
+    """Every Gaussian's forward weight inside and outside an object's masks, summed over the views.
+
+    W1 and W0 of ExtrinSplat (CVPR 2026), Sec. 3.3, Eq. (3), for all N Gaussians (one
+    contributions pass per view), not only for the members a lift keeps.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene, N Gaussians.
+    cams : sequence of Camera
+        All cameras (indexed by the keys of masks).
+    masks : dict of int to numpy.ndarray
+        {view index: (H, W) bool mask of the object}.
+    settings : RasterSettings, optional
+        Rasterizer conventions.
+
+    Returns
+    -------
+    w1, w0 : numpy.ndarray
+        (N,) float64 sums of T * alpha over the pixels inside and outside the masks.
+    """
+    w1, total = np.zeros(len(g)), np.zeros(len(g))
+    for v, mask in masks.items():
+        c = contributions(g, cams[v], np.asarray(mask).astype(np.int32), settings)
+        total += np.asarray(c.total, np.float64)
+        if c.weights.shape[1] > 1:
+            w1 += np.asarray(c.weights.tocsc()[:, 1].todense(), np.float64).ravel()
+    return w1, np.maximum(total - w1, 0.0)
+
+
 def remnants(
     g: Gaussians,
     cams,
@@ -356,12 +387,8 @@ def remnants(
     ids = _ids(ids)
     if len(ids) == 0 or not masks:
         return np.zeros(0, np.int64)
-    w1, total = np.zeros(len(g)), np.zeros(len(g))
-    for v, mask in masks.items():
-        c = contributions(g, cams[v], np.asarray(mask).astype(np.int32), settings)
-        total += np.asarray(c.total, np.float64)
-        if c.weights.shape[1] > 1:
-            w1 += np.asarray(c.weights.tocsc()[:, 1].todense(), np.float64).ravel()
+    w1, w0 = mask_weights(g, cams, masks, settings)
+    total = w1 + w0
     means = np.asarray(g.means, np.float64)
     tree = cKDTree(means[ids])
     if radius is None:

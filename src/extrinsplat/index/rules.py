@@ -296,9 +296,9 @@ class RelativeRule:
 # 0.05); use_spread_factor 1.0 is one step above the grid's 0.8, which scores the same there but
 # is next to 0.6, where the use queries' wrong answers double. noun_floor 0.68 is the highest
 # that keeps every calibration category name found. modifier_tie is not tuned (0.05, that
-# paraphrase spread). gloss_weight 1.2 comes from the last stage (the glosses): one step below
-# the grid's 1.5, which finds two more use queries but sits next to 1.8, where wrong answers
-# pass the grid's bound; the use bars kept their values there.
+# paraphrase spread). gloss_weight 1.2 comes from the last stage (the glosses): the grid's
+# choice with use_spread_factor 0.8; at the 1.0 kept above, the grid's best is 1.5, which finds
+# two more use queries but sits next to 1.8, where wrong answers pass the grid's bound.
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
