@@ -16,11 +16,11 @@ Reported per half, rule and query kind: recall (answers holding the target / que
 (right matched objects / matched objects), wrong-object rate (wrong answers / non-empty answers),
 and for absent things the share answered with nothing. The relative rule's constants are chosen
 on the calibration material only, calibration.json and calibration2.json together (`--grid`
-prints that search); test.json and the four holdout halves are frozen and never tuned on (the
+prints that search); test.json and the five holdout halves are frozen and never tuned on (the
 README there says what each has seen). A half kept outside the project, in the same format, is measured with
 `--extra-half PATH` (printed, never written to the docs).
 
-    python benchmarks/query_calibration.py                     # the seven halves, MiniLM, both rules
+    python benchmarks/query_calibration.py                     # the eight halves, MiniLM, both rules
     python benchmarks/query_calibration.py --extra-half F.json # and a half kept elsewhere
     python benchmarks/query_calibration.py --clip model.onnx   # and a CLIP text tower
     python benchmarks/query_calibration.py --misses            # the queries each rule got wrong
@@ -48,7 +48,7 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
-HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4")
+HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4", "holdout5")
 CALIBRATION = ("calibration", "calibration2")  # the material the constants are chosen on
 
 

@@ -14,7 +14,7 @@ import scipy.sparse as sp
 from extrinsplat.grouping import ObjectGroups
 from extrinsplat.index import add_object, build_index, load_index, query, rules
 from extrinsplat.index.search import gloss_scores
-from extrinsplat.semantics.lexicon import choose_glosses, noun_senses
+from extrinsplat.semantics.lexicon import choose_glosses, noun_senses, same_kind
 
 
 class WordEncoder:
@@ -208,14 +208,61 @@ def test_table_script_writes_what_the_lexicon_reads(tmp_path, monkeypatch):
     assert module.main([str(wn), "--out", str(out)]) == 0
     lines = lzma.decompress(out.read_bytes()).decode().splitlines()
     assert lines == [
-        "S\t0\twidget\ta small device",
-        "S\t1\tdevice\tan instrumentality invented for a purpose",
+        "S\t0\twidget\ta small device\t1",  # its hypernym, the device
+        "S\t1\tdevice\tan instrumentality invented for a purpose\t",
         "L\tdevice\t1",
         "L\twidget\t0",  # the abstract sense (noun.quantity, file 09) is left out
     ]
     monkeypatch.setattr(lexicon, "GLOSS_TABLE", out)
     lexicon._table.cache_clear()
+    lexicon._kinds.cache_clear()
     try:
         assert lexicon.noun_senses("widgets") == ["widget: a small device"]
+        assert lexicon.same_kind("device", ["widget"]) and lexicon.same_kind("widget", ["device"])
     finally:
         lexicon._table.cache_clear()
+        lexicon._kinds.cache_clear()
+
+
+@pytest.mark.parametrize(
+    "text, nouns, same",
+    [
+        ("floor lamp", ["desk lamp", "lamp", "light", "lighting", "fixture"], True),  # a floor lamp is a lamp
+        ("lamp", ["floor lamp", "standing lamp"], True),  # and the object, a floor lamp, is one
+        ("a chair", ["armchair", "seat"], True),
+        ("sofa", ["couch", "settee"], True),  # one synset
+        ("an ironing board", ["iron", "clothes iron", "steam iron", "appliance", "household appliance"], False),
+        ("a car", ["bicycle", "bike", "cycle", "vehicle", "two-wheeler"], False),  # "vehicle" is four levels up
+        ("orange", ["pumpkin", "gourd", "squash", "vegetable", "decoration"], False),
+        ("a toy train", ["toy", "toy dog"], None),  # not in WordNet as a whole: nothing to decide
+        ("lamp", ["snow miku"], None),  # no noun WordNet holds
+    ],
+)
+def test_same_kind_by_wordnet_hypernyms(text, nouns, same):
+    assert same_kind(text, nouns) is same
+
+
+def test_kind_check_in_the_rule():
+    c = rules.RelativeRule(0.8, 0.3, 0.05, 0.0, noun_floor=0.5)
+    scores = np.array([0.86, 0.40], np.float32)  # "an ironing board" against the iron's "iron"
+    other = np.array([True, False])
+    assert rules.decide("relative", scores, 0.0, 0.8, c, kind="noun")[0].tolist() == [True, False]
+    m, margins = rules.decide("relative", scores, 0.0, 0.8, c, kind="noun", other_kind=other)
+    assert not m.any() and margins[0] == 0.0
+    # only bare nouns are checked
+    assert rules.decide("relative", scores, 0.0, 0.8, c, kind="phrase", other_kind=other)[0].tolist() == [True, False]
+
+
+def test_absent_neighbour_rejected_with_minilm(minilm):
+    """'an ironing board' beside an iron: its noun passes for the iron, WordNet says it is another thing."""
+    nouns = {
+        "iron": ["steam iron", "iron", "clothes iron", "appliance", "household appliance"],
+        "basket": ["laundry basket", "basket", "hamper", "container", "wicker basket"],
+        "rack": ["drying rack", "clothes horse", "rack", "airer", "laundry rack"],
+    }
+    ids = [f"L0_{i + 1}" for i in range(len(nouns))]
+    names = dict(zip(ids, nouns))
+    index = build_index(groups_of(len(ids)), dict(zip(ids, nouns.values())), minilm)
+    assert query(index, "an ironing board", minilm).object_ids == ()
+    assert [names[i] for i in query(index, "an iron", minilm).object_ids] == ["iron"]
+    assert [names[i] for i in query(index, "hamper", minilm).object_ids] == ["basket"]

@@ -268,10 +268,10 @@ def test_many_queries_equal_single_queries_relative():
         np.testing.assert_allclose(one.margins, sel.margins, atol=1e-5)
 
 
-HALVES_IN_ORDER = ("calibration", "test", "holdout", "calibration2", "holdout2", "holdout3", "holdout4")
+HALVES_IN_ORDER = ("calibration", "test", "holdout", "calibration2", "holdout2", "holdout3", "holdout4", "holdout5")
 
 
-@pytest.mark.parametrize("name", ["holdout", "holdout2", "holdout3", "holdout4"])
+@pytest.mark.parametrize("name", ["holdout", "holdout2", "holdout3", "holdout4", "holdout5"])
 def test_holdout_half_is_its_own(name):
     """A holdout half: scenes no earlier half has, at least 25 objects with five nouns and three queries each."""
     hold = json.loads((QUERIES / f"{name}.json").read_text())["scenes"]

@@ -26,7 +26,7 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       like a frog" -> "cup", shared by two mugs) are kept only when their full-text score is
       within a small tie of the best such score, so the best of a tie group answers, not all.
 
-    Three more, the last two by the kind of text (`query_kind`):
+    Five more, the last four by the kind of text (`query_kind`):
 
     - sibling suppression: of the objects passing eta, those more than `sibling_tie` below the
       best of them are dropped, so a noun that one object has exactly and its siblings only
@@ -38,10 +38,15 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       names a thing, and the nouns a VLM gives a thing hold its name or a near synonym, so such
       a text matches by standing out only when its best noun also scores `noun_floor`: a close
       neighbour (a rowing machine's treadmill) is not the thing;
+    - nor does a bare noun match an object that WordNet says is another kind of thing
+      (`kind_check`, `semantics.lexicon.same_kind`: "an ironing board" is no iron);
     - a use query, a text whose subject is a vague word and that names no object ("something to
       drive nails with", "where I wash my hands"), scores low against every noun; it answers its
       best object alone, with its own floor and margins (`use_floor`, `use_margin`,
-      `use_canonical_margin`, `use_spread_factor`).
+      `use_canonical_margin`, `use_spread_factor`);
+    - in a use query, an object whose nouns' dictionary definitions fit the text better than its
+      nouns do is lifted (`gloss_weight`: the stapler's "inserts staples into sheets of paper in
+      order to fasten them together" for "something to fasten sheets of paper together").
 
     The runner-up margin adapts to the field of scores: the best object must stand at least
     max(margin, spread_factor x spread) above the runner-up, spread the standard deviation of the
@@ -251,6 +256,9 @@ class RelativeRule:
         nouns: a definition that fits the text better than the nouns do lifts the object, one
         that fits worse does not lower it (an object without glosses keeps t_i; 0: the glosses
         are not read).
+    kind_check : bool, default False
+        Whether a bare noun may match only objects that WordNet does not call another kind
+        (`semantics.lexicon.same_kind`).
     """
 
     eta: float
@@ -267,6 +275,7 @@ class RelativeRule:
     use_canonical_margin: float | None = None
     use_spread_factor: float | None = None
     gloss_weight: float = 0.0
+    kind_check: bool = False
 
     def bars(self, kind: str) -> tuple[float, float, float, float]:
         """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
@@ -299,6 +308,9 @@ class RelativeRule:
 # paraphrase spread). gloss_weight 1.2 comes from the last stage (the glosses): the grid's
 # choice with use_spread_factor 0.8; at the 1.0 kept above, the grid's best is 1.5, which finds
 # two more use queries but sits next to 1.8, where wrong answers pass the grid's bound.
+# kind_check: on the calibration material it rejects every absent thing of calibration.json
+# (0.952 -> 1.000) and calibration2's one wrong category answer, and loses nothing, at any
+# hypernym reach from 0 to 3 (`semantics.lexicon.HYPERNYM_REACH`, 1).
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
@@ -315,6 +327,7 @@ CALIBRATED = {
         use_canonical_margin=0.1,
         use_spread_factor=1.0,
         gloss_weight=1.2,
+        kind_check=True,
     )
 }
 
@@ -377,6 +390,7 @@ def decide(
     kind: str = "phrase",
     nested: np.ndarray | None = None,
     gloss: np.ndarray | None = None,
+    other_kind: np.ndarray | None = None,
 ):
     """The matched objects of one text and each object's margin to the rule's bar.
 
@@ -410,6 +424,10 @@ def decide(
     gloss : (O,) float32, optional
         The text's best cosine with each object's glosses (-inf: none), blended into the
         standing-out score of a use query by `gloss_weight`.
+    other_kind : (O,) bool, optional
+        Objects that a bare noun names another kind than (`semantics.lexicon.same_kind` is
+        False: "an ironing board" and the iron): for a bare noun their margin is at most 0, by
+        eta or by standing out.
 
     Returns
     -------
@@ -482,4 +500,7 @@ def decide(
         if kind == "noun":
             slack = min(slack, scores[top] - c.noun_floor)
         margins[top] = max(margins[top], slack)
+    if other_kind is not None and kind == "noun":
+        veto = valid & np.asarray(other_kind, bool)
+        margins[veto] = np.minimum(margins[veto], 0.0)
     return valid & (margins > 0), margins

@@ -25,6 +25,7 @@ import numpy as np
 
 from extrinsplat.index import rules
 from extrinsplat.index.format import EncoderMismatchError, ExtrinsicIndex
+from extrinsplat.semantics.lexicon import same_kind
 
 
 @dataclass(frozen=True)
@@ -383,9 +384,15 @@ def _select(
     else:
         full, centroid, landmark, kind, gloss = extra if extra is not None else (None, None, None, "phrase", None)
         nested = _nested(index, scores, constants) if rule == "relative" else None
-        passing, margins = rules.decide(
-            rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss
-        )
+        args = (rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss)
+        passing, margins = rules.decide(*args)
+        if rule == "relative" and kind == "noun" and constants.kind_check and passing.any():
+            # the kind check lowers only the objects it vetoes, so only those passing are looked up
+            other_kind = np.zeros(len(scores), bool)
+            for o in np.flatnonzero(passing):
+                other_kind[o] = same_kind(text, index.nouns[o]) is False
+            if other_kind.any():
+                passing, margins = rules.decide(*args, other_kind)
     closest = -1
     if valid.any():
         closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties

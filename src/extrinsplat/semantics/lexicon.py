@@ -6,8 +6,10 @@ a noun only weakly. A dictionary definition says it: WordNet defines a stapler a
 inserts staples into sheets of paper in order to fasten them together" and a bed as "a piece of
 furniture that provides a place to sleep". The index keeps one definition per noun beside the
 nouns (`extrinsplat.index`), and the relative query rule scores use queries against them too
-(`extrinsplat.index.rules`). This is an addition to ExtrinSplat (CVPR 2026), Sec. 3.4, whose
-text features are the nouns alone; the paper's rule never reads the glosses.
+(`extrinsplat.index.rules`). WordNet's hypernyms also say which things are kinds of which
+(`same_kind`: a floor lamp is a lamp, an ironing board is no iron), which the rule reads for
+bare nouns. This is an addition to ExtrinSplat (CVPR 2026), Sec. 3.4, whose text features are
+the nouns alone; the paper's rule reads neither.
 
 The table shipped in ``data/noun_glosses.tsv.xz`` (written by scripts/make_glosses.py from
 Princeton's WordNet 3.1; licence in data/NOTICE) holds the definitions of the nouns of physical
@@ -43,20 +45,30 @@ _DETACH = (
 )
 # and the regular plurals in -ves that WordNet lists among its exceptions ("knives", "shelves")
 _DETACH += (("ves", "fe"), ("ves", "f"))
+HYPERNYM_REACH = 1
+"""How many levels above a bare noun an object's noun may be and still name its kind ("lamp" for
+"floor lamp"); a noun further up ("vehicle" for "car") is too general to say the object is one."""
+_DETERMINERS = {"a", "an", "the", "some", "this", "that", "my", "your", "our", "one"}
 
 
 @lru_cache(maxsize=1)
-def _table() -> tuple[tuple[str, ...], dict[str, tuple[int, ...]]]:
-    """The shipped table: per synset its "lemma: definition" text, and per lemma its synsets."""
+def _table() -> tuple[tuple[str, ...], dict[str, tuple[int, ...]], tuple[tuple[int, ...], ...]]:
+    """The shipped table: texts, lemmas and hypernyms.
+
+    Per synset its "lemma: definition" text, per lemma its synsets, per synset its hypernyms.
+    """
     texts: dict[int, str] = {}
+    parents: dict[int, tuple[int, ...]] = {}
     lemmas: dict[str, tuple[int, ...]] = {}
     for line in lzma.decompress(GLOSS_TABLE.read_bytes()).decode().splitlines():
         kind, key, *rest = line.split("\t")
         if kind == "S":
             texts[int(key)] = f"{rest[0]}: {rest[1]}"
+            parents[int(key)] = tuple(int(h) for h in rest[2].split(",") if h) if len(rest) > 2 else ()
         else:
             lemmas[key] = tuple(int(s) for s in rest[0].split(","))
-    return tuple(texts[i] for i in range(len(texts))), lemmas
+    n = len(texts)
+    return tuple(texts[i] for i in range(n)), lemmas, tuple(parents[i] for i in range(n))
 
 
 def _lookup(word: str, lemmas: dict) -> tuple[int, ...]:
@@ -90,14 +102,76 @@ def noun_senses(noun: str, max_senses: int = MAX_SENSES) -> list[str]:
         The senses' texts; empty for a noun WordNet does not hold as a physical thing (a proper
         name, an abstraction).
     """
-    texts, lemmas = _table()
+    texts = _table()[0]
+    return [texts[s] for s in _synsets(noun, head=True)[:max_senses]]
+
+
+def _synsets(noun: str, head: bool) -> tuple[int, ...]:
+    """The noun's physical synsets, most frequent first.
+
+    Looked up as written, then by the plural rules, then (with `head`) by its last word.
+    """
+    lemmas = _table()[1]
     word = " ".join(re.findall(r"[\w'-]+", noun.lower()))
     found = ()
     for candidate in dict.fromkeys((word, word.replace("-", " "), word.replace("-", ""))):
         found = found or _lookup(candidate, lemmas)
-    if not found and " " in word:
+    if not found and head and " " in word:
         found = _lookup(word.rsplit(" ", 1)[1], lemmas)
-    return [texts[s] for s in found[:max_senses]]
+    return found
+
+
+@lru_cache(maxsize=1 << 16)
+def _kinds(noun: str, head: bool, up: int = 1000) -> frozenset[int]:
+    """The noun's physical synsets and their hypernyms up to `up` levels (within the table)."""
+    parents = _table()[2]
+    seen, level = set(), set(_synsets(noun, head))
+    for _ in range(up + 1):
+        seen |= level
+        level = {p for s in level for p in parents[s]} - seen
+        if not level:
+            break
+    return frozenset(seen)
+
+
+def same_kind(text: str, nouns: Sequence[str]) -> bool | None:
+    """Whether a bare noun names a kind that one of an object's nouns is, or that is one of them.
+
+    WordNet's hypernyms decide: "lamp" and "floor lamp" are of one kind (a floor lamp is a
+    lamp), "an ironing board" and "iron" are not, nor are "a car" and "bicycle" (siblings under
+    "wheeled vehicle"). The text is looked up as a whole (plural rules, no head word: "a toy
+    train" is not "train"), each noun as `noun_senses` does.
+
+    Parameters
+    ----------
+    text : str
+        A bare noun (leading determiners are dropped).
+    nouns : sequence of str
+        One object's nouns.
+
+    Returns
+    -------
+    bool or None
+        True when a sense of the text is a sense of a noun, one of its hypernyms or one of its
+        hyponyms; False when none is; None when WordNet holds the text or none of the nouns as
+        a physical thing (nothing to decide on).
+    """
+    words = re.findall(r"[\w'-]+", text.lower())
+    while words and words[0] in _DETERMINERS:
+        words = words[1:]
+    query = _synsets(" ".join(words), head=False)
+    if not query:
+        return None
+    near = _kinds(" ".join(words), False, HYPERNYM_REACH)
+    known = False
+    for noun in nouns:
+        kinds = _kinds(noun, True)
+        if kinds:
+            known = True
+            # the text is a noun's kind (or a kind above it), or a noun's sense is below the text's
+            if any(q in kinds for q in query) or any(s in near for s in _synsets(noun, True)):
+                return True
+    return False if known else None
 
 
 def choose_glosses(
