@@ -52,33 +52,42 @@ _DETERMINERS = {"a", "an", "the", "some", "this", "that", "my", "your", "our", "
 
 
 @lru_cache(maxsize=1)
-def _table() -> tuple[tuple[str, ...], dict[str, tuple[int, ...]], tuple[tuple[int, ...], ...]]:
-    """The shipped table: texts, lemmas and hypernyms.
+def _table() -> tuple[list[str], dict[str, str]]:
+    """The shipped table, its fields left as text until a lookup needs them.
 
-    Per synset its "lemma: definition" text, per lemma its synsets, per synset its hypernyms.
+    Per synset (in number order) its "lemma <tab> definition <tab> hypernyms" text, and per
+    lemma its synsets' numbers, comma-separated.
     """
-    texts: dict[int, str] = {}
-    parents: dict[int, tuple[int, ...]] = {}
-    lemmas: dict[str, tuple[int, ...]] = {}
+    synsets: list[str] = []
+    lemmas: dict[str, str] = {}
     for line in lzma.decompress(GLOSS_TABLE.read_bytes()).decode().splitlines():
-        kind, key, *rest = line.split("\t")
+        kind, key, rest = line.split("\t", 2)
         if kind == "S":
-            texts[int(key)] = f"{rest[0]}: {rest[1]}"
-            parents[int(key)] = tuple(int(h) for h in rest[2].split(",") if h) if len(rest) > 2 else ()
+            if int(key) != len(synsets):
+                raise ValueError(f"{GLOSS_TABLE}: synset {key} out of order")
+            synsets.append(rest)
         else:
-            lemmas[key] = tuple(int(s) for s in rest[0].split(","))
-    n = len(texts)
-    return tuple(texts[i] for i in range(n)), lemmas, tuple(parents[i] for i in range(n))
+            lemmas[key] = rest
+    return synsets, lemmas
+
+
+def _text(s: int) -> str:
+    lemma, definition, _ = _table()[0][s].split("\t")
+    return f"{lemma}: {definition}"
+
+
+def _parents(s: int) -> tuple[int, ...]:
+    return tuple(int(h) for h in _table()[0][s].rsplit("\t", 1)[1].split(",") if h)
 
 
 def _lookup(word: str, lemmas: dict) -> tuple[int, ...]:
     if word in lemmas:
-        return lemmas[word]
+        return tuple(int(x) for x in lemmas[word].split(","))
     for suffix, replacement in _DETACH:
         if word.endswith(suffix) and len(word) > len(suffix) + 1:
             base = word[: -len(suffix)] + replacement
             if base in lemmas:
-                return lemmas[base]
+                return tuple(int(x) for x in lemmas[base].split(","))
     return ()
 
 
@@ -102,8 +111,7 @@ def noun_senses(noun: str, max_senses: int = MAX_SENSES) -> list[str]:
         The senses' texts; empty for a noun WordNet does not hold as a physical thing (a proper
         name, an abstraction).
     """
-    texts = _table()[0]
-    return [texts[s] for s in _synsets(noun, head=True)[:max_senses]]
+    return [_text(s) for s in _synsets(noun, head=True)[:max_senses]]
 
 
 def _synsets(noun: str, head: bool) -> tuple[int, ...]:
@@ -124,11 +132,10 @@ def _synsets(noun: str, head: bool) -> tuple[int, ...]:
 @lru_cache(maxsize=1 << 16)
 def _kinds(noun: str, head: bool, up: int = 1000) -> frozenset[int]:
     """The noun's physical synsets and their hypernyms up to `up` levels (within the table)."""
-    parents = _table()[2]
     seen, level = set(), set(_synsets(noun, head))
     for _ in range(up + 1):
         seen |= level
-        level = {p for s in level for p in parents[s]} - seen
+        level = {p for s in level for p in _parents(s)} - seen
         if not level:
             break
     return frozenset(seen)
