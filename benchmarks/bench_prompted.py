@@ -6,7 +6,8 @@ it (benchmarks/data/snowmiku_masks, the NVOS / SPIn-NeRF protocol of evaluation/
 the paper's rule and for the "clean" rule (masks.prompted.RULES), and variants of the clean rule
 without its graph cut over the Gaussians' 3D neighbours ("clean_no_cut"; "clean_box": also without
 its growth band; "clean_all_masks": also without its mask check; "clean_visible": with
-min_visible 0.5; "clean_behind": with behind_tol 0.1), on the "tune" and "holdout" splits
+min_visible 0.5; "clean_behind": with behind_tol 0.1) and of the clean rule with behind_tol 0.1
+after its cut ("clean_cut_behind"), on the "tune" and "holdout" splits
 separately, with the wall and CPU time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
@@ -51,6 +52,9 @@ RULES = {
     "clean_visible": {**_NO_CUT, "min_visible": 0.5},
     # without the cut, with the vote against members behind the object (behind_tol)
     "clean_behind": {**_NO_CUT, "behind_tol": 0.1},
+    # the clean rule, cut included, then the vote against members behind the object (behind_tol):
+    # select_by_prompt votes after the cut, over the last round's views
+    "clean_cut_behind": {"rule": "clean", "behind_tol": 0.1},
 }
 
 
