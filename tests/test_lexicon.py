@@ -266,3 +266,19 @@ def test_absent_neighbour_rejected_with_minilm(minilm):
     assert query(index, "an ironing board", minilm).object_ids == ()
     assert [names[i] for i in query(index, "an iron", minilm).object_ids] == ["iron"]
     assert [names[i] for i in query(index, "hamper", minilm).object_ids] == ["basket"]
+
+
+def test_kind_check_keeps_a_part_with_its_whole():
+    """'mug' answers the mug and its handle (a part, in the mug's Gaussians), not a mug-shaped other thing."""
+
+    class Exact(WordEncoder):
+        def encode(self, texts):  # the handle's nouns score like the mug's: both pass eta
+            return super().encode(["mug" if t in ("mug", "mug handle", "jug") else t for t in texts])
+
+    enc = Exact()
+    members = sp.csr_matrix(np.array([[1, 1, 1, 1, 0, 0], [0, 0, 1, 1, 0, 0], [0, 0, 0, 0, 1, 1]], bool))
+    areas = sp.csr_matrix(np.ones((3, 1), np.int64))
+    groups = ObjectGroups(members, np.array([0, 1, 0], np.int32), np.array([1, 1, 2], np.int32), areas, ("v0",), 6)
+    index = build_index(groups, {"L0_1": ["mug"], "L1_1": ["mug handle"], "L0_2": ["jug"]}, enc, glosses=False)
+    sel = query(index, "mug", enc)
+    assert set(sel.object_ids) == {"L0_1", "L1_1"}  # the jug (another kind) is left out, the handle stays

@@ -360,11 +360,16 @@ def _nested(index: ExtrinsicIndex, scores: np.ndarray, constants) -> np.ndarray 
     below = passing[scores[passing] < bar]
     if not len(below):
         return None
-    nested = np.zeros(len(scores), bool)
+    return _nested_with(index, best, below)
+
+
+def _nested_with(index: ExtrinsicIndex, best: int, others) -> np.ndarray:
+    """(O,) bool: which of `others` share at least half of the smaller group with object `best`."""
+    nested = np.zeros(len(index), bool)
     g_best = index.gaussians(best)
     in_best = np.zeros(index.n_gaussians, bool)
     in_best[g_best] = True
-    for o in below:
+    for o in others:
         g = index.gaussians(o)
         shared = int(in_best[g].sum())
         nested[o] = shared > 0 and shared >= 0.5 * min(len(g), len(g_best))
@@ -387,10 +392,15 @@ def _select(
         args = (rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss)
         passing, margins = rules.decide(*args)
         if rule == "relative" and kind == "noun" and constants.kind_check and passing.any():
-            # the kind check lowers only the objects it vetoes, so only those passing are looked up
+            # the kind check lowers only the objects it vetoes, so only those passing are looked up;
+            # a part or whole of a kept object stays with it, as under sibling suppression
             other_kind = np.zeros(len(scores), bool)
             for o in np.flatnonzero(passing):
                 other_kind[o] = same_kind(text, index.nouns[o]) is False
+            kept = np.flatnonzero(passing & ~other_kind)
+            if other_kind.any() and len(kept):
+                top = kept[np.argmax(scores[kept])]
+                other_kind &= ~_nested_with(index, int(top), np.flatnonzero(other_kind))
             if other_kind.any():
                 passing, margins = rules.decide(*args, other_kind)
     closest = -1
