@@ -40,6 +40,12 @@ def groups_of(n_objects: int, per_object: int = 2) -> ObjectGroups:
     return ObjectGroups(members, np.zeros(n_objects, np.int32), labels, areas, ("v0",), n)
 
 
+def named_index(nouns: dict, encoder, **kwargs):
+    """An index of {name: nouns}, one object each, and {object id: name}."""
+    ids = [f"L0_{i + 1}" for i in range(len(nouns))]
+    return build_index(groups_of(len(ids)), dict(zip(ids, nouns.values())), encoder, **kwargs), dict(zip(ids, nouns))
+
+
 @pytest.mark.parametrize(
     "noun, starts",
     [
@@ -164,10 +170,8 @@ def test_use_query_found_through_a_definition_with_minilm(minilm):
         "lamp": ["desk lamp", "lamp", "light", "lighting", "fixture"],
         "keyboard": ["keyboard", "computer keyboard", "keys", "peripheral", "input device"],
     }
-    ids = [f"L0_{i + 1}" for i in range(len(nouns))]
-    names = dict(zip(ids, nouns))
-    glossed = build_index(groups_of(len(ids)), dict(zip(ids, nouns.values())), minilm)
-    bare = build_index(groups_of(len(ids)), dict(zip(ids, nouns.values())), minilm, glosses=False)
+    glossed, names = named_index(nouns, minilm)
+    bare, _ = named_index(nouns, minilm, glosses=False)
     text = "something to fasten sheets of paper together"
     assert [names[i] for i in query(glossed, text, minilm).object_ids] == ["stapler"]
     assert len(query(bare, text, minilm)) == 0  # the nouns alone do not single it out
@@ -260,9 +264,7 @@ def test_absent_neighbour_rejected_with_minilm(minilm):
         "basket": ["laundry basket", "basket", "hamper", "container", "wicker basket"],
         "rack": ["drying rack", "clothes horse", "rack", "airer", "laundry rack"],
     }
-    ids = [f"L0_{i + 1}" for i in range(len(nouns))]
-    names = dict(zip(ids, nouns))
-    index = build_index(groups_of(len(ids)), dict(zip(ids, nouns.values())), minilm)
+    index, names = named_index(nouns, minilm)
     assert query(index, "an ironing board", minilm).object_ids == ()
     assert [names[i] for i in query(index, "an iron", minilm).object_ids] == ["iron"]
     assert [names[i] for i in query(index, "hamper", minilm).object_ids] == ["basket"]
