@@ -37,6 +37,16 @@ def no_vlm_from_the_environment(monkeypatch):
         monkeypatch.delenv(name, raising=False)
 
 
+@pytest.fixture(scope="session")
+def minilm():
+    """The real MiniLM encoder (skips without onnxruntime or tokenizers), made once."""
+    pytest.importorskip("onnxruntime")
+    pytest.importorskip("tokenizers")
+    from extrinsplat.semantics.encoders import MiniLMEncoder
+
+    return MiniLMEncoder()
+
+
 @pytest.fixture
 def hub(tmp_path, monkeypatch):
     """A local server that speaks the Hugging Face Hub's file protocol (helpers.FakeHub), with

@@ -153,15 +153,6 @@ def test_glosses_weigh_in_use_queries_only():
     assert not rules.decide("paper", scores, 0.0, 0.8, None, gloss=gloss)[0].any()
 
 
-@pytest.fixture(scope="module")
-def minilm():
-    pytest.importorskip("onnxruntime")
-    pytest.importorskip("tokenizers")
-    from extrinsplat.semantics.encoders import MiniLMEncoder
-
-    return MiniLMEncoder()
-
-
 def test_use_query_found_through_a_definition_with_minilm(minilm):
     """'something to fasten sheets of paper together' names no noun of the stapler; its definition does."""
     nouns = {

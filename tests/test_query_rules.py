@@ -345,15 +345,6 @@ def test_query_set_split_by_object():
     assert n_queries > 250
 
 
-@pytest.fixture(scope="module")
-def minilm():
-    pytest.importorskip("onnxruntime")
-    pytest.importorskip("tokenizers")
-    from extrinsplat.semantics.encoders import MiniLMEncoder
-
-    return MiniLMEncoder()
-
-
 def test_snow_miku_doll_with_minilm(minilm):
     """The real scene's one object and nouns: ordinary words find it, other things do not."""
     index = build_index(groups_of(1), {"L0_1": SNOW_MIKU_NOUNS}, minilm)

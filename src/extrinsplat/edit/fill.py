@@ -40,7 +40,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from extrinsplat.edit.fill_colour import fit_fill_colours
+from extrinsplat.edit.fill_colour import _dilated, fit_fill_colours
 from extrinsplat.edit.selection import selection_ids
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
@@ -261,11 +261,7 @@ def fill_hole(
         raise ValueError("fill_hole needs at least one camera")
     if not all(isinstance(c, Camera) for c in cams):
         raise TypeError("cams must be Camera objects")
-    _check_options(n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin)
-    if refit_every is not None and (int(refit_every) != refit_every or refit_every < 1):
-        raise ValueError(f"refit_every must be a whole number >= 1 or None, got {refit_every}")
-    if not (np.isfinite(refit_ridge) and refit_ridge > 0):
-        raise ValueError(f"refit_ridge must be > 0, got {refit_ridge}")
+    _check_options(n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin, refit_every, refit_ridge)
     _check_hole(share, dilate)
     weighted = _weight_scene(g, ids)
     holes = [_dilated(_hole(weighted, cam, share, settings), int(dilate)) for cam in cams]
@@ -316,13 +312,18 @@ def fill_hole(
     return HoleFill(out, n_added, dropped.astype(np.int64), np.asarray(views, np.int64), np.asarray(filled, np.int64))
 
 
-def _check_options(n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin) -> None:
+def _check_options(
+    n_views, block, size, thickness, opacity, color, smear_ratio, carve_margin, refit_every, refit_ridge
+) -> None:
     if int(n_views) != n_views or n_views < 1:
         raise ValueError(f"n_views must be a whole number >= 1, got {n_views}")
     if int(block) != block or block < 1:
         raise ValueError(f"block must be a whole number >= 1, got {block}")
-    if not (np.isfinite(size) and size > 0):
-        raise ValueError(f"size must be > 0, got {size}")
+    if refit_every is not None and (int(refit_every) != refit_every or refit_every < 1):
+        raise ValueError(f"refit_every must be a whole number >= 1 or None, got {refit_every}")
+    for name, value in (("size", size), ("refit_ridge", refit_ridge)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be > 0, got {value}")
     if not 0.0 < thickness <= 1.0:
         raise ValueError(f"thickness must be in (0, 1], got {thickness}")
     if not 0.0 < opacity <= 1.0:
@@ -332,12 +333,6 @@ def _check_options(n_views, block, size, thickness, opacity, color, smear_ratio,
     for name, value in (("smear_ratio", smear_ratio), ("carve_margin", carve_margin)):
         if value is not None and not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be >= 0 or None, got {value}")
-
-
-def _dilated(mask: np.ndarray, r: int) -> np.ndarray:
-    if r <= 0:
-        return mask
-    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)
 
 
 def _reference_views(g, ids, cams, holes, n_views) -> list[int]:

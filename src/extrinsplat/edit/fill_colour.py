@@ -28,10 +28,10 @@ import cv2
 import numpy as np
 import scipy.sparse as sp
 
+from extrinsplat.edit.transforms import sh_basis
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import SH_C0, Gaussians, concatenate
 from extrinsplat.raster import INRIA, RasterSettings, contributions, render
-from extrinsplat.raster.projection import SH_C1
 
 __all__ = ["fit_fill_colours"]
 
@@ -148,7 +148,7 @@ def _add_view(gram, rhs, full, m_old, current, cam, hole, k, settings) -> None:
     colour = 0.5 + np.einsum("nk,nkc->nc", basis, current[:, :k])  # what the new Gaussians show now
     rgb = np.clip(shot.rgb, 0.0, 1.0).astype(np.float32)
     image = (rgb * 255 + 0.5).astype(np.uint8)
-    around = _dilated(hole, _MARGIN) if _MARGIN else hole
+    around = _dilated(hole, _MARGIN)
     telea = cv2.inpaint(image, around.astype(np.uint8), 3, cv2.INPAINT_TELEA).astype(np.float32) / 255
     target = cv2.GaussianBlur(telea, (0, 0), _LOW_SIGMA) + rgb - cv2.GaussianBlur(rgb, (0, 0), _LOW_SIGMA)
     rest = shot.rgb[ys, xs] - w.T @ colour  # the render without the new Gaussians' colour
@@ -161,15 +161,13 @@ def _add_view(gram, rhs, full, m_old, current, cam, hole, k, settings) -> None:
 
 
 def _basis(directions: np.ndarray, k: int) -> np.ndarray:
-    """(n, k) real SH basis (INRIA signs) of the unit directions of `directions` (n, 3), k = 1 or 4."""
+    """(n, k) real SH basis (the renderer's signs) of the directions (n, 3), made unit, k = 1 or 4."""
     d = directions / np.maximum(np.linalg.norm(directions, axis=1, keepdims=True), 1e-12)
-    out = np.full((len(d), k), SH_C0)
-    if k > 1:
-        out[:, 1] = -SH_C1 * d[:, 1]
-        out[:, 2] = SH_C1 * d[:, 2]
-        out[:, 3] = -SH_C1 * d[:, 0]
-    return out
+    return sh_basis(d, 0 if k == 1 else 1)
 
 
 def _dilated(mask: np.ndarray, r: int) -> np.ndarray:
+    """A bool mask grown by r pixels (a (2r + 1)-square structuring element); r <= 0: as it is."""
+    if r <= 0:
+        return mask
     return cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)

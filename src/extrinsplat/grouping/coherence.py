@@ -29,7 +29,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, maximum_flow
 from scipy.spatial import cKDTree
 
-from extrinsplat.grouping.refine import mask_weights
+from extrinsplat.grouping.refine import _ids, mask_weights
 from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.raster import INRIA, RasterSettings
 
@@ -43,15 +43,6 @@ __all__ = [
 
 # max-flow capacities are integers: the energy's terms are scaled by this and rounded
 _CAPACITY_SCALE = 10_000
-
-
-def _ids(ids, n: int) -> np.ndarray:
-    ids = np.asarray(ids)
-    if ids.dtype == bool:
-        if ids.shape != (n,):
-            raise ValueError(f"a bool selection must have one entry per Gaussian ({n}), got {ids.shape}")
-        return np.flatnonzero(ids).astype(np.int64)
-    return np.unique(ids.astype(np.int64))
 
 
 def neighbour_graph(

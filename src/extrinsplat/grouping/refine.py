@@ -39,9 +39,12 @@ __all__ = [
 ]
 
 
-def _ids(ids) -> np.ndarray:
+def _ids(ids, n: int | None = None) -> np.ndarray:
+    """Sorted unique int64 ids from ids or an (N,) bool mask (checked against n when given)."""
     ids = np.asarray(ids)
     if ids.dtype == bool:
+        if n is not None and ids.shape != (n,):
+            raise ValueError(f"a bool selection must have one entry per Gaussian ({n}), got {ids.shape}")
         return np.flatnonzero(ids).astype(np.int64)
     return np.unique(ids.astype(np.int64))
 

@@ -82,13 +82,29 @@ class Selection:
 _EMBEDDINGS32: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _embeddings32(index: ExtrinsicIndex) -> np.ndarray:
-    """The index's float16 embeddings as float32, converted once per index (and embeddings array)."""
-    cached = _EMBEDDINGS32.get(index)
-    if cached is None or cached[0] is not index.embeddings:
-        cached = (index.embeddings, index.embeddings.astype(np.float32))
-        _EMBEDDINGS32[index] = cached
+def _float32(index: ExtrinsicIndex, name: str = "embeddings") -> np.ndarray:
+    """An index's float16 embeddings as float32, converted once per index and array.
+
+    `name` is "embeddings" (the nouns') or "gloss_embeddings".
+    """
+    array = getattr(index, name)
+    per_index = _EMBEDDINGS32.setdefault(index, {})
+    cached = per_index.get(name)
+    if cached is None or cached[0] is not array:
+        cached = per_index[name] = (array, array.astype(np.float32))
     return cached[1]
+
+
+def _row_max(sims: np.ndarray, offsets: np.ndarray, n_objects: int) -> np.ndarray:
+    """(T, O) float32: the max over each object's columns of sims (T, M); -inf for none.
+
+    Object o's columns are ``offsets[o]:offsets[o + 1]``.
+    """
+    has = np.diff(offsets) > 0
+    scores = np.full((len(sims), n_objects), -np.inf, np.float32)
+    if sims.shape[1]:
+        scores[:, has] = np.maximum.reduceat(sims, offsets[:-1][has], axis=1)
+    return scores
 
 
 def object_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -111,14 +127,13 @@ def object_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> tuple[np.
         The row (into index.embeddings) of that best noun, the first one on ties; -1 for an object
         without nouns.
     """
-    sims = query_vectors.astype(np.float32) @ _embeddings32(index).T  # (T, M)
+    sims = query_vectors.astype(np.float32) @ _float32(index).T  # (T, M)
     counts = np.diff(index.noun_offsets)
     has = counts > 0
-    scores = np.full((len(query_vectors), len(index)), -np.inf, np.float32)
+    scores = _row_max(sims, index.noun_offsets, len(index))
     best = np.full((len(query_vectors), len(index)), -1, np.int64)
     if sims.shape[1]:
         starts = index.noun_offsets[:-1][has]
-        scores[:, has] = np.maximum.reduceat(sims, starts, axis=1)
         owner = np.repeat(np.arange(len(index)), counts)
         # the best noun's row: the first noun of the object reaching its max
         is_max = sims == scores[:, owner]
@@ -142,20 +157,8 @@ def gloss_scores(index: ExtrinsicIndex, query_vectors: np.ndarray) -> np.ndarray
     (T, O) float32
         The best cosine of each query with each object's glosses; -inf for an object without any.
     """
-    cached = _GLOSSES32.get(index)
-    if cached is None or cached[0] is not index.gloss_embeddings:
-        cached = (index.gloss_embeddings, index.gloss_embeddings.astype(np.float32))
-        _GLOSSES32[index] = cached
-    sims = query_vectors.astype(np.float32) @ cached[1].T  # (T, M_g)
-    counts = np.diff(index.gloss_offsets)
-    has = counts > 0
-    scores = np.full((len(query_vectors), len(index)), -np.inf, np.float32)
-    if sims.shape[1]:
-        scores[:, has] = np.maximum.reduceat(sims, index.gloss_offsets[:-1][has], axis=1)
-    return scores
-
-
-_GLOSSES32: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+    sims = query_vectors.astype(np.float32) @ _float32(index, "gloss_embeddings").T  # (T, M_g)
+    return _row_max(sims, index.gloss_offsets, len(index))
 
 
 def query(
@@ -306,7 +309,7 @@ def noun_centroids(index: ExtrinsicIndex) -> np.ndarray:
     """
     cached = _CENTROIDS.get(index)
     if cached is None or cached[0] is not index.embeddings:
-        emb = _embeddings32(index)
+        emb = _float32(index)
         counts = np.diff(index.noun_offsets)
         sums = np.zeros((len(index), index.dim), np.float32)
         if emb.shape[0]:
