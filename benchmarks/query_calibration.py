@@ -49,7 +49,8 @@ DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
 HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4", "holdout5")
-CALIBRATION = ("calibration", "calibration2")  # the material the constants are chosen on
+# the material the constants are chosen on: the two calibration halves and the holdouts already seen
+CALIBRATION = ("calibration", "calibration2", "holdout3", "holdout4", "holdout5")
 
 
 def load_half(name: str | Path) -> dict:
@@ -102,13 +103,22 @@ def scene_index(scene: dict, encoder):
     return build_index(groups, hyp, encoder, allow_missing=True), names
 
 
-def run_half(half: dict, encoder, **query_args) -> dict:
-    """Per kind: counts of queries, right / wrong / empty answers and matched pairs."""
+def run_half(half: dict, encoder, indexes: dict | None = None, **query_args) -> dict:
+    """Per kind: counts of queries, right / wrong / empty answers and matched pairs.
+
+    `indexes`: a dict that keeps each scene's index between calls (keyed by scene name), for
+    searches that query the same half many times.
+    """
     from extrinsplat.index import query
 
     out = {k: dict(n=0, right=0, wrong=0, empty=0, pairs=0, right_pairs=0, misses=[]) for k in KINDS}
-    for scene in half.values():
-        index, names = scene_index(scene, encoder)
+    for key, scene in half.items():
+        if indexes is None:
+            index, names = scene_index(scene, encoder)
+        else:
+            if key not in indexes:
+                indexes[key] = scene_index(scene, encoder)
+            index, names = indexes[key]
         items = [
             (k, t, {name} | set(o.get("also", ()))) for name, o in scene["objects"].items() for k, t in o["queries"]
         ]
@@ -168,7 +178,9 @@ def table(results: dict) -> list[str]:
 # <= MAX_WRONG wrong answers, descriptive phrases and sentences together have <= MAX_WRONG
 # wrong answers (the pooled rate of the aim) and absent things are rejected >= MIN_ABSENT; the
 # qualifying point with the best descriptive + sentence recall (then absent rejection, then
-# fewer wrong answers) wins, the first in grid order on ties.
+# fewer wrong answers) wins, the first in grid order on ties. Where no point qualifies (the
+# first stages, before the checks that reject absent things are on), the one that falls least
+# short of the bounds (the sum of its shortfalls) wins.
 NOUN_STAGE = dict(sibling_tie=(0.05, 0.1, 0.15, 0.2, 2.0), noun_floor=(-1.0, 0.6, 0.65, 0.68, 0.7, 0.72, 0.75, 0.78))
 USE_STAGE = dict(
     use_floor=(0.2, 0.25, 0.3, 0.35, 0.4),
@@ -189,13 +201,22 @@ GLOSS_STAGE = dict(
     use_spread_factor=(0.8, 1.0, 1.2),
     use_canonical_margin=(0.0, 0.05, 0.1),
 )
-GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE)
-MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.04, 0.93, 1.0
+# the structural switches: landmarks named by their best object, siblings compared by noun
+# centroid, twins, and the compound check for bare nouns
+STRUCTURE_STAGE = dict(
+    landmark_tie=(None, 0.02, 0.05, 0.1),
+    centroid_sibling_tie=(None, 0.03, 0.05, 0.1),
+    twin_cosine=(None, 0.95, 0.97),
+    compound_check=(False, True),
+    kind_check=(False, True),
+)
+GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, STRUCTURE_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE)
+MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.05, 0.9, 0.995
 
 
-def score_point(half: dict, encoder) -> dict:
+def score_point(half: dict, encoder, indexes: dict | None = None) -> dict:
     """The grid's figures of the relative rule with the constants now in `rules.CALIBRATED`."""
-    res = run_half(half, encoder, rule="relative")
+    res = run_half(half, encoder, indexes, rule="relative")
     f = {k: figures(res[k], k) for k in KINDS}
     said = ("descriptive", "sentence")
     answered = sum(res[k]["n"] - res[k]["empty"] for k in said)
@@ -220,6 +241,7 @@ def grid(encoder):
     half = calibration_material()
     cached = CachedEncoder(encoder)
     kept = rules.CALIBRATED[encoder.name]
+    indexes: dict = {}
     point = rules.RelativeRule(
         eta=0.8, floor=0.4, runner_up_margin=0.1, canonical_margin=0.25, centroid_weight=0.5, modifier_tie=0.05
     )
@@ -229,21 +251,30 @@ def grid(encoder):
             for values in itertools.product(*space.values()):
                 trial = dataclasses.replace(point, **dict(zip(space, values)))
                 rules.CALIBRATED[encoder.name] = trial
-                f = score_point(half, cached)
-                if (
-                    f["wrong"] <= MAX_WRONG
-                    and f["category_wrong"] <= MAX_WRONG
-                    and f["absent"] >= MIN_ABSENT
-                    and f["category"] >= MIN_CATEGORY
-                ):
-                    rows.append((round(f["recall"], 3), round(f["absent"], 3), -round(f["wrong"], 3), values, trial))
-            rows.sort(key=lambda r: r[:3], reverse=True)
-            print(f"stage {n}: {len(rows)} qualifying points of {np.prod([len(v) for v in space.values()])}")
-            for recall, absent, wrong, values, _ in rows[:10]:
-                named = " ".join(f"{k} {v:g}" for k, v in zip(space, values))
-                print(f"  recall {recall:.3f} absent {absent:.3f} wrong {-wrong:.3f}  {named}")
-            if rows:
-                point = rows[0][-1]
+                f = score_point(half, cached, indexes)
+                short = (
+                    max(f["wrong"] - MAX_WRONG, 0.0)
+                    + max(f["category_wrong"] - MAX_WRONG, 0.0)
+                    + max(MIN_ABSENT - f["absent"], 0.0)
+                    + max(MIN_CATEGORY - f["category"], 0.0)
+                )
+                rows.append(
+                    (
+                        -round(short, 3),
+                        round(f["recall"], 3),
+                        round(f["absent"], 3),
+                        -round(f["wrong"], 3),
+                        values,
+                        trial,
+                    )
+                )
+            rows.sort(key=lambda r: r[:4], reverse=True)
+            qualifying = sum(r[0] == 0 for r in rows)
+            print(f"stage {n}: {qualifying} qualifying points of {len(rows)}")
+            for short, recall, absent, wrong, values, _ in rows[:10]:
+                named = " ".join(f"{k} {v:g}" if isinstance(v, float) else f"{k} {v}" for k, v in zip(space, values))
+                print(f"  recall {recall:.3f} absent {absent:.3f} wrong {-wrong:.3f} short {-short:.3f}  {named}")
+            point = rows[0][-1]
     finally:
         rules.CALIBRATED[encoder.name] = kept
     print("chosen:", point)

@@ -48,6 +48,20 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       nouns do is lifted (`gloss_weight`: the stapler's "inserts staples into sheets of paper in
       order to fasten them together" for "something to fasten sheets of paper together").
 
+    Four switches of structure, each chosen on or off by the calibration:
+
+    - landmarks named by their best object (`landmark_tie`): "the full pint next to the wine
+      glass" leaves out the wine glass as its landmark, not the beer mug whose "glass" fits the
+      landmark too;
+    - siblings compared by noun centroid (`centroid_sibling_tie`): of the objects passing eta by
+      a shared noun ("glass": a wine glass and a beer mug), those whose other nouns fit the text
+      clearly worse are dropped;
+    - twins (`twin_cosine`): objects with (nearly) the same nouns, two identical chairs, are not
+      each other's runner-up, and answer together when the text cannot tell them apart;
+    - the compound check (`compound_check`, `other_compound`): a bare compound ("a floor lamp")
+      matched through its head noun alone does not answer an object that names another kind of
+      that head ("desk lamp") and has none of its modifiers.
+
     The runner-up margin adapts to the field of scores: the best object must stand at least
     max(margin, spread_factor x spread) above the runner-up, spread the standard deviation of the
     other objects' standing-out scores, so a lead counts where the others score alike and not
@@ -219,6 +233,49 @@ def query_kind(text: str) -> str:
     return "phrase"
 
 
+def other_compound(text: str, nouns, matched: str | None = None) -> bool:
+    """Whether a bare compound noun names another kind of thing than an object's nouns do.
+
+    "floor lamp" against ("desk lamp", "lamp", "light"): the object is a lamp of another kind, a
+    desk lamp, and none of its nouns holds "floor". A compound is a bare noun (`query_kind`) of two
+    content words or more, its head the last; an object names another kind when one of its nouns
+    is a compound with that head and no noun holds one of the text's modifiers ("red cup" may be
+    a "red mug", "beer glass" a "beer mug"; "chair" alone names no kind).
+
+    Parameters
+    ----------
+    text : str
+        The query.
+    nouns : sequence of str
+        One object's nouns.
+    matched : str, optional
+        The object's noun that fits the text best: when given, only a text matched through its
+        head alone ("lamp" for "floor lamp") can name another kind.
+
+    Returns
+    -------
+    bool
+        True when the text is a compound and the object names another kind of its head.
+    """
+    words = _words(text)
+    while words and words[0] in _LEADING:
+        words = words[1:]
+    content = [w for w in words if w != "of"]
+    if query_kind(text) != "noun" or len(content) < 2 or "of" in words:
+        return False
+    head, modifiers = content[-1], set(content[:-1])
+    if matched is not None and _words(matched) != [head]:
+        return False
+    other = False
+    for noun in nouns:
+        have = _words(noun)
+        if modifiers & set(have):
+            return False  # the object shares the modifier ("red cup": a "red mug")
+        if len(have) >= 2 and have[-1] == head:
+            other = True
+    return other
+
+
 @dataclass(frozen=True)
 class RelativeRule:
     """The constants of the ``"relative"`` rule (cosines, for one encoder).
@@ -259,6 +316,23 @@ class RelativeRule:
     kind_check : bool, default False
         Whether a bare noun may match only objects that WordNet does not call another kind
         (`semantics.lexicon.same_kind`).
+    centroid_sibling_tie : float or None, default None
+        Of the objects passing eta, those whose standing-out score (the blend with the noun
+        centroid) is more than this below the best passing one's are dropped, unless nested with
+        it: a shared noun is not enough when the object's other nouns fit the text worse ("the
+        glass with a long stem": the wine glass, not the beer mug that is also "glass"). None:
+        not applied.
+    landmark_tie : float or None, default None
+        A landmark phrase names the object it fits best: only objects within this of the
+        phrase's best object score on it count as landmarks (None: every object the phrase
+        fits better than the text).
+    compound_check : bool, default False
+        Whether a bare compound noun ("floor lamp") may not match an object that names another
+        kind of its head ("desk lamp") and none with its modifier (`other_compound`).
+    twin_cosine : float or None, default None
+        Objects whose noun centroids have at least this cosine with the best object's are its
+        twins (two identical chairs): they do not count as its runner-up, and match with it
+        when it stands out and they stand within the runner-up margin of it (None: no twins).
     """
 
     eta: float
@@ -276,6 +350,10 @@ class RelativeRule:
     use_spread_factor: float | None = None
     gloss_weight: float = 0.0
     kind_check: bool = False
+    centroid_sibling_tie: float | None = None
+    landmark_tie: float | None = None
+    twin_cosine: float | None = None
+    compound_check: bool = False
 
     def bars(self, kind: str) -> tuple[float, float, float, float]:
         """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
@@ -391,6 +469,7 @@ def decide(
     nested: np.ndarray | None = None,
     gloss: np.ndarray | None = None,
     other_kind: np.ndarray | None = None,
+    object_vectors: np.ndarray | None = None,
 ):
     """The matched objects of one text and each object's margin to the rule's bar.
 
@@ -411,9 +490,10 @@ def decide(
         The full text's scores, when `scores` holds a head phrase's too (the modifiers check).
     centroid : (O,) float32, optional
         The text's cosine with each object's noun centroid (blended in by `centroid_weight`).
-    landmark : (O,) float32, optional
-        Each object's best score over the text's landmark phrases; an object scoring higher on
-        them than in `scores` is a landmark and does not compete in the standing-out test.
+    landmark : (O,) or (P, O) float32, optional
+        Each object's score on the text's P landmark phrases (one row: their best); an object
+        scoring higher on one than in `scores` (and, with `landmark_tie`, within it of that
+        phrase's best object) is a landmark and does not compete in the standing-out test.
     kind : {"phrase", "noun", "use"}, default "phrase"
         The text's kind (`query_kind`): a bare noun must also reach `noun_floor` to stand out, a
         use query stands out by its own bars (`RelativeRule.bars`). Used by "relative".
@@ -474,6 +554,12 @@ def decide(
     standing = scores
     if centroid is not None and c.centroid_weight:
         standing = (1.0 - c.centroid_weight) * scores + c.centroid_weight * np.asarray(centroid, np.float32)
+    if c.centroid_sibling_tie is not None and passing.sum() > 1 and centroid is not None:
+        # of the objects sharing a passing noun, the ones whose other nouns fit the text worse go
+        best_standing = standing[passing].max()
+        siblings = passing if nested is None else passing & ~np.asarray(nested, bool)
+        gap = standing - best_standing + c.centroid_sibling_tie
+        margins[siblings] = np.minimum(margins[siblings], gap[siblings])
     if gloss is not None and kind == "use" and c.gloss_weight:
         # a use query says what the thing is for, which a dictionary definition says too
         gloss = np.asarray(gloss, np.float32)
@@ -482,13 +568,26 @@ def decide(
         standing = standing + w * lift
     compete = valid.copy()
     if landmark is not None:
-        compete &= ~(np.asarray(landmark, np.float32) > scores)
+        marks = np.atleast_2d(np.asarray(landmark, np.float32))
+        named = marks > scores
+        if c.landmark_tie is not None:
+            # a landmark phrase names its best object (and those tied with it), not every near fit
+            best_fit = np.where(np.isfinite(marks), marks, -np.inf).max(axis=1, keepdims=True)
+            named &= marks >= best_fit - c.landmark_tie
+        compete &= ~named.any(axis=0)
     n = int(compete.sum())
     if n:
         floor, runner_up, canonical_margin, spread_factor = c.bars(kind)
         ranked = np.where(compete, standing, -np.inf)
         top = int(np.argmax(ranked))
-        rest = standing[compete & (np.arange(len(scores)) != top)]
+        others = compete & (np.arange(len(scores)) != top)
+        twins = np.zeros(len(scores), bool)
+        if c.twin_cosine is not None and object_vectors is not None:
+            vectors = np.asarray(object_vectors, np.float32)
+            twins = others & (vectors @ vectors[top] >= c.twin_cosine)
+            others &= ~twins
+            n -= int(twins.sum())
+        rest = standing[others]
         second = float(rest.max()) if n > 1 else -1.0
         # the margin adapts to the field: sigma of the others' standing-out scores (0 for fewer than 2)
         spread = float(rest.std()) if n > 2 else 0.0
@@ -500,6 +599,10 @@ def decide(
         if kind == "noun":
             slack = min(slack, scores[top] - c.noun_floor)
         margins[top] = max(margins[top], slack)
+        if twins.any():
+            # a twin answers with the best object when it stands as close to it as a paraphrase
+            near = twins & (standing >= standing[top] - runner_up)
+            margins[near] = np.maximum(margins[near], slack)
     if other_kind is not None and kind == "noun":
         veto = valid & np.asarray(other_kind, bool)
         margins[veto] = np.minimum(margins[veto], 0.0)

@@ -286,7 +286,7 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
             scores[i] = np.where(better, all_scores[j], scores[i])
             best[i] = np.where(better, all_best[j], best[i])
             canon[i] = max(canon[i], canonical[j])
-        landmark = all_scores[list(mark_rows[i])].max(axis=0) if len(mark_rows[i]) else None
+        landmark = all_scores[list(mark_rows[i])] if len(mark_rows[i]) else None  # (P, O)
         extras.append((full, centroids[i], landmark, rules.query_kind(texts[i]), glossed[i]))
     return scores, best, canon, extras
 
@@ -352,7 +352,8 @@ def _nested(index: ExtrinsicIndex, scores: np.ndarray, constants) -> np.ndarray 
 
     An object is nested with the best object passing eta when at least half of the smaller of the
     two groups lies in the other (a part and its whole, from two granularities of one build). Only
-    the objects below the sibling bar are checked; None when there are none.
+    the objects below the sibling bar are checked (every other passing one when the rule also
+    compares them by noun centroid, `centroid_sibling_tie`); None when there are none.
     """
     bar = rules.sibling_bar(scores, constants)
     if bar is None:
@@ -360,7 +361,7 @@ def _nested(index: ExtrinsicIndex, scores: np.ndarray, constants) -> np.ndarray 
     valid = np.isfinite(scores)
     passing = np.flatnonzero(valid)[scores[valid] - constants.eta > 0]
     best = passing[np.argmax(scores[passing])]
-    below = passing[scores[passing] < bar]
+    below = passing[scores[passing] < bar] if constants.centroid_sibling_tie is None else passing[passing != best]
     if not len(below):
         return None
     return _nested_with(index, best, below)
@@ -393,19 +394,23 @@ def _select(
         full, centroid, landmark, kind, gloss = extra if extra is not None else (None, None, None, "phrase", None)
         nested = _nested(index, scores, constants) if rule == "relative" else None
         args = (rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss)
-        passing, margins = rules.decide(*args)
-        if rule == "relative" and kind == "noun" and constants.kind_check and passing.any():
+        vectors = noun_centroids(index) if rule == "relative" and constants.twin_cosine is not None else None
+        passing, margins = rules.decide(*args, object_vectors=vectors)
+        checks = constants is not None and (constants.kind_check or constants.compound_check)
+        if rule == "relative" and kind == "noun" and checks and passing.any():
             # the kind check lowers only the objects it vetoes, so only those passing are looked up;
             # a part or whole of a kept object stays with it, as under sibling suppression
             other_kind = np.zeros(len(scores), bool)
             for o in np.flatnonzero(passing):
-                other_kind[o] = same_kind(text, index.nouns[o]) is False
+                other_kind[o] = (constants.kind_check and same_kind(text, index.nouns[o]) is False) or (
+                    constants.compound_check and rules.other_compound(text, index.nouns[o], flat_nouns[best[o]])
+                )
             kept = np.flatnonzero(passing & ~other_kind)
             if other_kind.any() and len(kept):
                 top = kept[np.argmax(scores[kept])]
                 other_kind &= ~_nested_with(index, int(top), np.flatnonzero(other_kind))
             if other_kind.any():
-                passing, margins = rules.decide(*args, other_kind)
+                passing, margins = rules.decide(*args, other_kind, object_vectors=vectors)
     closest = -1
     if valid.any():
         closest = int(np.flatnonzero(valid)[np.argmax(scores[valid])])  # the first on ties
