@@ -7,8 +7,8 @@ the paper's rule and for the "clean" rule (masks.prompted.RULES), and variants o
 without its graph cut over the Gaussians' 3D neighbours ("clean_no_cut"; "clean_box": also without
 its growth band; "clean_all_masks": also without its mask check; "clean_visible": with
 min_visible 0.5; "clean_behind": with behind_tol 0.1) and of the clean rule with behind_tol 0.1
-after its cut ("clean_cut_behind"), on the "tune" and "holdout" splits
-separately, with the wall and CPU time of each selection.
+after its cut ("clean_cut_behind") or with surface_tol 3 after it ("clean_surface"), on the "tune"
+and "holdout" splits separately, with the wall and CPU time of each selection.
 
     python benchmarks/bench_prompted.py [--data ../shared/data/snowmiku] [--rules paper,clean]
                                         [--propagate-every 7] [--json out.json]
@@ -55,6 +55,9 @@ RULES = {
     # the clean rule, cut included, then the vote against members behind the object (behind_tol):
     # select_by_prompt votes after the cut, over the last round's views
     "clean_cut_behind": {"rule": "clean", "behind_tol": 0.1},
+    # the clean rule, cut included, then the vote of the object's own surface and silhouettes
+    # (surface_tol 3: masks.surface.hidden_outliers), over the last round's views
+    "clean_surface": {"rule": "clean", "surface_tol": 3.0},
 }
 
 

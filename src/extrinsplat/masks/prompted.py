@@ -50,7 +50,6 @@ from extrinsplat.io.gaussians import SH_C0, Gaussians
 from extrinsplat.io.views import resolve_views
 from extrinsplat.masks.propagation import (
     band_region,
-    behind_votes,
     depth_clip,
     disagreeing_views,
     fill_small_holes,
@@ -58,6 +57,7 @@ from extrinsplat.masks.propagation import (
     silhouette_ious,
     visible_centres,
 )
+from extrinsplat.masks.surface import drop_hidden
 from extrinsplat.raster import INRIA, RasterSettings, render
 
 __all__ = [
@@ -565,6 +565,7 @@ def select_by_prompt(
     mask_check: float | None = None,
     min_visible: float | None = None,
     behind_tol: float | None = None,
+    surface_tol: float | None = None,
     coherence: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
@@ -649,6 +650,9 @@ def select_by_prompt(
         half of the views whose masks hold it, lies deeper than the object's far end there (the
         depth range of its visible centres) by more than this fraction: what the object hides
         (`behind_votes`). None: no such vote.
+    surface_tol : float, optional
+        Beyond the paper, > 0: after the last round (and behind_tol), drop the members no view sees that lie
+        behind the selection's own surface (by this many times its depth spread) or beside the masks (`drop_hidden`).
     coherence : float, optional
         Beyond the paper, >= 0: after the last round, the Gaussians are decided jointly by a
         graph cut over their 3D neighbours (`grouping.coherent_selection`; the visibility vote
@@ -678,6 +682,7 @@ def select_by_prompt(
     mask_check = preset.get("mask_check") if mask_check is None else mask_check
     min_visible = preset.get("min_visible") if min_visible is None else min_visible
     behind_tol = preset.get("behind_tol") if behind_tol is None else behind_tol
+    surface_tol = preset.get("surface_tol") if surface_tol is None else surface_tol
     coherence = preset.get("coherence") if coherence is None else coherence
     cams = list(cams)
     view = _view_index(cams, view)
@@ -689,8 +694,9 @@ def select_by_prompt(
         raise ValueError(f"mask_check must be in (0, 1], got {mask_check}")
     if min_visible is not None and not min_visible > 0:
         raise ValueError(f"min_visible must be > 0, got {min_visible}")
-    if behind_tol is not None and not behind_tol > 0:
-        raise ValueError(f"behind_tol must be > 0, got {behind_tol}")
+    for name, tol in (("behind_tol", behind_tol), ("surface_tol", surface_tol)):
+        if tol is not None and not tol > 0:
+            raise ValueError(f"{name} must be > 0, got {tol}")
     if coherence is not None and not coherence >= 0:
         raise ValueError(f"coherence must be >= 0, got {coherence}")
     if images is not None and len(images) != len(cams):
@@ -775,9 +781,8 @@ def select_by_prompt(
         ids = _coherent_lift(
             g, cams, masks, coherence, tau_h, tau_alpha, neutral, settings, margin, visibility_tol, depths
         )
-    if behind_tol is not None and len(ids):  # a vote over the last round's views
-        inside, behind = behind_votes(g, cams, masks, ids, {v: scene_depth(v) for v in masks}, behind_tol)
-        ids = ids[(inside == 0) | (2 * behind < inside)]
+    if (behind_tol is not None or surface_tol is not None) and len(ids):  # votes over the last round's views
+        ids = drop_hidden(g, cams, masks, ids, scene_depth, view, behind_tol, surface_tol, settings)
     used = np.array([view] + [v for v in others if v in masks], np.int64)
     return PromptedSelection(ids, view, used, masks, tuple(history), _LabelImages(cams, masks))
 
