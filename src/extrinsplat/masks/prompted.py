@@ -40,7 +40,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 from PIL import Image
-from scipy import ndimage
 
 from extrinsplat.grouping.coherence import coherent_selection
 from extrinsplat.grouping.group import group_objects
@@ -54,7 +53,9 @@ from extrinsplat.masks.propagation import (
     disagreeing_views,
     fill_small_holes,
     object_depth_range,
+    prompt_from_alpha,
     silhouette_ious,
+    spread_choice,
     visible_centres,
 )
 from extrinsplat.masks.surface import drop_hidden
@@ -339,27 +340,6 @@ def selection_share(g: Gaussians, cam: Camera, ids, settings: RasterSettings = I
     return np.where(total > 1e-6, rgb[:, :, 0] / np.maximum(total, 1e-6), 0.0).astype(np.float32)
 
 
-def _prompt_from_alpha(alpha: np.ndarray, n_points: int = 3):
-    """A prompt from a rendered selection share.
-
-    Returns (box (x0, y0, x1, y1), points (k, 2) (x, y), labels (k,)): the silhouette's box, and
-    interior points far from its edge and from each other.
-    """
-    fg = alpha >= 0.5
-    rows, cols = np.nonzero(fg)
-    box = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
-    depth = ndimage.distance_transform_edt(fg)
-    points = []
-    for _ in range(n_points):
-        y, x = np.unravel_index(int(np.argmax(depth)), depth.shape)
-        if depth[y, x] <= 0:
-            break
-        points.append((x + 0.5, y + 0.5))
-        yy, xx = np.ogrid[: fg.shape[0], : fg.shape[1]]
-        depth[(yy - y) ** 2 + (xx - x) ** 2 <= (2 * depth[y, x]) ** 2] = 0  # next one elsewhere
-    return box, np.array(points).reshape(-1, 2), np.ones(len(points), np.int64)
-
-
 # -- images -------------------------------------------------------------------------------
 
 
@@ -567,6 +547,9 @@ def select_by_prompt(
     behind_tol: float | None = None,
     surface_tol: float | None = None,
     coherence: float | None = None,
+    spread: int | None = None,
+    spread_from=None,
+    check_margin: float | None = None,
     settings: RasterSettings = INRIA,
 ) -> PromptedSelection:
     """The Gaussians of the object a box and/or points show in one view (see the module docstring).
@@ -657,6 +640,16 @@ def select_by_prompt(
         Beyond the paper, >= 0: after the last round, the Gaussians are decided jointly by a
         graph cut over their 3D neighbours (`grouping.coherent_selection`; the visibility vote
         joins its evidence) with this pairwise weight. None: each Gaussian decided alone.
+    spread : int, optional
+        Beyond the paper, >= 1: of `views`, propagate into only this many, those that see the
+        prompt's first selection from the most different directions (`spread_choice`; with
+        min_visible, of those that pass it); with spread_from, all of `views` and this many
+        more of spread_from. None: all of `views`.
+    spread_from : int or sequence of int, optional
+        With spread, the views to add from (as `views`).
+    check_margin : float, optional
+        Beyond the paper, in [0, 0.5]: the mask check counts only the pixels where the
+        selection's share is at least this far from one half (`silhouette_ious`). None: all.
     settings : RasterSettings, optional
         Rasterizer conventions.
 
@@ -699,6 +692,10 @@ def select_by_prompt(
             raise ValueError(f"{name} must be > 0, got {tol}")
     if coherence is not None and not coherence >= 0:
         raise ValueError(f"coherence must be >= 0, got {coherence}")
+    if check_margin is not None and not 0 <= check_margin <= 0.5:
+        raise ValueError(f"check_margin must be in [0, 0.5], got {check_margin}")
+    if spread is not None and not (isinstance(spread, (int, np.integer)) and spread >= 1):
+        raise ValueError(f"spread must be an int >= 1, got {spread!r}")
     if images is not None and len(images) != len(cams):
         raise ValueError(f"images has {len(images)} entries but there are {len(cams)} cameras")
     segmenter = grabcut_segment if segmenter is None else segmenter
@@ -736,6 +733,11 @@ def select_by_prompt(
             "does this camera see the scene, and is it the photo's camera?"
         )
     history = [PromptRound(0, len(ids), float("nan"), {view: int(masks[view].sum())}, time.perf_counter() - start)]
+    if spread is not None:
+        pool = others if spread_from is None else [int(v) for v in resolve_views(spread_from, len(cams)) if v != view]
+        others = spread_choice(
+            g, cams, ids, view, pool, spread, min_visible, scene_depth, [] if spread_from is None else others
+        )
     for r in range(1, rounds + 1):
         if not others or len(ids) == 0:
             break
@@ -748,7 +750,7 @@ def select_by_prompt(
             alpha = selection_alpha(g, cams[v], ids, settings)
             if not (alpha >= 0.5).any():
                 continue  # the object is not visible in this view
-            pbox, ppts, plabs = _prompt_from_alpha(alpha)
+            pbox, ppts, plabs = prompt_from_alpha(alpha)
             if segmenter is grabcut_segment and band is not None:  # free to grow past the box
                 width = max(2, int(round(band * np.sqrt((alpha >= 0.5).sum()))))
                 mask = grabcut_segment(image(v), init_mask=alpha, band_px=width)
@@ -766,8 +768,8 @@ def select_by_prompt(
                 masks[v] = mask
         new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)
         if mask_check is not None and len(new_ids) and len(masks) > 2:
-            sil = {v: selection_alpha(g, cams[v], new_ids, settings) >= 0.5 for v in masks if v != view}
-            out = disagreeing_views(silhouette_ious(masks, sil), mask_check)
+            share = {v: selection_alpha(g, cams[v], new_ids, settings) for v in masks if v != view}
+            out = disagreeing_views(silhouette_ious(masks, share, check_margin), mask_check)
             if out:
                 masks = {v: m for v, m in masks.items() if v not in out}
                 new_ids = _lift(g, cams, masks, tau_h, tau_alpha, neutral, settings, **rules)

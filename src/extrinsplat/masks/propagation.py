@@ -5,7 +5,8 @@ GrabCut (`band_region`), small holes filled (`fill_small_holes`), the scene's re
 bound on a propagated mask (`object_depth_range`, `depth_clip`), and a check of each propagated
 mask against the consensus of all views (`silhouette_ious`, `disagreeing_views`): one wrong mask
 (a segmenter's spill onto a neighbour) shows as a view whose mask the lifted selection does not
-reproduce there.
+reproduce there; and the choice of the views to propagate into by the directions they see the
+object from (`spread_views`).
 """
 
 from __future__ import annotations
@@ -20,7 +21,10 @@ __all__ = [
     "disagreeing_views",
     "fill_small_holes",
     "object_depth_range",
+    "prompt_from_alpha",
     "silhouette_ious",
+    "spread_choice",
+    "spread_views",
     "visible_centres",
 ]
 
@@ -243,7 +247,7 @@ def visible_centres(g, cam, ids, depth: np.ndarray, rel_tol: float = SEEN_TOL) -
     return int(_seen_depths(cam, _centres(g, ids), depth, rel_tol).size)
 
 
-def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
+def silhouette_ious(masks: dict, silhouettes: dict, margin: float | None = None) -> dict:
     """Per view, the IoU of its mask with the selection's rendered silhouette there.
 
     Parameters
@@ -251,8 +255,14 @@ def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
     masks : dict of int to numpy.ndarray
         {view index: (H, W) bool mask of the object}.
     silhouettes : dict of int to numpy.ndarray
-        {view index: (H, W) bool rendered silhouette of the lifted selection}, for (some of)
-        the same views.
+        {view index: (H, W) bool rendered silhouette of the lifted selection, or its float
+        share of each pixel's weight (the silhouette is share >= 0.5)}, for (some of) the same
+        views.
+    margin : float, optional
+        In [0, 0.5]: count only the pixels where the selection's share is confident, at least
+        this far from one half (a bool silhouette is confident everywhere): where the share is
+        near one half, the selection's own edge is unsure (a thin part, a blurred boundary), and
+        a mask that is right there should not count as disagreeing. None: every pixel.
 
     Returns
     -------
@@ -261,7 +271,11 @@ def silhouette_ious(masks: dict, silhouettes: dict) -> dict:
     """
     out = {}
     for v, sil in silhouettes.items():
-        m, s = np.asarray(masks[v], bool), np.asarray(sil, bool)
+        share = np.asarray(sil, np.float32)
+        m, s = np.asarray(masks[v], bool), share >= 0.5
+        if margin is not None:
+            sure = np.abs(share - 0.5) >= margin
+            m, s = m & sure, s & sure
         union = int((m | s).sum())
         out[v] = 1.0 if union == 0 else float((m & s).sum()) / union
     return out
@@ -293,3 +307,134 @@ def disagreeing_views(ious: dict, fraction: float) -> list:
         return []
     threshold = fraction * float(np.median(list(ious.values())))
     return [v for v, iou in ious.items() if iou < threshold]
+
+
+def prompt_from_alpha(alpha: np.ndarray, n_points: int = 3):
+    """A prompt from a rendered selection share.
+
+    Parameters
+    ----------
+    alpha : numpy.ndarray
+        (H, W) float share of the selection in each pixel; the silhouette is share >= 0.5 (not
+        empty).
+    n_points : int, optional
+        Most interior points.
+
+    Returns
+    -------
+    box : tuple of int
+        (x0, y0, x1, y1) the silhouette's box, in pixels, x1 and y1 exclusive.
+    points : numpy.ndarray
+        (k, 2) float (x, y) interior points far from the silhouette's edge and from each other.
+    labels : numpy.ndarray
+        (k,) int64, all 1.
+    """
+    fg = alpha >= 0.5
+    rows, cols = np.nonzero(fg)
+    box = (int(cols.min()), int(rows.min()), int(cols.max()) + 1, int(rows.max()) + 1)
+    depth = ndimage.distance_transform_edt(fg)
+    points = []
+    for _ in range(n_points):
+        y, x = np.unravel_index(int(np.argmax(depth)), depth.shape)
+        if depth[y, x] <= 0:
+            break
+        points.append((x + 0.5, y + 0.5))
+        yy, xx = np.ogrid[: fg.shape[0], : fg.shape[1]]
+        depth[(yy - y) ** 2 + (xx - x) ** 2 <= (2 * depth[y, x]) ** 2] = 0  # next one elsewhere
+    return box, np.array(points).reshape(-1, 2), np.ones(len(points), np.int64)
+
+
+def spread_views(cams, target, candidates, first, n: int) -> list:
+    """Views that see a point from directions as different as possible: farthest-point sampling.
+
+    Photos taken along a path crowd some sides of an object and leave others to one or two
+    photos; every n-th photo of the path inherits that. Here each view is the unit direction
+    from the object towards its camera centre, and, starting from the views in `first`, the
+    candidate whose direction makes the largest angle with the nearest direction chosen so far
+    is added, until n are chosen (ties: the earlier candidate).
+
+    Parameters
+    ----------
+    cams : sequence of Camera
+        All cameras.
+    target : array_like
+        (3,) float the object's centre, world coordinates.
+    candidates : sequence of int
+        Camera indices to choose from, in order.
+    first : sequence of int
+        Camera indices already used (e.g. the prompt view), not counted in n; at least one.
+    n : int
+        How many candidates to choose, >= 1 (all of them when there are fewer).
+
+    Returns
+    -------
+    list of int
+        The chosen candidates, in the order chosen.
+
+    Raises
+    ------
+    ValueError
+        For n < 1 or an empty `first`.
+    """
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    first = [int(v) for v in first]
+    if not first:
+        raise ValueError("first must hold at least one view")
+    target = np.asarray(target, np.float64).reshape(3)
+    pool = [int(v) for v in candidates if int(v) not in first]
+
+    def direction(v):
+        d = np.asarray(cams[v].center, np.float64) - target
+        return d / max(float(np.linalg.norm(d)), 1e-12)
+
+    dirs = np.array([direction(v) for v in pool]).reshape(-1, 3)
+    # the cosine to the nearest chosen direction; the largest angle is the smallest cosine
+    near = np.max(np.array([direction(v) for v in first]) @ dirs.T, axis=0) if len(pool) else np.zeros(0)
+    chosen = []
+    while pool and len(chosen) < n:
+        i = int(np.argmin(near))
+        chosen.append(pool[i])
+        near = np.maximum(np.delete(near, i), np.delete(dirs, i, axis=0) @ dirs[i])
+        dirs = np.delete(dirs, i, axis=0)
+        del pool[i]
+    return chosen
+
+
+def spread_choice(g, cams, ids, view: int, candidates, n: int, min_visible=None, depth=None, first=()) -> list:
+    """The propagation views of a prompted selection chosen by `spread_views` around its centres' median.
+
+    Parameters
+    ----------
+    g : Gaussians
+        The scene.
+    cams : sequence of Camera
+        All cameras.
+    ids : array_like
+        (m,) int ids of the selection (the prompt view's lift), not empty.
+    view : int
+        The prompt view.
+    candidates : sequence of int
+        Views to choose from.
+    n : int
+        How many to choose, >= 1.
+    min_visible : float, optional
+        Only candidates that see at least this fraction as many of the selection's centres as
+        the prompt view (`visible_centres`).
+    depth : callable, optional
+        ``depth(v) -> (H, W)`` rendered scene depth of view v; needed with min_visible.
+    first : sequence of int, optional
+        Views already chosen: kept, and the new ones chosen away from them and the prompt view.
+
+    Returns
+    -------
+    list of int
+        Sorted view indices: `first` and the chosen candidates.
+    """
+    first = [int(v) for v in first]
+    pool = [int(v) for v in candidates if int(v) not in first and int(v) != view]
+    if min_visible is not None:
+        seen = visible_centres(g, cams[view], ids, depth(view))
+        pool = [v for v in pool if visible_centres(g, cams[v], ids, depth(v)) >= min_visible * seen]
+    centre = np.median(_centres(g, ids), axis=0)
+    return sorted(first + spread_views(cams, centre, pool, [view, *first], n))
