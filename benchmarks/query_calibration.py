@@ -48,7 +48,7 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
-HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4", "holdout5")
+HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4", "holdout5", "holdout6")
 # the material the constants are chosen on: the two calibration halves and the holdouts already seen
 CALIBRATION = ("calibration", "calibration2", "holdout3", "holdout4", "holdout5")
 

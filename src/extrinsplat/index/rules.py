@@ -375,26 +375,21 @@ class RelativeRule:
         return tuple(b if u is None else u for b, u in zip(bars, own))
 
 
-# Chosen on the calibration material (calibration.json and calibration2.json of
-# benchmarks/data/queries) by `python benchmarks/query_calibration.py --grid`, in the middle of
-# the plateau of equal points where there is one: floor 0.30-0.40, sibling_tie 0.05-0.15,
-# use_floor 0.20-0.30, use_margin 0-0.06 score alike. runner_up_margin 0.06 is the grid's lowest
-# value, kept just above the cosine spread of one object's paraphrases under MiniLM (about
-# 0.05); use_spread_factor 1.0 is one step above the grid's 0.8, which scores the same there but
-# is next to 0.6, where the use queries' wrong answers double. noun_floor 0.68 is the highest
-# that keeps every calibration category name found. modifier_tie is not tuned (0.05, that
-# paraphrase spread). gloss_weight 1.2 comes from the last stage (the glosses): the grid's
-# choice with use_spread_factor 0.8; at the 1.0 kept above, the grid's best is 1.5, which finds
-# two more use queries but sits next to 1.8, where wrong answers pass the grid's bound.
-# kind_check: on the calibration material it rejects every absent thing of calibration.json
-# (0.952 -> 1.000) and calibration2's one wrong category answer, and loses nothing, at any
-# hypernym reach from 0 to 3 (`semantics.lexicon.HYPERNYM_REACH`, 1).
+# Chosen on the calibration material (calibration.json, calibration2.json and the seen holdouts
+# holdout3-5 of benchmarks/data/queries) by `python benchmarks/query_calibration.py --grid`, in the
+# middle of the plateau of equal points where there is one: floor 0.30-0.35, sibling_tie
+# 0.05-0.15, use_floor 0.20-0.25, use_margin 0-0.06 and landmark_tie 0.02-0.10 score alike.
+# modifier_tie is not tuned (0.05, the cosine spread of one object's paraphrases under MiniLM).
+# noun_floor 0.68 is the grid's choice, as before. gloss_weight 0.5 is the last stage's choice:
+# 1.2 finds more use queries but passes the grid's bound on wrong answers (5 %). Every structural
+# switch was chosen on: kind_check, compound_check, centroid_sibling_tie 0.05, twin_cosine 0.95
+# (0.97 finds fewer twins and scores lower; none at all, lower again).
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
         floor=0.35,
-        runner_up_margin=0.06,
-        canonical_margin=0.15,
+        runner_up_margin=0.1,
+        canonical_margin=0.1,
         centroid_weight=0.5,
         modifier_tie=0.05,
         sibling_tie=0.1,
@@ -404,8 +399,12 @@ CALIBRATED = {
         use_margin=0.04,
         use_canonical_margin=0.1,
         use_spread_factor=1.0,
-        gloss_weight=1.2,
+        gloss_weight=0.5,
         kind_check=True,
+        centroid_sibling_tie=0.05,
+        landmark_tie=0.05,
+        twin_cosine=0.95,
+        compound_check=True,
     )
 }
 
