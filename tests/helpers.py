@@ -18,6 +18,7 @@ import pytest
 
 from extrinsplat.io.cameras import Camera
 from extrinsplat.io.gaussians import Gaussians
+from extrinsplat.testing import synthetic as sy
 
 EYE = np.array([0.3, -5.0, 1.0])  # camera()'s position: in front of the origin, a little to the side and above
 EYE.setflags(write=False)
@@ -601,3 +602,31 @@ def clip_repo(tmp_path, projection=None):
         "onnx/text_model.onnx": model.read_bytes(),
         "tokenizer.json": clip_tokenizer_json(tmp_path / "t.json").read_bytes(),
     }
+
+
+def oracle_segmenter(scene, cam_of_image):
+    """A stand-in for SAM: the true object mask under the prompt (the object the init mask
+    overlaps most, or under the first point, or under the box centre)."""
+
+    def segment(image, box=None, points=None, labels=None, init_mask=None):
+        truth = sy.render_label_images(scene, cam_of_image[id(image)])[0]
+        if init_mask is not None:
+            ids, counts = np.unique(truth[init_mask >= 0.5], return_counts=True)
+            counts[ids == 0] = 0
+            k = ids[np.argmax(counts)]
+        elif points is not None:
+            k = truth[int(points[0][1]), int(points[0][0])]
+        else:
+            k = truth[(box[1] + box[3]) // 2, (box[0] + box[2]) // 2]
+        return truth == k, 1.0  # (mask, score) like a decoder with one output
+
+    return segment
+
+
+def oracle_prompt(scene, k=3):
+    """(k, box around object k in view 0, blank images, the oracle segmenter over them)."""
+    cams = scene.cameras
+    rows, cols = np.nonzero(sy.render_label_images(scene, cams[0])[0] == k)
+    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+    return k, box, images, oracle_segmenter(scene, {id(im): c for im, c in zip(images, cams)})

@@ -23,6 +23,7 @@ from extrinsplat.masks.prompted import (
     selection_alpha,
 )
 from extrinsplat.testing import synthetic as sy
+from helpers import oracle_prompt, oracle_segmenter
 
 
 def _disk_image(h=96, w=128, centre=(60, 50), r=22, seed=0):
@@ -87,38 +88,10 @@ def test_selection_alpha_is_the_selection_share():
     assert np.all(winner[share > 0.5])
 
 
-def _oracle(scene, cam_of_image):
-    """A stand-in for SAM: the true object mask under the prompt (the object the init mask
-    overlaps most, or under the first point, or under the box centre)."""
-
-    def segment(image, box=None, points=None, labels=None, init_mask=None):
-        truth = sy.render_label_images(scene, cam_of_image[id(image)])[0]
-        if init_mask is not None:
-            ids, counts = np.unique(truth[init_mask >= 0.5], return_counts=True)
-            counts[ids == 0] = 0
-            k = ids[np.argmax(counts)]
-        elif points is not None:
-            k = truth[int(points[0][1]), int(points[0][0])]
-        else:
-            k = truth[(box[1] + box[3]) // 2, (box[0] + box[2]) // 2]
-        return truth == k, 1.0  # (mask, score) like a decoder with one output
-
-    return segment
-
-
-def _oracle_prompt(scene, k=3):
-    """(k, box around object k in view 0, blank images, the oracle segmenter over them)."""
-    cams = scene.cameras
-    rows, cols = np.nonzero(sy.render_label_images(scene, cams[0])[0] == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    return k, box, images, _oracle(scene, {id(im): c for im, c in zip(images, cams)})
-
-
 def test_select_by_prompt_with_an_oracle_segmenter():
     scene = _scene()
     cams = scene.cameras
-    k, box, images, seg = _oracle_prompt(scene)
+    k, box, images, seg = oracle_prompt(scene)
     sel = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=3)
     assert isinstance(sel, PromptedSelection) and sel.view == 0 and sel.views[0] == 0
     true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
@@ -138,7 +111,7 @@ def test_sam_segmenter_passes_box_and_points_to_the_model():
     scene = _scene()
     cams = scene.cameras
     images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    oracle = _oracle(scene, {id(im): c for im, c in zip(images, cams)})
+    oracle = oracle_segmenter(scene, {id(im): c for im, c in zip(images, cams)})
     calls = []
 
     class FakeSam:  # the interface of extrinsplat.masks.sam.SamOnnx.segment
@@ -296,7 +269,7 @@ if __name__ == "__main__":
 def test_select_by_prompt_visibility_and_margin_rules_keep_the_object():
     scene = _scene()
     cams = scene.cameras
-    k, box, images, seg = _oracle_prompt(scene)
+    k, box, images, seg = oracle_prompt(scene)
     true = set(scene.members(0, k)) - set(np.flatnonzero(scene.boundary))
     paper = select_by_prompt(scene.gaussians, cams, images, 0, box=box, segmenter=seg, rounds=2)
     ruled = select_by_prompt(
@@ -413,7 +386,7 @@ def test_disagreeing_views_is_relative_to_the_median():
 def test_mask_check_leaves_out_one_corrupted_propagated_mask():
     scene = _scene()
     cams = scene.cameras
-    k, box, images, oracle = _oracle_prompt(scene)
+    k, box, images, oracle = oracle_prompt(scene)
     # the propagated view where another object shows largest against the object: its mask spills
     # onto that object (20 times the object's own area in view 3)
     truths = [sy.render_label_images(scene, c)[0] for c in cams]
@@ -449,7 +422,7 @@ def test_min_visible_skips_the_views_that_hide_the_object():
 
     scene = _scene()
     cams, g = scene.cameras, scene.gaussians
-    k, box, images, seg = _oracle_prompt(scene)
+    k, box, images, seg = oracle_prompt(scene)
     first = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=0)
     seen = np.array([visible_centres(g, c, first.gaussians, xs.render(g, c).depth) for c in cams])
     assert seen[0] > 0 and seen.min() < seen.max()
@@ -470,7 +443,7 @@ def test_behind_votes_count_the_members_the_object_hides():
 
     scene = _scene()
     cams, g = scene.cameras, scene.gaussians
-    k, box, images, seg = _oracle_prompt(scene)
+    k, box, images, seg = oracle_prompt(scene)
     sel = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1)
     ids = sel.gaussians
     depths = {v: xs.render(g, cams[v]).depth for v in sel.masks}

@@ -19,6 +19,7 @@ from extrinsplat.masks.propagation import (
     visible_centres,
 )
 from extrinsplat.testing import synthetic as sy
+from helpers import oracle_prompt
 
 
 def _ring(angles_deg, radius=4.0, height=0.5):
@@ -89,22 +90,7 @@ def test_prompt_from_alpha_box_and_interior_points():
 def test_select_by_prompt_spread_propagates_into_that_many_views():
     scene = sy.make_scene(n_objects=4, gaussians_per_object=1500, n_views=12, width=128, height=96, seed=1)
     cams, g = scene.cameras, scene.gaussians
-    k = 3
-    rows, cols = np.nonzero(sy.render_label_images(scene, cams[0])[0] == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    by_id = {id(im): c for im, c in zip(images, cams)}
-
-    def oracle(image, box=None, points=None, labels=None, init_mask=None):
-        truth = sy.render_label_images(scene, by_id[id(image)])[0]
-        if init_mask is not None:
-            hit = truth[np.asarray(init_mask) >= 0.5]
-            hit = hit[hit > 0]
-            j = np.bincount(hit).argmax() if hit.size else 0
-        else:
-            j = truth[(box[1] + box[3]) // 2, (box[0] + box[2]) // 2]
-        return truth == j if j else np.zeros(truth.shape, bool)
-
+    k, box, images, oracle = oracle_prompt(scene)
     first = select_by_prompt(g, cams, images, 0, box=box, segmenter=oracle, rounds=0)
     centre = np.median(np.asarray(g.means)[first.gaussians], axis=0)
     expect = set(spread_views(cams, centre, range(1, len(cams)), [0], 4))

@@ -19,7 +19,7 @@ from extrinsplat.masks.surface import (
     surface_votes,
 )
 from extrinsplat.testing import synthetic as sy
-from helpers import camera
+from helpers import camera, oracle_prompt
 
 EYE = (0.0, -5.0, 0.0)  # looking along +y at the origin
 
@@ -81,20 +81,7 @@ def test_selection_surface_depth_and_spread():
 def _selection():
     scene = sy.make_scene(n_objects=4, gaussians_per_object=1500, n_views=12, width=128, height=96, seed=1)
     cams, g = scene.cameras, scene.gaussians
-    k = 3
-    rows, cols = np.nonzero(sy.render_label_images(scene, cams[0])[0] == k)
-    box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
-    images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
-    of_image = {id(im): c for im, c in zip(images, cams)}
-
-    def seg(image, box=None, points=None, labels=None, init_mask=None):
-        truth = sy.render_label_images(scene, of_image[id(image)])[0]
-        if init_mask is None:
-            return truth == truth[(box[1] + box[3]) // 2, (box[0] + box[2]) // 2]
-        ids, counts = np.unique(truth[init_mask >= 0.5], return_counts=True)
-        counts[ids == 0] = 0
-        return truth == ids[np.argmax(counts)]
-
+    _, box, images, seg = oracle_prompt(scene)
     sel = select_by_prompt(g, cams, images, 0, box=box, segmenter=seg, rounds=1)
     return scene, images, seg, box, sel
 
