@@ -48,7 +48,18 @@ DATA = REPO / "benchmarks" / "data" / "queries"
 DOC = REPO / "docs" / "encoders.md"
 BEGIN, END = "<!-- query-rules:begin -->", "<!-- query-rules:end -->"
 KINDS = ("category", "descriptive", "sentence", "absent")
-HALVES = ("calibration", "calibration2", "test", "holdout", "holdout2", "holdout3", "holdout4", "holdout5", "holdout6")
+HALVES = (
+    "calibration",
+    "calibration2",
+    "test",
+    "holdout",
+    "holdout2",
+    "holdout3",
+    "holdout4",
+    "holdout5",
+    "holdout6",
+    "holdout7",
+)
 # the material the constants are chosen on: the two calibration halves and the holdouts already seen
 CALIBRATION = ("calibration", "calibration2", "holdout3", "holdout4", "holdout5")
 
@@ -202,13 +213,14 @@ GLOSS_STAGE = dict(
     use_canonical_margin=(0.0, 0.05, 0.1),
 )
 # the structural switches: landmarks named by their best object, siblings compared by noun
-# centroid, twins, and the compound check for bare nouns
+# centroid, twins, the compound and kind checks for bare nouns, a phrase's head noun
 STRUCTURE_STAGE = dict(
     landmark_tie=(None, 0.02, 0.05, 0.1),
     centroid_sibling_tie=(None, 0.03, 0.05, 0.1),
     twin_cosine=(None, 0.95, 0.97),
     compound_check=(False, True),
     kind_check=(False, True),
+    head_noun=(False, True),
 )
 GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, STRUCTURE_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE)
 MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.05, 0.9, 0.995

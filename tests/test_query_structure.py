@@ -106,3 +106,41 @@ def test_compound_check_with_minilm(minilm, monkeypatch):
             assert not len(sel.objects) and sel.closest_id is not None
     monkeypatch.setitem(rules.CALIBRATED, minilm.name, dataclasses.replace(base, compound_check=True))
     assert {names[o] for o in query(index, "desk lamp", minilm).object_ids} == {"lamp"}
+
+
+@pytest.mark.parametrize(
+    "text, noun",
+    [
+        ("thick red hardcover book", "book"),
+        ("a little yellow rubber duck", "duck"),
+        ("hardcover book", None),  # a bare noun is scored whole
+        ("a toy sitting on the bed", None),  # it has a head phrase
+        ("blue cardboard box of plasters", None),  # "of": the plasters are meant
+        ("something soft to sleep on", None),  # a use query
+        ("the chair nearest the popcorn machine", None),  # "nearest" is a relation word
+    ],
+)
+def test_head_noun(text, noun):
+    assert rules.head_noun(text) == noun
+
+
+def test_head_noun_with_minilm(minilm, monkeypatch):
+    index, names = named_index(
+        {
+            "hardcover": ["hardcover book", "book", "novel", "hardback", "volume"],
+            "paperback": ["paperback", "book", "novel", "softcover", "pocket book"],
+            "sheep": ["sheep", "lamb", "plush", "stuffed animal", "wool"],
+            "bear": ["teddy bear", "bear", "toy", "plush toy", "stuffed toy"],
+        },
+        minilm,
+    )
+    # a runner-up margin no phrase clears here: only η, through the head noun, can match
+    base = dataclasses.replace(rules.relative_constants(minilm), runner_up_margin=0.5)
+    got = {}
+    for on in (False, True):
+        monkeypatch.setitem(rules.CALIBRATED, minilm.name, dataclasses.replace(base, head_noun=on))
+        texts = ["thick red hardcover book", "woolly sheep toy"]
+        got[on] = [{names[o] for o in s.object_ids} for s in query(index, texts, minilm)]
+    assert got[False][0] == set() and got[True][0] == {"hardcover"}
+    # the bear's "toy" does not match for the sheep: the head noun lifts only what the text fits best
+    assert "bear" not in got[True][1] | got[False][1]

@@ -87,7 +87,8 @@ _LEADING = {"a", "an", "the", "some", "this", "that", "my", "your", "our", "his"
 # Words that end a head phrase: prepositions, relative pronouns and the usual verbs of position.
 _RELATION = set(
     "on in at by near next under beneath below above over beside behind between with without for from to into "
-    "onto inside outside around against along across that which who where is are sitting lying standing hanging "
+    "onto inside outside around against along across nearest closest that which who where is are sitting lying "
+    "standing hanging "
     "placed kept used made holding leaning resting sits lies stands hangs".split()
 )
 _VAGUE = {
@@ -111,7 +112,7 @@ _VAGUE = {
 
 _SPATIAL = set(
     "on in at by near next under beneath below above over beside behind between inside outside around against "
-    "along across onto into".split()
+    "along across onto into nearest closest".split()
 )
 # Words that stand for a landmark already named, or for a side rather than a thing.
 _NOT_LANDMARK = {"it", "them", "me", "us", "you", "left", "right", "top", "bottom", "front", "back", "side", "middle"}
@@ -150,6 +151,33 @@ def head_phrase(text: str) -> str | None:
     if not head or head[0] in _VAGUE or len(head) == len(words):
         return None
     return " ".join(head)
+
+
+def head_noun(text: str) -> str | None:
+    """The last word of a descriptive phrase, its head noun in English: "yellow paperback novel" -> "novel".
+
+    Only for a phrase (`query_kind`) with no relation word, no "of" and no head phrase of its
+    own: "a toy sitting on the bed" has "toy" already, "box of plasters" names the plasters,
+    and a bare noun is scored whole.
+
+    Parameters
+    ----------
+    text : str
+        The query.
+
+    Returns
+    -------
+    str or None
+        The head noun, lower case, or None.
+    """
+    words = _words(text)
+    while words and words[0] in _LEADING:
+        words = words[1:]
+    if query_kind(text) != "phrase" or head_phrase(text) is not None or not words or words[0] in _VAGUE:
+        return None
+    if "of" in words or any(w in _RELATION for w in words):
+        return None
+    return words[-1]
 
 
 def landmark_phrases(text: str) -> list[str]:
@@ -329,6 +357,11 @@ class RelativeRule:
     compound_check : bool, default False
         Whether a bare compound noun ("floor lamp") may not match an object that names another
         kind of its head ("desk lamp") and none with its modifier (`other_compound`).
+    head_noun : bool, default False
+        Whether a descriptive phrase without a head phrase is also scored by its last word
+        (`head_noun`: "thick red hardcover book" -> "book"), as a head phrase is, for the objects
+        whose full-text score is within `modifier_tie` of the best one's: a head noun alone
+        ("toy") would name every toy.
     twin_cosine : float or None, default None
         Objects whose noun centroids have at least this cosine with the best object's are its
         twins (two identical chairs): they do not count as its runner-up, and match with it
@@ -354,6 +387,7 @@ class RelativeRule:
     landmark_tie: float | None = None
     twin_cosine: float | None = None
     compound_check: bool = False
+    head_noun: bool = False
 
     def bars(self, kind: str) -> tuple[float, float, float, float]:
         """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
@@ -377,34 +411,34 @@ class RelativeRule:
 
 # Chosen on the calibration material (calibration.json, calibration2.json and the seen holdouts
 # holdout3-5 of benchmarks/data/queries) by `python benchmarks/query_calibration.py --grid`, in the
-# middle of the plateau of equal points where there is one: floor 0.30-0.35, sibling_tie
-# 0.05-0.15, use_floor 0.20-0.25, use_margin 0-0.06 and landmark_tie 0.02-0.10 score alike.
-# modifier_tie is not tuned (0.05, the cosine spread of one object's paraphrases under MiniLM).
-# noun_floor 0.68 is the grid's choice, as before. gloss_weight 0.5 is the last stage's choice:
-# 1.2 finds more use queries but passes the grid's bound on wrong answers (5 %). Every structural
-# switch was chosen on: kind_check, compound_check, centroid_sibling_tie 0.05, twin_cosine 0.95
-# (0.97 finds fewer twins and scores lower; none at all, lower again).
+# middle of the plateau of equal points where there is one: sibling_tie 0.05-0.15,
+# use_canonical_margin 0-0.1 and landmark_tie 0.02-0.05 score alike. modifier_tie is not tuned
+# (0.05, the cosine spread of one object's paraphrases under MiniLM). gloss_weight 1.8 sits
+# between 1.5 (one descriptive or sentence query fewer in 450, fewer wrong answers) and 2.0 (two
+# fewer); every structural switch was chosen on: kind_check, compound_check, head_noun,
+# centroid_sibling_tie 0.03, twin_cosine 0.95 (0.97 scores alike there).
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
-        floor=0.35,
-        runner_up_margin=0.1,
-        canonical_margin=0.1,
-        centroid_weight=0.5,
+        floor=0.45,
+        runner_up_margin=0.08,
+        canonical_margin=0.15,
+        centroid_weight=0.3,
         modifier_tie=0.05,
         sibling_tie=0.1,
         noun_floor=0.68,
         spread_factor=0.0,
-        use_floor=0.25,
-        use_margin=0.04,
-        use_canonical_margin=0.1,
-        use_spread_factor=1.0,
-        gloss_weight=0.5,
+        use_floor=0.2,
+        use_margin=0.08,
+        use_canonical_margin=0.05,
+        use_spread_factor=0.8,
+        gloss_weight=1.8,
         kind_check=True,
-        centroid_sibling_tie=0.05,
+        centroid_sibling_tie=0.03,
         landmark_tie=0.05,
         twin_cosine=0.95,
         compound_check=True,
+        head_noun=True,
     )
 }
 

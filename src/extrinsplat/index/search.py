@@ -238,7 +238,8 @@ def query(
         constants = dataclasses.replace(constants, eta=eta)
     extras = [None] * len(texts)
     if rule == "relative":
-        scores, best, canon, extras = _relative_scores(index, texts, encoder)
+        noun_tie = constants.modifier_tie if constants.head_noun else None
+        scores, best, canon, extras = _relative_scores(index, texts, encoder, noun_tie)
     else:
         scores, best = object_scores(index, np.asarray(encoder.encode(texts), np.float32))
         canon = np.zeros(len(texts), np.float32)
@@ -250,11 +251,13 @@ def query(
     return answers[0] if single else answers
 
 
-def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
+def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie: float | None = None):
     """The relative rule's inputs for T texts, from one encoder call over the texts and their phrases.
 
     Returns (scores, best, canonical, extras): each object's better score of the text and its
-    head phrase (T, O) with that noun's row, the texts' best canonical cosine (T,), and per text
+    head phrase (T, O) with that noun's row (with `noun_tie`, a phrase without one has its head
+    noun, `rules.head_noun`, which lifts only the objects within `noun_tie` of the best full-text
+    score), the texts' best canonical cosine (T,), and per text
     the (full, centroid, landmark, kind, gloss) inputs of `rules.decide` (landmark None without
     landmarks, kind `rules.query_kind`, gloss the text's `gloss_scores`).
     """
@@ -262,6 +265,8 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
         z = np.zeros((0, len(index)), np.float32)
         return z, z.astype(np.int64), np.zeros(0, np.float32), []
     heads = [rules.head_phrase(t) for t in texts]
+    by_noun = [h is None and noun_tie is not None and rules.head_noun(t) is not None for h, t in zip(heads, texts)]
+    heads = [rules.head_noun(t) if n else h for h, t, n in zip(heads, texts, by_noun)]
     marks = [rules.landmark_phrases(t) for t in texts]
     batch = list(texts)
     head_row, mark_rows = [], []
@@ -283,6 +288,9 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder):
         j = head_row[i]
         if j >= 0:
             better = all_scores[j] > scores[i]  # each object keeps its better score: the text's or its head's
+            if by_noun[i]:
+                # a head noun ("book", "toy") names many things: it lifts only what the whole text fits best
+                better &= full >= np.max(full[np.isfinite(full)], initial=-np.inf) - noun_tie
             scores[i] = np.where(better, all_scores[j], scores[i])
             best[i] = np.where(better, all_best[j], best[i])
             canon[i] = max(canon[i], canonical[j])
