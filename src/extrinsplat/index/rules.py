@@ -122,6 +122,14 @@ def _words(text: str) -> list[str]:
     return re.findall(r"[\w'-]+", text.lower())
 
 
+def _stripped(text: str) -> list[str]:
+    """The text's words after its leading determiners ("the", "a", "my", ...)."""
+    words = _words(text)
+    while words and words[0] in _LEADING:
+        words = words[1:]
+    return words
+
+
 def head_phrase(text: str) -> str | None:
     """The head noun phrase of a query, or None when it is the whole text or there is none.
 
@@ -140,9 +148,7 @@ def head_phrase(text: str) -> str | None:
     str or None
         The head phrase, lower case, when it differs from the whole text and names something.
     """
-    words = _words(text)
-    while words and words[0] in _LEADING:
-        words = words[1:]
+    words = _stripped(text)
     head = []
     for w in words:
         if w in _RELATION:
@@ -170,9 +176,7 @@ def head_noun(text: str) -> str | None:
     str or None
         The head noun, lower case, or None.
     """
-    words = _words(text)
-    while words and words[0] in _LEADING:
-        words = words[1:]
+    words = _stripped(text)
     if query_kind(text) != "phrase" or head_phrase(text) is not None or not words or words[0] in _VAGUE:
         return None
     if "of" in words or any(w in _RELATION for w in words):
@@ -248,9 +252,7 @@ def query_kind(text: str) -> str:
     str
         One of `QUERY_KINDS`.
     """
-    words = _words(text)
-    while words and words[0] in _LEADING:
-        words = words[1:]
+    words = _stripped(text)
     if not words:
         return "phrase"
     if words[0] in _VAGUE and head_phrase(text) is None:
@@ -285,9 +287,7 @@ def other_compound(text: str, nouns, matched: str | None = None) -> bool:
     bool
         True when the text is a compound and the object names another kind of its head.
     """
-    words = _words(text)
-    while words and words[0] in _LEADING:
-        words = words[1:]
+    words = _stripped(text)
     content = [w for w in words if w != "of"]
     if query_kind(text) != "noun" or len(content) < 2 or "of" in words:
         return False
