@@ -48,7 +48,11 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       nouns do is lifted (`gloss_weight`: the stapler's "inserts staples into sheets of paper in
       order to fasten them together" for "something to fasten sheets of paper together").
 
-    Four switches of structure, each chosen on or off by the calibration:
+    Five switches of structure, each chosen on or off by the calibration:
+
+    - a phrase's head noun (`head_noun`): a descriptive phrase without a head phrase is also
+      scored by its last word ("thick red hardcover book" -> "book"), for the objects the whole
+      text fits best;
 
     - landmarks named by their best object (`landmark_tie`): "the full pint next to the wine
       glass" leaves out the wine glass as its landmark, not the beer mug whose "glass" fits the
@@ -288,10 +292,9 @@ def other_compound(text: str, nouns, matched: str | None = None) -> bool:
         True when the text is a compound and the object names another kind of its head.
     """
     words = _stripped(text)
-    content = [w for w in words if w != "of"]
-    if query_kind(text) != "noun" or len(content) < 2 or "of" in words:
+    if query_kind(text) != "noun" or len(words) < 2 or "of" in words:
         return False
-    head, modifiers = content[-1], set(content[:-1])
+    head, modifiers = words[-1], set(words[:-1])
     if matched is not None and _words(matched) != [head]:
         return False
     other = False
@@ -414,7 +417,7 @@ class RelativeRule:
 # middle of the plateau of equal points where there is one: sibling_tie 0.05-0.15,
 # use_canonical_margin 0-0.1 and landmark_tie 0.02-0.05 score alike. modifier_tie is not tuned
 # (0.05, the cosine spread of one object's paraphrases under MiniLM). gloss_weight 1.8 sits
-# between 1.5 (one descriptive or sentence query fewer in 450, fewer wrong answers) and 2.0 (two
+# between 1.5 (one descriptive or sentence query fewer in 497, fewer wrong answers) and 2.0 (two
 # fewer); every structural switch was chosen on: kind_check, compound_check, head_noun,
 # centroid_sibling_tie 0.03, twin_cosine 0.95 (0.97 scores alike there).
 CALIBRATED = {

@@ -265,8 +265,12 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie:
         z = np.zeros((0, len(index)), np.float32)
         return z, z.astype(np.int64), np.zeros(0, np.float32), []
     heads = [rules.head_phrase(t) for t in texts]
-    by_noun = [h is None and noun_tie is not None and rules.head_noun(t) is not None for h, t in zip(heads, texts)]
-    heads = [rules.head_noun(t) if n else h for h, t, n in zip(heads, texts, by_noun)]
+    by_noun = [False] * len(texts)
+    if noun_tie is not None:
+        for i, t in enumerate(texts):
+            if heads[i] is None:
+                heads[i] = rules.head_noun(t)
+                by_noun[i] = heads[i] is not None
     marks = [rules.landmark_phrases(t) for t in texts]
     batch = list(texts)
     head_row, mark_rows = [], []
@@ -404,8 +408,8 @@ def _select(
         args = (rule, scores, canonical, eta, constants, full, centroid, landmark, kind, nested, gloss)
         vectors = noun_centroids(index) if rule == "relative" and constants.twin_cosine is not None else None
         passing, margins = rules.decide(*args, object_vectors=vectors)
-        checks = constants is not None and (constants.kind_check or constants.compound_check)
-        if rule == "relative" and kind == "noun" and checks and passing.any():
+        checks = rule == "relative" and (constants.kind_check or constants.compound_check)
+        if checks and kind == "noun" and passing.any():
             # the kind check lowers only the objects it vetoes, so only those passing are looked up;
             # a part or whole of a kept object stays with it, as under sibling suppression
             other_kind = np.zeros(len(scores), bool)

@@ -92,7 +92,11 @@ def selection_surface(g: Gaussians, cam, ids, settings: RasterSettings = INRIA):
         (H, W) float64 accumulated opacity of the selection alone, the expected depth of its
         centres there (scene units, 0 where alpha = 0), and their standard deviation along the ray.
     """
-    sub = g.subset(np.asarray(ids, np.int64))
+    return _surface(g.subset(np.asarray(ids, np.int64)), cam, settings)
+
+
+def _surface(sub: Gaussians, cam, settings: RasterSettings):
+    """`selection_surface` of the selected Gaussians alone, `sub`."""
     z = cam.project(np.asarray(sub.means, np.float64))[1]
     z0 = float(np.median(z)) if len(z) else 0.0
     rel = z - z0
@@ -201,6 +205,7 @@ def surface_votes(
     n = len(pts)
     seen, covered, behind = np.zeros(n, np.int64), np.zeros(n, np.int64), np.zeros(n, np.int64)
     outside, outside_shown = np.zeros(n, np.int64), np.zeros(n, np.int64)
+    sub = g.subset(np.asarray(ids, np.int64))  # the selection alone, rendered in every view
     per_view, shown = {}, {}
     for v, mask in masks.items():
         mask = np.asarray(mask, bool)
@@ -212,7 +217,7 @@ def surface_votes(
     for v, (mask, x, y, z, ok, d, vis) in per_view.items():
         held = ok & mask[y, x]
         seen += held & vis
-        alpha, surface, spread = selection_surface(g, cams[v], ids, settings)
+        alpha, surface, spread = _surface(sub, cams[v], settings)
         a, s, sd = alpha[y, x], surface[y, x], spread[y, x]
         cover = held & (a >= opaque) & (d >= s * (1 - visible_tol))
         covered += cover
