@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import threading
+import zlib
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from urllib.parse import unquote
@@ -630,3 +631,21 @@ def oracle_prompt(scene, k=3):
     box = (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
     images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
     return k, box, images, oracle_segmenter(scene, {id(im): c for im, c in zip(images, cams)})
+
+
+class WordEncoder:
+    """A test encoder: each word a fixed random vector (seeded by its CRC-32), a text the normalised sum.
+
+    Colons and semicolons separate words, as in the WordNet glosses ("lemma: definition").
+    """
+
+    name = "test-words"
+    dim = 32
+    default_threshold = 0.6
+
+    def encode(self, texts):
+        out = np.zeros((len(texts), self.dim), np.float32)
+        for i, text in enumerate(texts):
+            for word in text.lower().replace(":", " ").replace(";", " ").split():
+                out[i] += np.random.default_rng(zlib.crc32(word.encode())).normal(size=self.dim)
+        return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)

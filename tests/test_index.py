@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-import zlib
 
 import numpy as np
 import pytest
@@ -36,22 +35,7 @@ from extrinsplat.index.codec import (
     encode_ids,
     information_bound_bits,
 )
-
-
-class WordEncoder:
-    """Each word a fixed random unit vector (seeded by its crc32); a text the normalised sum."""
-
-    name = "test-words"
-    dim = 32
-    default_threshold = 0.6
-
-    def encode(self, texts):
-        out = np.zeros((len(texts), self.dim), np.float32)
-        for i, text in enumerate(texts):
-            for word in text.lower().split():
-                out[i] += np.random.default_rng(zlib.crc32(word.encode())).normal(size=self.dim)
-        return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
-
+from helpers import WordEncoder
 
 N = 5000
 RNG = np.random.default_rng(7)

@@ -5,31 +5,23 @@ read back from files without them) and in the relative rule's use queries."""
 from __future__ import annotations
 
 import io
-import zlib
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 
+import helpers
 from extrinsplat.grouping import ObjectGroups
 from extrinsplat.index import add_object, build_index, load_index, query, rules
 from extrinsplat.index.search import gloss_scores
 from extrinsplat.semantics.lexicon import choose_glosses, noun_senses, same_kind
 
 
-class WordEncoder:
-    """Texts as the normalised sum of fixed random word vectors (seeded by each word's CRC)."""
+class WordEncoder(helpers.WordEncoder):
+    """The shared word encoder, wider and with the MiniLM-like threshold."""
 
-    name = "test-words"
     dim = 64
     default_threshold = 0.8
-
-    def encode(self, texts):
-        out = np.zeros((len(texts), self.dim), np.float32)
-        for i, t in enumerate(texts):
-            for w in t.lower().replace(":", " ").replace(";", " ").split():
-                out[i] += np.random.default_rng(zlib.crc32(w.encode())).normal(size=self.dim)
-        return out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
 
 
 def groups_of(n_objects: int, per_object: int = 2) -> ObjectGroups:
