@@ -59,6 +59,7 @@ HALVES = (
     "holdout5",
     "holdout6",
     "holdout7",
+    "holdout8",
 )
 # the material the constants are chosen on: the two calibration halves and the holdouts already seen
 CALIBRATION = ("calibration", "calibration2", "holdout3", "holdout4", "holdout5")
@@ -122,7 +123,7 @@ def run_half(half: dict, encoder, indexes: dict | None = None, **query_args) -> 
     """
     from extrinsplat.index import query
 
-    out = {k: dict(n=0, right=0, wrong=0, empty=0, pairs=0, right_pairs=0, misses=[]) for k in KINDS}
+    out = {k: dict(n=0, right=0, wrong=0, empty=0, pairs=0, right_pairs=0, best=0, misses=[]) for k in KINDS}
     for key, scene in half.items():
         if indexes is None:
             index, names = scene_index(scene, encoder)
@@ -143,6 +144,8 @@ def run_half(half: dict, encoder, indexes: dict | None = None, **query_args) -> 
             c["empty"] += not got
             c["pairs"] += len(got)
             c["right_pairs"] += len(got & target)
+            # the best-scoring object (Selection.closest) is right: what answering it alone would find
+            c["best"] += sel.closest >= 0 and names[int(sel.closest)] in target
             right, wrong = bool(got & target), bool(got - target)
             c["right"] += right
             c["wrong"] += wrong
@@ -166,9 +169,10 @@ def figures(c: dict, kind: str) -> dict:
 def table(results: dict) -> list[str]:
     lines = [
         "| encoder | rule | half | category recall / wrong | descriptive recall / wrong | sentence recall / wrong "
-        "| precision (all pairs) | absent rejected |",
-        "|---|---|---|---|---|---|---|---|",
+        "| precision (all pairs) | absent rejected | descriptive + sentence: best-scoring object right |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
+    said = ("descriptive", "sentence")
     for (enc, rule, half), res in results.items():
         f = {k: figures(res[k], k) for k in KINDS}
         pairs = sum(res[k]["pairs"] for k in KINDS[:3])
@@ -176,7 +180,8 @@ def table(results: dict) -> list[str]:
         cells = [f"{f[k]['recall']:.3f} / {f[k]['wrong']:.3f} (n={f[k]['n']})" for k in KINDS[:3]]
         lines.append(
             f"| {enc} | {rule} | {half} | " + " | ".join(cells) + f" | {right / max(pairs, 1):.3f} | "
-            f"{f['absent']['rejected']:.3f} (n={f['absent']['n']}) |"
+            f"{f['absent']['rejected']:.3f} (n={f['absent']['n']}) | "
+            f"{sum(res[k]['best'] for k in said) / max(sum(res[k]['n'] for k in said), 1):.3f} |"
         )
     return lines
 
@@ -184,7 +189,8 @@ def table(results: dict) -> list[str]:
 # The grid, in stages that each search the constants one kind of query depends on, the others
 # held at the previous stage's choice (coordinate ascent from the constants in `rules.CALIBRATED`):
 # the noun-level ones (sibling suppression, the bare-noun floor), the use queries' bars, the
-# phrase path's bars, then the first two again, then the glosses' weight with the use bars. A
+# phrase path's bars, the structural switches, the use queries' patients, then the first two
+# again, then the glosses' weight with the use bars. A
 # point qualifies when single nouns are found >= MIN_CATEGORY (today's figure: no worse) with
 # <= MAX_WRONG wrong answers, descriptive phrases and sentences together have <= MAX_WRONG
 # wrong answers (the pooled rate of the aim) and absent things are rejected >= MIN_ABSENT; the
@@ -222,7 +228,11 @@ STRUCTURE_STAGE = dict(
     kind_check=(False, True),
     head_noun=(False, True),
 )
-GRID_STAGES = (NOUN_STAGE, USE_STAGE, PHRASE_STAGE, STRUCTURE_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE)
+# a use query's patients as landmarks (rules.patient_phrases), searched alone after the switches
+PATIENT_STAGE = dict(patient_bar=(None, 0.8, 0.85, 0.9, 0.95))
+GRID_STAGES = (
+    NOUN_STAGE, USE_STAGE, PHRASE_STAGE, STRUCTURE_STAGE, PATIENT_STAGE, NOUN_STAGE, USE_STAGE, GLOSS_STAGE,
+)  # fmt: skip
 MAX_WRONG, MIN_ABSENT, MIN_CATEGORY = 0.05, 0.9, 0.995
 
 

@@ -14,6 +14,7 @@ import helpers
 from extrinsplat.grouping import ObjectGroups
 from extrinsplat.index import add_object, build_index, load_index, query, rules
 from extrinsplat.index.search import gloss_scores
+from extrinsplat.semantics import lexicon
 from extrinsplat.semantics.lexicon import choose_glosses, noun_senses, same_kind
 
 
@@ -267,3 +268,13 @@ def test_kind_check_keeps_a_part_with_its_whole():
     index = build_index(groups, {"L0_1": ["mug"], "L1_1": ["mug handle"], "L0_2": ["jug"]}, enc, glosses=False)
     sel = query(index, "mug", enc)
     assert set(sel.object_ids) == {"L0_1", "L1_1"}  # the jug (another kind) is left out, the handle stays
+
+
+def test_singular_thing_and_holder():
+    assert lexicon.singular("knives") == "knife" and lexicon.singular("pens") == "pen"
+    assert lexicon.singular("glass") == "glass" and lexicon.singular("qwertys") == "qwertys"
+    assert lexicon.is_thing("plants") and not lexicon.is_thing("night") and not lexicon.is_thing("warm")
+    assert lexicon.holds(["pen holder", "pens"], "pens")
+    assert lexicon.holds(["bookshelf"], "books") and lexicon.holds(["key bowl"], "keys")
+    assert not lexicon.holds(["electric guitar"], "electric guitar")
+    assert not lexicon.holds(["books"], "books") and not lexicon.holds(["bread"], "")

@@ -6,6 +6,7 @@ doll's nouns."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,27 @@ def test_head_phrase(text, head):
 )
 def test_landmark_phrases(text, marks):
     assert rules.landmark_phrases(text) == marks
+
+
+@pytest.mark.parametrize(
+    "text, patients",
+    [
+        ("something to water the plants with", ["plants"]),
+        ("something to cut bread with", ["bread"]),
+        ("what I plug the electric guitar into", ["electric guitar"]),
+        ("where do I keep my pens", ["pens"]),
+        ("something to hold the canvas while I paint", ["canvas"]),
+        ("where the bedtime stories are kept", ["bedtime stories"]),  # a passive subject
+        ("something to stop the baby crying", ["baby"]),  # "crying" is no thing
+        ("something to watch the baby from another room", ["baby", "another room"]),
+        ("somewhere to take a bath", []),  # a light verb's object is an activity
+        ("something to keep me warm at night", []),  # neither "warm" nor "night" is a thing
+        ("where is the paper shredder", []),  # names its target
+        ("a toy sitting on the bed", []),  # no use query
+    ],
+)
+def test_patient_phrases(text, patients):
+    assert rules.patient_phrases(text) == patients
 
 
 def test_relative_rule_refinements():
@@ -268,10 +290,13 @@ def test_many_queries_equal_single_queries_relative():
         np.testing.assert_allclose(one.margins, sel.margins, atol=1e-5)
 
 
-HALVES_IN_ORDER = ("calibration", "test", "holdout", "calibration2", "holdout2", "holdout3", "holdout4", "holdout5")
+HALVES_IN_ORDER = (
+    "calibration", "test", "holdout", "calibration2", "holdout2", "holdout3", "holdout4", "holdout5", "holdout6",
+    "holdout7", "holdout8",
+)  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["holdout", "holdout2", "holdout3", "holdout4", "holdout5"])
+@pytest.mark.parametrize("name", [h for h in HALVES_IN_ORDER if h.startswith("holdout")])
 def test_holdout_half_is_its_own(name):
     """A holdout half: scenes no earlier half has, at least 25 objects with five nouns and three queries each."""
     hold = json.loads((QUERIES / f"{name}.json").read_text())["scenes"]
@@ -403,3 +428,29 @@ def test_use_query_and_near_absent_noun_with_minilm(minilm):
     assert ask("what I lift to build my arms") == ["dumbbells"]
     assert ask("a rowing machine") == []  # the treadmill stands out, but its best noun is no rowing machine
     assert ask("treadmill") == ["treadmill"] and ask("dumbbells") == ["dumbbells"]
+
+
+def test_patient_of_a_use_query_is_not_its_answer_with_minilm(minilm):
+    """The plants a watering can is for, the canvas an easel holds: the thing acted on stands aside."""
+    nouns = {
+        "watering_can": ["watering can", "can", "sprinkling can", "garden tool", "container"],
+        "potted_plant": ["potted plant", "plant", "houseplant", "plants", "flower pot"],
+        "trowel": ["trowel", "hand trowel", "garden tool", "small shovel", "spade"],
+        "pen_holder": ["pen holder", "pencil cup", "pens", "container", "desk organizer"],
+        "notebook": ["notebook", "notepad", "journal", "paper", "book"],
+        "canvas": ["canvas", "painting", "blank canvas", "artwork", "frame"],
+        "easel": ["easel", "art easel", "wooden easel", "stand", "tripod"],
+    }
+    ask = _index_of(nouns, minilm)
+    assert ask("something to water the plants with") == ["watering_can"]
+    assert ask("something to hold the canvas while I paint") == ["easel"]
+    # "pens" names the pen holder's noun too, but "pen holder" holds pens: it stays the answer
+    assert ask("where do I keep my pens") == ["pen_holder"]
+    assert ask("a plant") == ["potted_plant"] and ask("something to dig a little hole with") == ["trowel"]
+    base = rules.CALIBRATED[minilm.name]
+    rules.CALIBRATED[minilm.name] = replace(base, patient_bar=None)
+    try:  # without the patients the plants and the canvas crowd their tools out
+        assert ask("something to water the plants with") == []
+        assert ask("something to hold the canvas while I paint") == []
+    finally:
+        rules.CALIBRATED[minilm.name] = base

@@ -48,7 +48,7 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       nouns do is lifted (`gloss_weight`: the stapler's "inserts staples into sheets of paper in
       order to fasten them together" for "something to fasten sheets of paper together").
 
-    Five switches of structure, each chosen on or off by the calibration:
+    Six switches of structure, each chosen on or off by the calibration:
 
     - a phrase's head noun (`head_noun`): a descriptive phrase without a head phrase is also
       scored by its last word ("thick red hardcover book" -> "book"), for the objects the whole
@@ -64,7 +64,10 @@ ExtrinSplat (CVPR 2026), Sec. 3.5, Eq. (5):
       each other's runner-up, and answer together when the text cannot tell them apart;
     - the compound check (`compound_check`, `other_compound`): a bare compound ("a floor lamp")
       matched through its head noun alone does not answer an object that names another kind of
-      that head ("desk lamp") and has none of its modifiers.
+      that head ("desk lamp") and has none of its modifiers;
+    - a use query's patients (`patient_bar`, `patient_phrases`): the thing the use acts on ("the
+      plants" of "something to water the plants with") is a landmark where it names an object,
+      unless that object's nouns name it as a holder of the thing ("pen holder" for "my pens").
 
     The runner-up margin adapts to the field of scores: the best object must stand at least
     max(margin, spread_factor x spread) above the runner-up, spread the standard deviation of the
@@ -82,6 +85,8 @@ import re
 from dataclasses import dataclass, replace
 
 import numpy as np
+
+from extrinsplat.semantics.lexicon import is_thing
 
 RULES = ("paper", "relative")
 DEFAULT_RULE = "relative"
@@ -232,6 +237,82 @@ def landmark_phrases(text: str) -> list[str]:
     return [p for p in out if p not in _NOT_LANDMARK and not (set(p.split()) <= _NOT_LANDMARK | {"of"})]
 
 
+# Words after which a use query's verb comes: a subject, the infinitive's "to", a conjunction or
+# a relative pronoun ("something to cut bread with", "where I keep my pens", "what holds it").
+_SUBJECTS = {"i", "we", "you", "they", "he", "she", "someone", "people", "kids", "children"}
+_BEFORE_VERB = _SUBJECTS | {"to", "that", "which", "who"}
+_CONJUNCTIONS = {"and", "or", "while", "whilst", "when", "before", "after", "during", "so", "because", "if", "then"}
+_CONJUNCTIONS |= {"until", "without"}
+_PARTICLES = {"down", "up", "out", "away", "off", "back", "around", "over"}
+# A light verb and its object name an activity, not a thing acted on ("take a bath", "make a snack").
+_LIGHT_VERBS = {"take", "have", "make", "get", "do", "give"}
+_NOT_PATIENT = _LEADING | {"me", "us", "him", "them", "it", "myself", "yourself", "ourselves"}
+_NOT_PATIENT |= {"can", "could", "would", "will", "do", "does", "'d"}
+
+
+def patient_phrases(text: str) -> list[str]:
+    """The things a use query acts on: "something to water the plants with" -> ["plants"].
+
+    The noun phrases after a use query's verbs (`query_kind` "use"), and its passive subject
+    ("where the bedtime stories are kept" -> ["bedtime stories"]): what the asked-for thing is
+    used on, which the scene may hold as an object of its own (the plants beside the watering
+    can). A verb is the word after a subject ("I", "we"), the infinitive's "to", a conjunction or
+    a relative pronoun; a phrase ends at a relation word, a conjunction or "of"; determiners,
+    pronouns and particles ("down", "up") are dropped, and so are trailing words that WordNet
+    does not hold as physical things ("the baby crying" -> "baby"). A light verb's object ("take a
+    bath") is an activity, not a thing, and "where is the ..." names its target.
+
+    Parameters
+    ----------
+    text : str
+        The query.
+
+    Returns
+    -------
+    list of str
+        The phrases, lower case, in the text's order (empty for a text that is no use query).
+    """
+    if query_kind(text) != "use":
+        return []
+    words = _stripped(text)
+    i = 0
+    while i < len(words) and words[i] in _VAGUE and words[i] not in _SUBJECTS:
+        i += 1
+    if i < len(words) and words[i] in ("is", "are", "'s"):
+        return []
+    phrases, current = [], []
+    verb_next = light = skipping = False
+
+    def close():
+        if current:
+            phrases.append(list(current))
+        current.clear()
+
+    for w in words[i:]:
+        if w in _BEFORE_VERB or w in _CONJUNCTIONS:
+            close()
+            verb_next, skipping = True, False
+        elif verb_next and w not in _NOT_PATIENT:
+            verb_next, light = False, w in _LIGHT_VERBS  # the verb ("before the film": no verb)
+        elif skipping or (light and w not in _NOT_PATIENT):
+            light, skipping = False, not (w in _RELATION or w == "of")
+        elif w in _RELATION or w == "of":
+            close()
+        elif w in _NOT_PATIENT:
+            verb_next = False
+            close()
+        elif w not in _PARTICLES:
+            current.append(w)
+    close()
+    out = []
+    for p in phrases:
+        while p and not is_thing(p[-1]):
+            p = p[:-1]
+        if p and " ".join(p) not in _NOT_LANDMARK:
+            out.append(" ".join(p))
+    return out
+
+
 QUERY_KINDS = ("noun", "phrase", "use")
 # A bare noun has at most this many content words ("hair dryer", "a loaf of bread").
 NOUN_WORDS = 2
@@ -360,6 +441,12 @@ class RelativeRule:
     compound_check : bool, default False
         Whether a bare compound noun ("floor lamp") may not match an object that names another
         kind of its head ("desk lamp") and none with its modifier (`other_compound`).
+    patient_bar : float or None, default None
+        A use query's patient phrases (`patient_phrases`: "the plants" of "something to water
+        the plants with") are landmarks where they score at least this on an object's noun: the
+        object they name (the plant) is what the use acts on, not what is asked for, and does not
+        compete in the standing-out test, unless its nouns name it as a holder of the thing
+        (`semantics.lexicon.holds`: the pen holder's "pen holder" for "my pens"). None: off.
     head_noun : bool, default False
         Whether a descriptive phrase without a head phrase is also scored by its last word
         (`head_noun`: "thick red hardcover book" -> "book"), as a head phrase is, for the objects
@@ -391,6 +478,7 @@ class RelativeRule:
     twin_cosine: float | None = None
     compound_check: bool = False
     head_noun: bool = False
+    patient_bar: float | None = None
 
     def bars(self, kind: str) -> tuple[float, float, float, float]:
         """The (floor, runner-up margin, canonical margin, spread factor) of a query kind.
@@ -419,7 +507,8 @@ class RelativeRule:
 # (0.05, the cosine spread of one object's paraphrases under MiniLM). gloss_weight 1.8 sits
 # between 1.5 (one descriptive or sentence query fewer in 497, fewer wrong answers) and 2.0 (two
 # fewer); every structural switch was chosen on: kind_check, compound_check, head_noun,
-# centroid_sibling_tie 0.03, twin_cosine 0.95 (0.97 scores alike there).
+# centroid_sibling_tie 0.03, twin_cosine 0.95 (0.97 scores alike there); patient_bar 0.9 in the
+# middle of 0.85-0.95, which score alike (0.8: two more wrong answers).
 CALIBRATED = {
     "all-MiniLM-L6-v2": RelativeRule(
         eta=0.8,
@@ -442,6 +531,7 @@ CALIBRATED = {
         twin_cosine=0.95,
         compound_check=True,
         head_noun=True,
+        patient_bar=0.9,
     )
 }
 

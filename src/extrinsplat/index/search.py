@@ -25,7 +25,7 @@ import numpy as np
 
 from extrinsplat.index import rules
 from extrinsplat.index.format import EncoderMismatchError, ExtrinsicIndex
-from extrinsplat.semantics.lexicon import same_kind
+from extrinsplat.semantics.lexicon import holds, same_kind
 
 
 @dataclass(frozen=True)
@@ -239,7 +239,7 @@ def query(
     extras = [None] * len(texts)
     if rule == "relative":
         noun_tie = constants.modifier_tie if constants.head_noun else None
-        scores, best, canon, extras = _relative_scores(index, texts, encoder, noun_tie)
+        scores, best, canon, extras = _relative_scores(index, texts, encoder, noun_tie, constants.patient_bar)
     else:
         scores, best = object_scores(index, np.asarray(encoder.encode(texts), np.float32))
         canon = np.zeros(len(texts), np.float32)
@@ -251,7 +251,9 @@ def query(
     return answers[0] if single else answers
 
 
-def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie: float | None = None):
+def _relative_scores(
+    index: ExtrinsicIndex, texts: list[str], encoder, noun_tie: float | None = None, patient_bar: float | None = None
+):
     """The relative rule's inputs for T texts, from one encoder call over the texts and their phrases.
 
     Returns (scores, best, canonical, extras): each object's better score of the text and its
@@ -259,7 +261,8 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie:
     noun, `rules.head_noun`, which lifts only the objects within `noun_tie` of the best full-text
     score), the texts' best canonical cosine (T,), and per text
     the (full, centroid, landmark, kind, gloss) inputs of `rules.decide` (landmark None without
-    landmarks, kind `rules.query_kind`, gloss the text's `gloss_scores`).
+    landmarks, kind `rules.query_kind`, gloss the text's `gloss_scores`). With `patient_bar`, a use
+    query's patient phrases (`rules.patient_phrases`) join its landmark rows (`_patient_marks`).
     """
     if not texts:
         z = np.zeros((0, len(index)), np.float32)
@@ -272,13 +275,16 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie:
                 heads[i] = rules.head_noun(t)
                 by_noun[i] = heads[i] is not None
     marks = [rules.landmark_phrases(t) for t in texts]
+    patients = [rules.patient_phrases(t) if patient_bar is not None else [] for t in texts]
     batch = list(texts)
-    head_row, mark_rows = [], []
-    for h, ms in zip(heads, marks):
+    head_row, mark_rows, patient_rows = [], [], []
+    for h, ms, ps in zip(heads, marks, patients):
         head_row.append(len(batch) if h is not None else -1)
         batch += [h] if h is not None else []
         mark_rows.append(range(len(batch), len(batch) + len(ms)))
         batch += ms
+        patient_rows.append(range(len(batch), len(batch) + len(ps)))
+        batch += ps
     vectors = np.asarray(encoder.encode(batch), np.float32)
     all_scores, all_best = object_scores(index, vectors)
     canonical = (vectors @ canonical_vectors(encoder).T).max(axis=1)  # (len(batch),)
@@ -298,9 +304,25 @@ def _relative_scores(index: ExtrinsicIndex, texts: list[str], encoder, noun_tie:
             scores[i] = np.where(better, all_scores[j], scores[i])
             best[i] = np.where(better, all_best[j], best[i])
             canon[i] = max(canon[i], canonical[j])
-        landmark = all_scores[list(mark_rows[i])] if len(mark_rows[i]) else None  # (P, O)
+        rows = [all_scores[list(mark_rows[i])]]
+        if len(patient_rows[i]):
+            rows.append(_patient_marks(index, patients[i], all_scores[list(patient_rows[i])], patient_bar))
+        landmark = np.concatenate(rows) if sum(len(r) for r in rows) else None  # (P, O)
         extras.append((full, centroids[i], landmark, rules.query_kind(texts[i]), glossed[i]))
     return scores, best, canon, extras
+
+
+def _patient_marks(index: ExtrinsicIndex, phrases: list[str], scores: np.ndarray, bar: float) -> np.ndarray:
+    """A use query's patient phrases as landmark rows (P, O).
+
+    Only the objects a phrase names (a noun scoring at least `bar`) that are not holders of the
+    thing (`lexicon.holds`) keep their score; -inf elsewhere.
+    """
+    marks = np.where(scores >= bar, scores, -np.inf).astype(np.float32)
+    for p, o in zip(*np.nonzero(np.isfinite(marks))):
+        if holds(index.nouns[o], phrases[p]):
+            marks[p, o] = -np.inf
+    return marks
 
 
 _CENTROIDS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()

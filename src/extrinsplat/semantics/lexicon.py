@@ -129,6 +129,69 @@ def _synsets(noun: str, head: bool) -> tuple[int, ...]:
     return found
 
 
+def singular(word: str) -> str:
+    """A word's singular by WordNet's plural rules, where WordNet holds it: "knives" -> "knife".
+
+    Parameters
+    ----------
+    word : str
+        One word, lower case.
+
+    Returns
+    -------
+    str
+        The singular WordNet holds (the word itself when it holds the word as written), else the
+        word unchanged.
+    """
+    lemmas = _table()[1]
+    if word in lemmas:
+        return word
+    for suffix, replacement in _DETACH:
+        if word.endswith(suffix) and len(word) > len(suffix) + 1:
+            base = word[: -len(suffix)] + replacement
+            if base in lemmas:
+                return base
+    return word
+
+
+def is_thing(word: str) -> bool:
+    """Whether WordNet holds a word (or its singular) as a physical thing: "plants" yes, "night" no."""
+    return bool(_synsets(word, head=False))
+
+
+def holds(nouns: Sequence[str], phrase: str) -> bool:
+    """Whether an object's nouns name it as a holder of what a phrase names ("pen holder": "my pens").
+
+    A noun whose modifier is the phrase's head word, in singular ("pen holder", "key bowl"), or a
+    closed compound that starts with it ("bookshelf" for "books"), names a container, rack or
+    stand of that thing: a text that mentions the thing may well be asking for the holder.
+
+    Parameters
+    ----------
+    nouns : sequence of str
+        The object's nouns.
+    phrase : str
+        A noun phrase of the text, lower case.
+
+    Returns
+    -------
+    bool
+        True where one of the nouns is such a compound.
+    """
+    words = phrase.split()
+    if not words:
+        return False
+    head = singular(words[-1])
+    for noun in nouns:
+        parts = re.findall(r"[\w'-]+", noun.lower())
+        if any(singular(w) == head for w in parts[:-1]):
+            return True
+        # a closed compound: at least three letters past the head word ("bookcase", not "books")
+        if parts and parts[-1].startswith(head) and len(parts[-1]) >= len(head) + 3 and singular(parts[-1]) != head:
+            return True
+    return False
+
+
 @lru_cache(maxsize=1 << 16)
 def _kinds(noun: str, head: bool, up: int = 1000) -> frozenset[int]:
     """The noun's physical synsets and their hypernyms up to `up` levels (within the table)."""
