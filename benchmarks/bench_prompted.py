@@ -84,6 +84,16 @@ RULES = {
 }
 
 
+def load_scene(data: Path):
+    """The trained scene and its cameras (in name order, at SIZE), or None (said) without one."""
+    if not (data / "trained" / "point_cloud.ply").is_file():
+        print(f"skipped: no scene in {data}", file=sys.stderr)
+        return None
+    g = xs.load_ply(data / "trained" / "point_cloud.ply")
+    cams = sorted(xs.load_cameras(data / "sparse" / "0", images_dir=data / "images"), key=lambda c: c.name)
+    return g, xs.scale_cameras(cams, SIZE)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, default=HERE.parents[1] / "shared" / "data" / "snowmiku")
@@ -106,12 +116,10 @@ def main(argv=None) -> int:
     p.add_argument("--split", choices=("tune", "holdout"), help="score only the masks of this split")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
-    if not (args.data / "trained" / "point_cloud.ply").is_file():
-        print(f"skipped: no scene in {args.data}", file=sys.stderr)
+    scene = load_scene(args.data)
+    if scene is None:
         return 2
-    g = xs.load_ply(args.data / "trained" / "point_cloud.ply")
-    cams = sorted(xs.load_cameras(args.data / "sparse" / "0", images_dir=args.data / "images"), key=lambda c: c.name)
-    cams = xs.scale_cameras(cams, SIZE)
+    g, cams = scene
     names = [c.name for c in cams]
     heldout = set(range(0, len(cams), HOLDOUT_EVERY))
     # every n-th of the training photos (held-out ones never enter); n = 7 gives photos 4, 12, ..., 92

@@ -33,14 +33,12 @@ from pathlib import Path
 
 import numpy as np
 
-import extrinsplat as xs
+from bench_prompted import MASKS, load_scene
 from extrinsplat.evaluation.views import load_view_masks, score_views
 from extrinsplat.grouping.refine import mask_weights
 from extrinsplat.raster import contributions
 
 HERE = Path(__file__).resolve().parent
-MASKS = HERE / "data" / "snowmiku_masks"
-SIZE = (248, 186)
 
 
 def pixel_weights(g, cam, candidates: np.ndarray) -> tuple:
@@ -94,12 +92,10 @@ def main(argv=None) -> int:
     p.add_argument("--fit-left-out", action="store_true", help="also fit each photo's subset without it (slow)")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
-    if not (args.data / "trained" / "point_cloud.ply").is_file():
-        print(f"skipped: no scene in {args.data}", file=sys.stderr)
+    scene = load_scene(args.data)
+    if scene is None:
         return 2
-    g = xs.load_ply(args.data / "trained" / "point_cloud.ply")
-    cams = sorted(xs.load_cameras(args.data / "sparse" / "0", images_dir=args.data / "images"), key=lambda c: c.name)
-    cams = xs.scale_cameras(cams, SIZE)
+    g, cams = scene
     index = {c.name: i for i, c in enumerate(cams)}
     report = {}
     for obj in args.objects.split(","):
