@@ -80,15 +80,21 @@ def _parents(s: int) -> tuple[int, ...]:
     return tuple(int(h) for h in _table()[0][s].rsplit("\t", 1)[1].split(",") if h)
 
 
-def _lookup(word: str, lemmas: dict) -> tuple[int, ...]:
+def _lemma(word: str, lemmas: dict) -> str | None:
+    """The lemma the table holds for a word: the word itself, else its singular by the plural rules."""
     if word in lemmas:
-        return tuple(int(x) for x in lemmas[word].split(","))
+        return word
     for suffix, replacement in _DETACH:
         if word.endswith(suffix) and len(word) > len(suffix) + 1:
             base = word[: -len(suffix)] + replacement
             if base in lemmas:
-                return tuple(int(x) for x in lemmas[base].split(","))
-    return ()
+                return base
+    return None
+
+
+def _lookup(word: str, lemmas: dict) -> tuple[int, ...]:
+    lemma = _lemma(word, lemmas)
+    return () if lemma is None else tuple(int(x) for x in lemmas[lemma].split(","))
 
 
 def noun_senses(noun: str, max_senses: int = MAX_SENSES) -> list[str]:
@@ -143,15 +149,7 @@ def singular(word: str) -> str:
         The singular WordNet holds (the word itself when it holds the word as written), else the
         word unchanged.
     """
-    lemmas = _table()[1]
-    if word in lemmas:
-        return word
-    for suffix, replacement in _DETACH:
-        if word.endswith(suffix) and len(word) > len(suffix) + 1:
-            base = word[: -len(suffix)] + replacement
-            if base in lemmas:
-                return base
-    return word
+    return _lemma(word, _table()[1]) or word
 
 
 def is_thing(word: str) -> bool:
